@@ -1,0 +1,35 @@
+# rigsplat: `make demo` (set up, then run the main job on the embedded data), `make test`.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
+export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
+OUT    ?= out
+
+.PHONY: setup demo test bench bench-sim bench-transport bench-raster bags clean
+
+setup:
+	@VENV=$(VENV) scripts/setup.sh
+
+demo: setup
+	@$(PY) scripts/demo.py --out $(OUT)/demo
+
+test: setup
+	@$(PY) -m pytest -q
+
+bench: bench-sim bench-transport bench-raster
+
+bench-sim: setup
+	$(PY) -m bench.bench_sim
+
+bench-transport: setup
+	$(PY) -m bench.bench_transport
+
+bench-raster: setup
+	$(PY) -m bench.bench_raster
+
+# Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
+bags: setup
+	$(PY) scripts/make_bags.py
+
+clean:
+	rm -rf build $(OUT) .pytest_cache

@@ -1,0 +1,90 @@
+"""Rigid-body helpers on 4x4 homogeneous matrices (numpy, float64).
+
+Quaternions are (x, y, z, w), the order of TUM trajectories and ROS messages.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def rotation_about_axis(direction: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues' formula: 3x3 rotation by `angle` (rad) about the unit `direction`."""
+    axis = np.asarray(direction, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    x, y, z = axis
+    skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * skew + (1.0 - np.cos(angle)) * (skew @ skew)
+
+
+def rotation_about_line(point: np.ndarray, direction: np.ndarray, angle: float) -> np.ndarray:
+    """4x4 rotation by `angle` about the line through `point` with `direction`."""
+    rot = rotation_about_axis(direction, angle)
+    transform = np.eye(4)
+    transform[:3, :3] = rot
+    point = np.asarray(point, dtype=np.float64)
+    transform[:3, 3] = point - rot @ point
+    return transform
+
+
+def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    transform = np.eye(4)
+    transform[:3, :3] = rotation
+    transform[:3, 3] = translation
+    return transform
+
+
+def invert(transform: np.ndarray) -> np.ndarray:
+    rot = transform[:3, :3]
+    inverse = np.eye(4)
+    inverse[:3, :3] = rot.T
+    inverse[:3, 3] = -rot.T @ transform[:3, 3]
+    return inverse
+
+
+def quaternion_to_matrix(q_xyzw) -> np.ndarray:
+    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quaternion(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrix to a unit quaternion (x, y, z, w) with w >= 0 (Shepperd's method)."""
+    m = np.asarray(rot, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def pose_to_transform(translation, quaternion_xyzw) -> np.ndarray:
+    return make_transform(quaternion_to_matrix(quaternion_xyzw), np.asarray(translation, dtype=np.float64))
+
+
+def transform_to_pose(transform: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(translation xyz, quaternion xyzw) of a 4x4 transform."""
+    return transform[:3, 3].copy(), matrix_to_quaternion(transform[:3, :3])
+
+
+def look_at_rotation(forward: np.ndarray, up_hint: np.ndarray) -> np.ndarray:
+    """Rotation whose columns are an optical frame (x right, y down, z forward) looking along `forward`."""
+    z = np.asarray(forward, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up_hint, dtype=np.float64))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)

@@ -1,0 +1,59 @@
+"""Replay pacing: real time at a rate, as fast as possible, or lockstep with a consumer.
+
+Real time never waits for the consumer (what it cannot take it drops, as with a live
+rig); lockstep waits for the consumer's acknowledgement of each frame, so an offline
+evaluation is deterministic on a slow machine.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+
+class Pacer:
+    def __init__(self, rate: float = 1.0, lockstep: bool = False, ack_timeout_s: float = 30.0,
+                 clock=time.monotonic, sleep=time.sleep):
+        if rate < 0:
+            raise ValueError(f"rate must be >= 0 (0: as fast as possible), got {rate}")
+        self.rate = rate
+        self.lockstep = lockstep
+        self.ack_timeout_s = ack_timeout_s
+        self.ack_timeouts = 0
+        self._clock, self._sleep = clock, sleep
+        self._first_stamp: float | None = None
+        self._start_wall = 0.0
+        self._acked = -1
+        self._ack_changed = threading.Condition()
+
+    def wait_until_due(self, stamp_s: float) -> float:
+        """Sleep until a message stamped `stamp_s` is due; returns how late it is (s)."""
+        if self._first_stamp is None:
+            self._first_stamp, self._start_wall = stamp_s, self._clock()
+        if self.rate == 0 or self.lockstep:
+            return 0.0
+        due = self._start_wall + (stamp_s - self._first_stamp) / self.rate
+        delay = due - self._clock()
+        if delay > 0:
+            self._sleep(delay)
+            return 0.0
+        return -delay
+
+    def acknowledge(self, frame_index: int) -> None:
+        with self._ack_changed:
+            if frame_index > self._acked:
+                self._acked = frame_index
+                self._ack_changed.notify_all()
+
+    def wait_for_ack(self, frame_index: int, stop: threading.Event | None = None) -> bool:
+        """In lockstep, block until `frame_index` is acknowledged (False on timeout or stop)."""
+        if not self.lockstep:
+            return True
+        deadline = self._clock() + self.ack_timeout_s
+        with self._ack_changed:
+            while self._acked < frame_index:
+                remaining = deadline - self._clock()
+                if remaining <= 0 or (stop is not None and stop.is_set()):
+                    self.ack_timeouts += 1
+                    return False
+                self._ack_changed.wait(min(remaining, 0.1))
+        return True

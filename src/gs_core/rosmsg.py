@@ -1,0 +1,294 @@
+"""ROS 2 messages without a ROS runtime: build, serialise and parse them with `rosbags`.
+
+One message layer serves the bags, the nodes and the tests: nodes publish the CDR bytes
+made here (rclpy publishes bytes as they are) and take raw CDR from their subscriptions,
+so images go from numpy to the wire and back without per-element conversion, and the
+core stays importable where rclpy is not installed. Standard types are used wherever one
+fits (REP-118 depth: 16UC1 millimetres or 32FC1 metres).
+"""
+from __future__ import annotations
+
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+from .frames import CameraImage, RigFrameData
+from .geometry import make_transform, quaternion_to_matrix, transform_to_pose
+from .rig import CameraModel, Rig
+
+WORLD_FRAME = "map"
+RIG_FRAME = "rig_base"
+MOTOR_JOINT = "rig_motor"
+
+IMAGE = "sensor_msgs/msg/Image"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+STRING = "std_msgs/msg/String"
+RIG_FRAME_MSG = "gs_interfaces/msg/RigFrame"
+RIG_CAMERA_MSG = "gs_interfaces/msg/RigCamera"
+FRAME_ACK = "gs_interfaces/msg/FrameAck"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+
+COLOR_ENCODINGS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "bgra8": (4, True)}
+DEPTH_ENCODINGS = {"16UC1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32FC1": np.dtype("<f4")}
+
+
+class MessageError(ValueError):
+    """A message that cannot be used; `reason` is a short counter key, the text says why."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+def camera_frame(name: str) -> str:
+    """TF frame of a camera's optical frame (x right, y down, z forward)."""
+    return f"cam_{name}"
+
+
+def _interface_dirs() -> list[Path]:
+    repo = Path(__file__).resolve().parents[2] / "ros_ws" / "src"
+    return [repo, Path(sys.prefix) / "share"]
+
+
+@lru_cache(maxsize=1)
+def typestore():
+    """ROS 2 Jazzy's standard types plus rigsplat's gs_interfaces."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for root in _interface_dirs():
+        msg_dir = root / "gs_interfaces" / "msg"
+        if msg_dir.is_dir():
+            types = {}
+            for path in sorted(msg_dir.glob("*.msg")):
+                types.update(get_types_from_msg(path.read_text(), f"gs_interfaces/msg/{path.stem}"))
+            store.register(types)
+            return store
+    raise FileNotFoundError("gs_interfaces message definitions not found in " +
+                            ", ".join(str(d) for d in _interface_dirs()))
+
+
+def msg_class(typename: str):
+    return typestore().types[typename]
+
+
+def serialize(message, typename: str) -> bytes:
+    return bytes(typestore().serialize_cdr(message, typename))
+
+
+def deserialize(data: bytes | memoryview, typename: str):
+    return typestore().deserialize_cdr(data, typename)
+
+
+# --- builders ---------------------------------------------------------------------------
+def stamp_to_ns(timestamp: float) -> int:
+    return int(round(timestamp * 1e9))
+
+
+def time_msg(stamp_ns: int):
+    return msg_class("builtin_interfaces/msg/Time")(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def header(stamp_ns: int, frame_id: str):
+    return msg_class("std_msgs/msg/Header")(stamp=time_msg(stamp_ns), frame_id=frame_id)
+
+
+def header_ns(msg_header) -> int:
+    return int(msg_header.stamp.sec) * 1_000_000_000 + int(msg_header.stamp.nanosec)
+
+
+def color_image(rgb: np.ndarray, stamp_ns: int, frame_id: str):
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    height, width = rgb.shape[:2]
+    return msg_class(IMAGE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="rgb8",
+                            is_bigendian=0, step=width * 3, data=rgb.reshape(-1))
+
+
+def depth_image(depth_m: np.ndarray, stamp_ns: int, frame_id: str):
+    """REP-118 16UC1 millimetres; missing and out-of-range readings are 0."""
+    millimetres = np.nan_to_num(depth_m.astype(np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
+    millimetres[(millimetres < 0) | (millimetres > 65535)] = 0.0
+    data = np.round(millimetres).astype("<u2")
+    height, width = data.shape
+    return msg_class(IMAGE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="16UC1",
+                            is_bigendian=0, step=width * 2, data=data.view(np.uint8).reshape(-1))
+
+
+def camera_info(cam: CameraModel, stamp_ns: int, frame_id: str):
+    P = np.zeros((3, 4))
+    P[:, :3] = cam.K
+    roi = msg_class("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0,
+                                                        do_rectify=False)
+    return msg_class(CAMERA_INFO)(header=header(stamp_ns, frame_id), height=cam.height, width=cam.width,
+                                  distortion_model=cam.distortion_model, d=np.array(cam.D, dtype=np.float64),
+                                  k=cam.K.reshape(-1).astype(np.float64), r=np.eye(3).reshape(-1),
+                                  p=P.reshape(-1), binning_x=0, binning_y=0, roi=roi)
+
+
+def joint_state(angle: float, stamp_ns: int):
+    return msg_class(JOINT_STATE)(header=header(stamp_ns, RIG_FRAME), name=[MOTOR_JOINT],
+                                  position=np.array([angle], dtype=np.float64), velocity=np.zeros(0),
+                                  effort=np.zeros(0))
+
+
+def transform_msg(T: np.ndarray):
+    t, q = transform_to_pose(T)
+    vector = msg_class("geometry_msgs/msg/Vector3")(x=float(t[0]), y=float(t[1]), z=float(t[2]))
+    quat = msg_class("geometry_msgs/msg/Quaternion")(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    return msg_class("geometry_msgs/msg/Transform")(translation=vector, rotation=quat)
+
+
+def pose_msg(T: np.ndarray):
+    t, q = transform_to_pose(T)
+    point = msg_class("geometry_msgs/msg/Point")(x=float(t[0]), y=float(t[1]), z=float(t[2]))
+    quat = msg_class("geometry_msgs/msg/Quaternion")(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    return msg_class("geometry_msgs/msg/Pose")(position=point, orientation=quat)
+
+
+def pose_stamped(T: np.ndarray, stamp_ns: int, frame_id: str = WORLD_FRAME):
+    return msg_class(POSE_STAMPED)(header=header(stamp_ns, frame_id), pose=pose_msg(T))
+
+
+def transform_stamped(T: np.ndarray, stamp_ns: int, parent: str, child: str):
+    return msg_class("geometry_msgs/msg/TransformStamped")(header=header(stamp_ns, parent), child_frame_id=child,
+                                                           transform=transform_msg(T))
+
+
+def rig_static_tf(rig: Rig, stamp_ns: int):
+    """The extrinsics, rig_base -> cam_<name>, for /tf_static."""
+    return msg_class(TF_MESSAGE)(transforms=[transform_stamped(cam.T_base_cam, stamp_ns, RIG_FRAME,
+                                                               camera_frame(cam.name)) for cam in rig.cameras])
+
+
+def string_msg(text: str):
+    return msg_class(STRING)(data=text)
+
+
+def frame_ack(frame_index: int, stamp_ns: int, consumer: str):
+    return msg_class(FRAME_ACK)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer)
+
+
+def diagnostic_status(name: str, values: dict, warn: bool = False, message: str = ""):
+    key_value = msg_class("diagnostic_msgs/msg/KeyValue")
+    return msg_class("diagnostic_msgs/msg/DiagnosticStatus")(
+        level=1 if warn else 0, name=name, message=message, hardware_id="rigsplat",
+        values=[key_value(key=str(k), value=str(v)) for k, v in sorted(values.items())])
+
+
+def diagnostic_array(statuses: list, stamp_ns: int):
+    return msg_class(DIAGNOSTIC_ARRAY)(header=header(stamp_ns, ""), status=statuses)
+
+
+def rig_frame(frame: RigFrameData, rig: Rig):
+    stamp_ns = stamp_to_ns(frame.timestamp)
+    cameras = []
+    for cam in rig.cameras:
+        image = frame.images[cam.name]
+        frame_id = camera_frame(cam.name)
+        cameras.append(msg_class(RIG_CAMERA_MSG)(
+            name=cam.name, color=color_image(image.rgb, stamp_ns, frame_id),
+            depth=depth_image(image.depth, stamp_ns, frame_id), info=camera_info(cam, stamp_ns, frame_id),
+            extrinsic=transform_msg(cam.T_base_cam)))
+    has_gt = frame.T_world_rig_gt is not None
+    return msg_class(RIG_FRAME_MSG)(
+        header=header(stamp_ns, RIG_FRAME), frame_index=frame.index, motor_angle=float(frame.motor_angle),
+        cameras=cameras, has_ground_truth=has_gt,
+        ground_truth=pose_msg(frame.T_world_rig_gt if has_gt else np.eye(4)))
+
+
+# --- parsers ----------------------------------------------------------------------------
+def _pixels(msg, channels: int, dtype: np.dtype) -> np.ndarray:
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height <= 0 or width <= 0:
+        raise MessageError("bad_size", f"image of {width}x{height} pixels")
+    row_bytes = width * channels * dtype.itemsize
+    if step < row_bytes:
+        raise MessageError("bad_size", f"step {step} shorter than a row of {row_bytes} bytes")
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if data.size != step * height:
+        raise MessageError("bad_size", f"{data.size} data bytes for {height} rows of {step}")
+    rows = data.reshape(height, step)[:, :row_bytes]
+    big_endian = bool(msg.is_bigendian)
+    pixels = rows.copy().view(dtype.newbyteorder(">") if big_endian else dtype)
+    return pixels.reshape(height, width, channels) if channels > 1 else pixels.reshape(height, width)
+
+
+def color_to_numpy(msg) -> np.ndarray:
+    """H x W x 3 uint8 RGB from rgb8 / bgr8 / rgba8 / bgra8."""
+    if msg.encoding not in COLOR_ENCODINGS:
+        raise MessageError("bad_encoding", f"colour encoding {msg.encoding!r} (want one of "
+                                           f"{', '.join(COLOR_ENCODINGS)})")
+    channels, bgr = COLOR_ENCODINGS[msg.encoding]
+    pixels = _pixels(msg, channels, np.dtype(np.uint8))[:, :, :3]
+    return np.ascontiguousarray(pixels[:, :, ::-1] if bgr else pixels)
+
+
+def depth_to_numpy(msg) -> np.ndarray:
+    """H x W float32 metres (0 = no reading) from 16UC1 millimetres or 32FC1 metres."""
+    if msg.encoding not in DEPTH_ENCODINGS:
+        raise MessageError("bad_encoding", f"depth encoding {msg.encoding!r} (want 16UC1 or 32FC1)")
+    raw = _pixels(msg, 1, DEPTH_ENCODINGS[msg.encoding])
+    if raw.dtype.kind == "u":
+        return raw.astype(np.float32) / np.float32(1000.0)
+    depth = raw.astype(np.float32)
+    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    return depth
+
+
+def transform_from_msg(msg) -> np.ndarray:
+    t = np.array([msg.translation.x, msg.translation.y, msg.translation.z], dtype=np.float64)
+    q = np.array([msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w], dtype=np.float64)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 1e-9:
+        raise MessageError("bad_pose", f"transform with translation {t} and quaternion {q}")
+    return make_transform(quaternion_to_matrix(q), t)
+
+
+def pose_from_msg(msg) -> np.ndarray:
+    t = np.array([msg.position.x, msg.position.y, msg.position.z], dtype=np.float64)
+    q = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w], dtype=np.float64)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 1e-9:
+        raise MessageError("bad_pose", f"pose with position {t} and quaternion {q}")
+    return make_transform(quaternion_to_matrix(q), t)
+
+
+def camera_model_from_info(info, name: str, T_base_cam: np.ndarray) -> CameraModel:
+    K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
+    if int(info.width) <= 0 or int(info.height) <= 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise MessageError("bad_camera_info", f"camera {name}: size {info.width}x{info.height}, K {K.tolist()}")
+    return CameraModel(name, int(info.width), int(info.height), K, T_base_cam, str(info.distortion_model) or
+                       "plumb_bob", tuple(float(v) for v in info.d))
+
+
+def check_image_matches_info(image: np.ndarray, info, what: str) -> None:
+    if image.shape[:2] != (int(info.height), int(info.width)):
+        raise MessageError("size_mismatch", f"{what} is {image.shape[1]}x{image.shape[0]}, camera_info says "
+                                            f"{info.width}x{info.height}")
+
+
+def rig_frame_from_msg(msg, reference: Rig | None = None) -> tuple[RigFrameData, Rig]:
+    """The frame and the rig its cameras describe (motor axis and rate from `reference`)."""
+    if not msg.cameras:
+        raise MessageError("missing_camera", "rig frame without cameras")
+    images, models = {}, []
+    for cam in msg.cameras:
+        rgb = color_to_numpy(cam.color)
+        depth = depth_to_numpy(cam.depth)
+        check_image_matches_info(rgb, cam.info, f"camera {cam.name} colour")
+        check_image_matches_info(depth, cam.info, f"camera {cam.name} depth")
+        images[cam.name] = CameraImage(rgb, depth)
+        models.append(camera_model_from_info(cam.info, cam.name, transform_from_msg(cam.extrinsic)))
+    if reference is not None:
+        missing = set(reference.camera_names) - set(images)
+        if missing:
+            raise MessageError("missing_camera", f"frame {msg.frame_index} lacks camera(s) {sorted(missing)}")
+        rig = Rig(tuple(models), reference.axis_point, reference.axis_direction, reference.rate_rad_per_s,
+                  reference.frame_rate_hz, reference.name)
+    else:
+        rig = Rig(tuple(models))
+    angle = float(msg.motor_angle)
+    gt = pose_from_msg(msg.ground_truth) if msg.has_ground_truth else None
+    return RigFrameData(int(msg.frame_index), header_ns(msg.header) * 1e-9, angle, images, gt), rig

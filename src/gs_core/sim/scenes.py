@@ -1,0 +1,379 @@
+"""Scene geometry: textured quads and boxes in a z-up world, and the two rooms.
+
+`room` and `office` follow the spirit of ICL-NUIM's living room and office: a closed
+room of about 5 x 4 x 2.7 m whose walls, floor and ceiling are textured, furniture made
+of textured boxes, photographs hung as pictures, and one wall left plainly painted (the
+low-texture case that breaks photometric tracking). Scenes are built once per process
+and are fully deterministic.
+
+A quad is given by its top-left corner as seen from the side it faces, an edge to the
+right and an edge down; the texture's first row is its top, so pictures hang upright.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Callable, Mapping
+
+import numpy as np
+
+from ..geometry import make_transform, rotation_about_axis
+from . import textures as tex
+
+# Interleaved float32 vertex: position 3, normal 3, uv 2, tint 3, texture layer 1.
+VERTEX_FLOATS = 12
+
+_BOX_FACES = ("px", "nx", "py", "ny", "pz", "nz")
+
+
+@dataclass(frozen=True)
+class Material:
+    """How a quad is painted.
+
+    `tile`: metres covered by one repeat of the texture along the quad's (right, down)
+    edges, so texel density is physical whatever the quad's size; None on an axis
+    stretches the texture over the quad once along it (pictures, screens, a row of
+    books). `tint` multiplies the texture.
+    """
+    texture: str
+    tile: tuple[float | None, float | None] = (None, None)
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class PointLight:
+    position: tuple[float, float, float]
+    power: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    vertices: np.ndarray                 # (N, VERTEX_FLOATS) float32, a triangle list
+    textures: np.ndarray                 # (layers, TEX_SIZE, TEX_SIZE, 3) uint8
+    lights: tuple[PointLight, ...]
+    ambient: float                       # light reaching every surface, whatever it faces
+    T_world_base: np.ndarray             # where the rig stands in this scene
+
+
+class SceneBuilder:
+    """Collects quads into a vertex array; textures are looked up by name and stacked in first-use order."""
+
+    def __init__(self, texture_table: Mapping[str, Callable[[], np.ndarray]], seed: int = 0):
+        self._table = texture_table
+        self._layers: dict[str, int] = {}
+        self._images: list[np.ndarray] = []
+        self._triangles: list[np.ndarray] = []
+        # Random texture offsets keep neighbouring faces from showing identical patches.
+        self._rng = np.random.default_rng(seed)
+
+    def _layer(self, name: str) -> int:
+        if name not in self._layers:
+            image = self._table[name]()
+            if image.shape != (tex.TEX_SIZE, tex.TEX_SIZE, 3) or image.dtype != np.uint8:
+                raise ValueError(f"texture {name!r} must be {tex.TEX_SIZE}x{tex.TEX_SIZE}x3 uint8, "
+                                 f"got {image.shape} {image.dtype}")
+            self._layers[name] = len(self._images)
+            self._images.append(image)
+        return self._layers[name]
+
+    def quad(self, corner, right, down, material: Material) -> None:
+        corner, right, down = (np.asarray(v, np.float64) for v in (corner, right, down))
+        normal = np.cross(down, right)
+        normal /= np.linalg.norm(normal)
+        uv_min, uv_span = np.zeros(2), np.ones(2)
+        for axis, (edge, tile) in enumerate(zip((right, down), material.tile)):
+            if tile is not None:
+                uv_min[axis] = self._rng.uniform(0.0, 2.0)
+                uv_span[axis] = np.linalg.norm(edge) / tile
+        corners = []
+        for s, t in ((0, 0), (1, 0), (1, 1), (0, 1)):
+            position = corner + s * right + t * down
+            uv = uv_min + np.array([s, t]) * uv_span
+            corners.append(np.concatenate([position, normal, uv, material.tint,
+                                           [self._layer(material.texture)]]))
+        a, b, c, d = corners
+        self._triangles.append(np.array([a, b, c, a, c, d]))
+
+    def box(self, lo, hi, material: Material, faces: Mapping[str, Material | None] | None = None,
+            inward: bool = False) -> None:
+        """An axis-aligned box; `faces` overrides (or with None, drops) faces px, nx, py, ny, pz, nz.
+
+        `inward` turns the faces to look into the box: the walls of a room.
+        """
+        faces = dict(faces or {})
+        for name in _BOX_FACES:
+            face_material = faces.get(name, material)
+            if face_material is None:
+                continue
+            corner, right, down = _box_face(np.asarray(lo, float), np.asarray(hi, float), name)
+            if inward:
+                corner, right = corner + right, -right
+            self.quad(corner, right, down, face_material)
+
+    def build(self, name: str, lights, ambient: float, T_world_base: np.ndarray) -> Scene:
+        vertices = np.concatenate(self._triangles).astype(np.float32)
+        return Scene(name, vertices, np.stack(self._images), tuple(lights), ambient, T_world_base)
+
+
+def _box_face(lo: np.ndarray, hi: np.ndarray, name: str):
+    """(top-left corner, right edge, down edge) of a box face seen from outside."""
+    dx, dy, dz = hi - lo
+    if name == "px":
+        return np.array([hi[0], lo[1], hi[2]]), np.array([0, dy, 0]), np.array([0, 0, -dz])
+    if name == "nx":
+        return np.array([lo[0], hi[1], hi[2]]), np.array([0, -dy, 0]), np.array([0, 0, -dz])
+    if name == "py":
+        return np.array([hi[0], hi[1], hi[2]]), np.array([-dx, 0, 0]), np.array([0, 0, -dz])
+    if name == "ny":
+        return np.array([lo[0], lo[1], hi[2]]), np.array([dx, 0, 0]), np.array([0, 0, -dz])
+    if name == "pz":
+        return np.array([lo[0], hi[1], hi[2]]), np.array([dx, 0, 0]), np.array([0, -dy, 0])
+    return np.array([lo[0], lo[1], lo[2]]), np.array([dx, 0, 0]), np.array([0, dy, 0])
+
+
+def _rig_stand(x: float, y: float, yaw_deg: float) -> np.ndarray:
+    """T_world_base: the motor axis vertical at (x, y), the base 1.2 m above the floor."""
+    return make_transform(rotation_about_axis([0, 0, 1], np.deg2rad(yaw_deg)), [x, y, 1.2])
+
+
+def _common_textures() -> dict[str, Callable[[], np.ndarray]]:
+    return {
+        "plain": tex.plain,
+        "frame_edge": lambda: tex.wood_planks((70, 45, 30), planks=8, seed_offset=7),
+        "books": tex.book_spines,
+    }
+
+
+def _picture(name: str, frame_rgb=(40, 30, 25)) -> Callable[[], np.ndarray]:
+    return lambda: tex.framed(tex.photo(name), frame_rgb)
+
+
+def _photo_size(name: str, width: float) -> tuple[float, float]:
+    """Physical (width, height) that shows a photo undistorted (its frame is a share of both)."""
+    return width, width / tex.photo_aspect(name)
+
+
+_FRAME_EDGE = Material("frame_edge", (0.5, 0.5))
+
+
+def _hang(b: SceneBuilder, room, wall: str, centre, size, material: Material, depth: float = 0.02) -> None:
+    """A picture or panel `depth` thick on a wall of a room spanning (0, 0, 0) to `room`.
+
+    `wall` is the room face it hangs on (nx: x = 0, px: x = room x, ny, py); `centre` is
+    the (along the wall, height) position of its middle; `size` its (width, height).
+    """
+    axis = 0 if wall in ("nx", "px") else 1
+    other = 1 - axis
+    lo, hi = np.zeros(3), np.zeros(3)
+    lo[other], hi[other] = centre[0] - size[0] / 2, centre[0] + size[0] / 2
+    lo[2], hi[2] = centre[1] - size[1] / 2, centre[1] + size[1] / 2
+    wall_at = 0.0 if wall.startswith("n") else room[axis]
+    lo[axis], hi[axis] = sorted((wall_at, wall_at + (depth if wall.startswith("n") else -depth)))
+    front = ("p" if wall.startswith("n") else "n") + "xy"[axis]
+    b.box(lo, hi, _FRAME_EDGE, faces={front: material})
+
+
+def _bookshelf(b: SceneBuilder, lo, hi, shelves: int, wood: Material, facing: str) -> None:
+    """Side panels, shelves and a row of books on each; `facing` is the open side (px, nx, py, ny)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    thick = 0.025
+    axis = 0 if facing in ("px", "nx") else 1
+    side = 1 - axis
+    for end in (lo[side], hi[side] - thick):
+        panel_lo, panel_hi = lo.copy(), hi.copy()
+        panel_lo[side], panel_hi[side] = end, end + thick
+        b.box(panel_lo, panel_hi, wood)
+    levels = np.linspace(lo[2], hi[2] - thick, shelves + 1)
+    for level in levels:
+        board_lo, board_hi = lo.copy(), hi.copy()
+        board_lo[side] += thick
+        board_hi[side] -= thick
+        board_lo[2], board_hi[2] = level, level + thick
+        b.box(board_lo, board_hi, wood)
+    spines = Material("books", (0.8, None))
+    gap = levels[1] - levels[0]
+    for level in levels[:-1]:
+        row_lo, row_hi = lo.copy(), hi.copy()
+        row_lo[side] += thick
+        row_hi[side] -= thick
+        row_lo[2], row_hi[2] = level + thick, level + thick + min(0.32, gap - thick - 0.02)
+        # Books stand a little back from the shelf's edge, as real ones do.
+        if facing.startswith("p"):
+            row_hi[axis] -= 0.03
+        else:
+            row_lo[axis] += 0.03
+        b.box(row_lo, row_hi, Material("plain", tint=(0.3, 0.25, 0.2)), faces={facing: spines})
+
+
+def _cabinet(b: SceneBuilder, lo, hi, drawers: int, body: Material) -> None:
+    """A cabinet against a north wall, its front (-y) split into drawers, each with a handle."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    b.box(lo, hi, body, faces={"ny": None})
+    height = (hi[2] - lo[2]) / drawers
+    for i in range(drawers):
+        top = hi[2] - i * height
+        b.quad([lo[0], lo[1], top], [hi[0] - lo[0], 0, 0], [0, 0, -height], Material("drawer"))
+
+
+def _table(b: SceneBuilder, lo, hi, top: Material, legs: Material, top_thickness: float = 0.04,
+           leg: float = 0.05) -> None:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    b.box([lo[0], lo[1], hi[2] - top_thickness], hi, top)
+    for x in (lo[0] + 0.03, hi[0] - 0.03 - leg):
+        for y in (lo[1] + 0.03, hi[1] - 0.03 - leg):
+            b.box([x, y, lo[2]], [x + leg, y + leg, hi[2] - top_thickness], legs)
+
+
+@lru_cache(maxsize=None)
+def living_room() -> Scene:
+    room = np.array([5.0, 4.0, 2.7])
+    table = _common_textures() | {
+        "floor": lambda: tex.wood_planks((150, 105, 65), planks=6),
+        "brick": lambda: tex.gradient_map(tex.grey_photo("brick.png"), (70, 30, 20), (215, 140, 110), 1.4),
+        "plaster": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (200, 185, 160), (235, 222, 200), 0.5),
+        "wallpaper": lambda: tex.gradient_map(tex.grey_photo("grass.png"), (120, 140, 115), (200, 215, 185), 1.0),
+        "ceiling": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (205, 205, 200), (255, 255, 250), 1.0),
+        "sofa": lambda: tex.fabric((70, 85, 120)),
+        "armchair": lambda: tex.fabric((150, 60, 45)),
+        "rug": lambda: tex.framed(tex.gradient_map(tex.grey_photo("gravel.png"), (90, 30, 30),
+                                                   (210, 160, 110), 1.2), (50, 30, 60), border=0.06),
+        "light_wood": lambda: tex.wood_planks((185, 145, 100), planks=4, seed_offset=3),
+        "dark_wood": lambda: tex.wood_planks((95, 60, 40), planks=5, seed_offset=5),
+        "tv": lambda: tex.screen(tex.photo("rocket.jpg")),
+        "astronaut": _picture("astronaut.png"),
+        "chelsea": _picture("chelsea.png", (200, 190, 170)),
+        "coffee": _picture("coffee.png"),
+        "motorcycle": _picture("motorcycle_left.png", (20, 20, 20)),
+        "colour_wheel": _picture("color.png", (230, 230, 230)),
+        "hubble": _picture("hubble_deep_field.jpg", (15, 15, 15)),
+    }
+    b = SceneBuilder(table, seed=1)
+    b.box(np.zeros(3), room, Material("plaster", (1.0, 1.0)), inward=True, faces={
+        "nx": Material("brick", (1.0, 1.4)),                 # west: the feature wall behind the TV
+        "px": Material("plain", tint=(0.80, 0.84, 0.88)),   # east: plain paint, the low-texture case
+        "py": Material("wallpaper", (0.7, 0.7)),
+        "nz": Material("floor", (1.2, 1.2)),
+        "pz": Material("ceiling", (3.0, 3.0)),
+    })
+    b.box([1.1, 0.9, 0.0], [3.4, 2.2, 0.008], Material("rug"))
+
+    # Sofa against the south wall, facing the room.
+    sofa, dark = Material("sofa", (0.6, 0.6)), Material("dark_wood", (0.8, 0.8))
+    b.box([1.2, 0.05, 0.0], [3.4, 0.95, 0.12], dark)
+    b.box([1.4, 0.2, 0.12], [3.2, 0.95, 0.45], sofa)
+    b.box([1.4, 0.05, 0.12], [3.2, 0.3, 0.9], sofa)
+    b.box([1.2, 0.05, 0.12], [1.4, 0.95, 0.62], sofa)
+    b.box([3.2, 0.05, 0.12], [3.4, 0.95, 0.62], sofa)
+    _table(b, [1.8, 1.15, 0.0], [2.9, 1.65, 0.42], Material("light_wood", (0.9, 0.9)), dark)
+
+    # Armchair in the south-east corner, facing the TV across the room.
+    chair = Material("armchair", (0.5, 0.5))
+    b.box([4.0, 0.4, 0.0], [4.8, 1.2, 0.42], chair)
+    b.box([4.6, 0.4, 0.42], [4.8, 1.2, 0.95], chair)
+    b.box([4.0, 0.4, 0.42], [4.6, 0.55, 0.65], chair)
+    b.box([4.0, 1.05, 0.42], [4.6, 1.2, 0.65], chair)
+
+    # TV on a low cabinet in front of the brick wall.
+    b.box([0.0, 1.1, 0.0], [0.45, 2.9, 0.5], dark, faces={"px": Material("light_wood", (0.6, 0.5))})
+    b.box([0.12, 1.45, 0.62], [0.18, 2.55, 1.35], Material("plain", tint=(0.1, 0.1, 0.11)),
+          faces={"px": Material("tv")})
+    b.box([0.12, 1.9, 0.5], [0.2, 2.1, 0.62], Material("plain", tint=(0.15, 0.15, 0.15)))
+
+    # Bookshelf in the north-east corner; the rest of the east wall stays plain.
+    _bookshelf(b, [3.5, 3.6, 0.0], [4.9, 3.98, 2.0], 5, dark, facing="ny")
+    _hang(b, room, "py", (1.3, 1.55), _photo_size("motorcycle_left.png", 1.2), Material("motorcycle"))
+    _hang(b, room, "py", (2.6, 1.6), _photo_size("color.png", 0.5), Material("colour_wheel"))
+    _hang(b, room, "ny", (1.7, 1.5), _photo_size("astronaut.png", 0.6), Material("astronaut"))
+    _hang(b, room, "ny", (2.75, 1.55), _photo_size("chelsea.png", 0.75), Material("chelsea"))
+    _hang(b, room, "ny", (4.2, 1.6), _photo_size("coffee.png", 0.55), Material("coffee"))
+    _hang(b, room, "nx", (0.6, 1.6), _photo_size("hubble_deep_field.jpg", 0.6), Material("hubble"))
+
+    # A side table with a lamp by the sofa, and a ceiling lamp shade.
+    _table(b, [0.5, 0.2, 0.0], [1.0, 0.7, 0.55], dark, dark)
+    b.box([0.7, 0.4, 0.55], [0.8, 0.5, 0.9], Material("plain", tint=(0.25, 0.25, 0.28)))
+    b.box([0.6, 0.3, 0.9], [0.9, 0.6, 1.15], Material("sofa", (0.3, 0.3), tint=(1.6, 1.5, 1.2)))
+    b.box([2.2, 1.8, 2.45], [2.8, 2.4, 2.7], Material("plain", tint=(0.95, 0.92, 0.85)))
+
+    lights = (PointLight((2.5, 2.1, 2.3), 1.1), PointLight((0.75, 0.45, 1.3), 0.35))
+    return b.build("room", lights, 0.42, _rig_stand(2.8, 2.45, 25.0))
+
+
+@lru_cache(maxsize=None)
+def office() -> Scene:
+    room = np.array([5.2, 4.0, 2.7])
+    table = _common_textures() | {
+        "carpet": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (55, 65, 85), (150, 160, 175), 1.3),
+        "ceiling_tiles": tex.ceiling_tiles,
+        "paint": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (170, 172, 160), (232, 232, 222), 1.0),
+        "desk": lambda: tex.wood_planks((200, 170, 130), planks=3, seed_offset=11),
+        "door": lambda: tex.wood_planks((120, 80, 50), planks=4, seed_offset=13),
+        "metal": lambda: tex.brushed_metal((150, 155, 160)),
+        "drawer": lambda: tex.drawer_front((165, 170, 175)),
+        "chair": lambda: tex.fabric((40, 40, 50)),
+        "cork": lambda: tex.framed(tex.gradient_map(tex.grey_photo("gravel.png"), (120, 80, 40),
+                                                    (210, 160, 100), 1.2), (160, 160, 160)),
+        "whiteboard": lambda: tex.framed(tex.photo("text.png"), (180, 180, 185), border=0.03),
+        "screen_page": lambda: tex.screen(tex.photo("page.png")),
+        "screen_cells": lambda: tex.screen(tex.photo("ihc.png")),
+        "keyboard": lambda: tex.gradient_map(tex.grey_photo("coins.png"), (20, 20, 22), (90, 90, 95), 1.0),
+        "cameraman": _picture("camera.png", (10, 10, 10)),
+        "rocket": _picture("rocket.jpg", (230, 230, 230)),
+        "retina": _picture("retina.jpg", (30, 30, 30)),
+        "horse": _picture("horse.png", (60, 40, 30)),
+        "coffee": _picture("coffee.png", (240, 240, 240)),
+        "chelsea": _picture("chelsea.png", (240, 240, 240)),
+        "moon": _picture("moon.png", (20, 20, 20)),
+    }
+    b = SceneBuilder(table, seed=2)
+    b.box(np.zeros(3), room, Material("paint", (1.5, 1.5)), inward=True, faces={
+        "px": Material("plain", tint=(0.86, 0.85, 0.78)),   # east: plain paint, the low-texture case
+        "nz": Material("carpet", (0.8, 0.8)),
+        "pz": Material("ceiling_tiles", (0.6, 0.6)),
+    })
+
+    # Two desks along the west wall, each with a monitor, keyboard and chair.
+    desk, metal = Material("desk", (1.0, 1.0)), Material("metal", (0.5, 0.5))
+    bezel = Material("plain", tint=(0.12, 0.12, 0.13))
+    for y0, screen in ((0.4, "screen_page"), (2.2, "screen_cells")):
+        _table(b, [0.0, y0, 0.0], [0.8, y0 + 1.5, 0.74], desk, metal)
+        b.box([0.15, y0 + 0.45, 0.85], [0.2, y0 + 1.05, 1.22], bezel, faces={"px": Material(screen)})
+        b.box([0.2, y0 + 0.7, 0.74], [0.3, y0 + 0.8, 0.85], bezel)
+        b.box([0.4, y0 + 0.5, 0.74], [0.55, y0 + 1.0, 0.765], Material("keyboard", (0.3, 0.3)))
+        chair = Material("chair", (0.4, 0.4))
+        b.box([1.0, y0 + 0.5, 0.42], [1.5, y0 + 1.0, 0.5], chair)
+        b.box([1.42, y0 + 0.5, 0.5], [1.5, y0 + 1.0, 1.05], chair)
+        b.box([1.22, y0 + 0.72, 0.0], [1.28, y0 + 0.78, 0.42], bezel)
+
+    # Filing cabinets and binders on shelves along the north wall.
+    for x0 in (0.9, 1.4):
+        _cabinet(b, [x0, 3.45, 0.0], [x0 + 0.45, 4.0, 1.05], 3, metal)
+    _bookshelf(b, [2.0, 3.62, 0.0], [3.6, 3.98, 1.9], 4, Material("desk", (1.0, 1.0)), facing="ny")
+    _cabinet(b, [3.8, 3.45, 0.0], [4.6, 4.0, 0.72], 2, metal)
+    _hang(b, room, "py", (4.2, 1.45), _photo_size("moon.png", 0.6), Material("moon"))
+
+    # A door in the plain east wall, and posters on the south wall.
+    _hang(b, room, "px", (3.2, 1.02), (0.9, 2.04), Material("door"), depth=0.04)
+    _hang(b, room, "ny", (1.1, 1.5), _photo_size("camera.png", 0.7), Material("cameraman"))
+    _hang(b, room, "ny", (2.2, 1.55), _photo_size("rocket.jpg", 0.8), Material("rocket"))
+    _hang(b, room, "ny", (3.3, 1.5), _photo_size("retina.jpg", 0.55), Material("retina"))
+    _hang(b, room, "ny", (4.3, 1.4), _photo_size("horse.png", 0.7), Material("horse"))
+
+    # The west wall: a whiteboard above the desks and a cork board with photos pinned on it.
+    _hang(b, room, "nx", (1.2, 1.75), _photo_size("text.png", 1.6), Material("whiteboard"))
+    _hang(b, room, "nx", (3.0, 1.6), (0.9, 0.65), Material("cork"))
+    _hang(b, room, "nx", (2.8, 1.65), _photo_size("coffee.png", 0.3), Material("coffee"), depth=0.03)
+    _hang(b, room, "nx", (3.2, 1.55), _photo_size("chelsea.png", 0.3), Material("chelsea"), depth=0.03)
+
+    lights = (PointLight((1.6, 1.4, 2.6), 0.8), PointLight((3.7, 2.6, 2.6), 0.8))
+    return b.build("office", lights, 0.45, _rig_stand(2.9, 2.1, -15.0))
+
+
+SCENES: dict[str, Callable[[], Scene]] = {"room": living_room, "office": office}
+
+
+def load_scene(name: str) -> Scene:
+    try:
+        return SCENES[name]()
+    except KeyError:
+        raise ValueError(f"unknown scene {name!r} (scenes: {', '.join(SCENES)})") from None

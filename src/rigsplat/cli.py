@@ -1,0 +1,159 @@
+"""The `rigsplat` command."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"size must look like 320x240, got {text!r}") from exc
+    if width <= 0 or height <= 0:
+        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
+    return width, height
+
+
+def _progress(iterable, total, description):
+    from tqdm import tqdm
+    return tqdm(iterable, total=total, desc=description, unit="frame", file=sys.stderr,
+                disable=None)   # None: no bar when stderr is not a terminal
+
+
+def cmd_sim(args) -> int:
+    from gs_core.dataset import DatasetWriter
+    from gs_core.sources import simulated
+    width, height = args.size
+    source = simulated(args.scene, args.deg, args.noise, args.frames, width, height, args.seed)
+    start = time.perf_counter()
+    with DatasetWriter(args.out, source.rig) as writer:
+        for frame in _progress(source.frames(), source.length, source.description):
+            writer.write(frame)
+    print(f"wrote {source.length} frames x {len(source.rig.cameras)} cameras to {args.out} "
+          f"in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def cmd_bag_convert(args) -> int:
+    from gs_core.bagio import write_bag
+    from gs_core.sources import from_path
+    source = from_path(args.sequence)
+    count = write_bag(args.bag, source.rig, _progress(source.frames(), source.length, "convert"),
+                      storage=args.storage)
+    size = sum(p.stat().st_size for p in Path(args.bag).rglob("*") if p.is_file())
+    print(f"wrote {count} frames to {args.bag} ({args.storage}, {size / 2**20:.1f} MiB)")
+    return 0
+
+
+def cmd_bag_info(args) -> int:
+    from gs_core.bagio import RigBag
+    with RigBag(args.bag) as bag:
+        print(f"bag:      {args.bag}")
+        print(f"duration: {bag.duration_s:.3f} s, {bag.message_count} messages")
+        print(f"rig:      {bag.rig.name}: cameras {', '.join(bag.rig.camera_names)}")
+        for cam in bag.rig.cameras:
+            print(f"  {cam.name}: {cam.width}x{cam.height} fx={cam.fx:.1f} fy={cam.fy:.1f}")
+        print("topics:")
+        for topic, (typename, count) in sorted(bag.topic_summary().items()):
+            print(f"  {topic:<40} {typename:<32} {count}")
+        if args.check:
+            frames = sum(1 for _ in bag.frames())
+            print(f"frames:   {frames} complete" + (f"; dropped {dict(bag.drops)}" if sum(bag.drops.values())
+                                                   else ""))
+    return 0
+
+
+def _spin(node_factory) -> int:
+    from rigsplat.rosutil import run_node
+    return run_node(node_factory, on_ready=lambda node: getattr(node, "start", lambda: None)())
+
+
+def cmd_bag_play(args) -> int:
+    from rigsplat.bag_player import BagPlayer
+    return _spin(lambda: BagPlayer(args.bag, rate=args.rate, lockstep=args.lockstep, loop=args.loop,
+                                   ack_topic=args.ack_topic, ack_timeout_s=args.ack_timeout))
+
+
+def cmd_bag_record(args) -> int:
+    from rigsplat.bag_recorder import BagRecorder
+    return _spin(lambda: BagRecorder(args.topics, args.output, storage=args.storage,
+                                     max_messages=args.max_messages, duration_s=args.duration))
+
+
+def cmd_import_tum(args) -> int:
+    import numpy as np
+    from gs_core.dataset import TUM_DEFAULT_K, import_tum
+    K = TUM_DEFAULT_K if args.intrinsics is None else np.array(
+        [[args.intrinsics[0], 0, args.intrinsics[2]], [0, args.intrinsics[1], args.intrinsics[3]], [0, 0, 1]])
+    dataset = import_tum(args.tum, args.out, K=K, depth_scale=args.depth_scale)
+    print(f"imported {len(dataset)} frames as a one-camera rig into {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rigsplat", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("sim", help="render a simulated rig sequence into a dataset folder")
+    sim.add_argument("--scene", choices=("room", "office"), default="room")
+    sim.add_argument("--deg", type=float, default=3.0, help="motor turn per frame (degrees)")
+    sim.add_argument("--noise", choices=("n1",), default=None, help="the paper's noisy variant")
+    sim.add_argument("--frames", type=int, default=None, help="default: a little more than one turn")
+    sim.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--out", required=True, type=Path)
+    sim.set_defaults(func=cmd_sim)
+
+    bag = sub.add_parser("bag", help="rosbag2 bags: convert, info, play, record")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    convert = bag_sub.add_parser("convert", help="a sequence folder (or bag) into a rosbag2 bag")
+    convert.add_argument("sequence", type=Path)
+    convert.add_argument("bag", type=Path)
+    convert.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    convert.set_defaults(func=cmd_bag_convert)
+    info = bag_sub.add_parser("info", help="what a bag holds")
+    info.add_argument("bag", type=Path)
+    info.add_argument("--check", action="store_true", help="also assemble every frame")
+    info.set_defaults(func=cmd_bag_info)
+    play = bag_sub.add_parser("play", help="publish a bag over DDS")
+    play.add_argument("bag", type=Path)
+    play.add_argument("--rate", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
+    play.add_argument("--lockstep", action="store_true", help="wait for a FrameAck after each frame")
+    play.add_argument("--loop", action="store_true")
+    play.add_argument("--ack-topic", default="/rig/frame_ack")
+    play.add_argument("--ack-timeout", type=float, default=30.0, help="seconds to wait for an ack")
+    play.set_defaults(func=cmd_bag_play)
+    record = bag_sub.add_parser("record", help="record live DDS topics")
+    record.add_argument("topics", nargs="+")
+    record.add_argument("-o", "--output", required=True, type=Path)
+    record.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    record.add_argument("--max-messages", type=int, default=0, help="stop after this many (0: never)")
+    record.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
+    record.set_defaults(func=cmd_bag_record)
+
+    tum = sub.add_parser("import-tum", help="a plain TUM RGB-D sequence as a one-camera rig")
+    tum.add_argument("tum", type=Path)
+    tum.add_argument("--out", required=True, type=Path)
+    tum.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None)
+    tum.add_argument("--depth-scale", type=float, default=5000.0, help="depth PNG units per metre")
+    tum.set_defaults(func=cmd_import_tum)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from gs_core.bagio import BagError
+    from gs_core.dataset import DatasetError
+    from gs_core.rig import CalibrationError
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (BagError, DatasetError, CalibrationError, FileExistsError) as exc:
+        print(f"rigsplat: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

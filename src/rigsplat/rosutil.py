@@ -1,0 +1,60 @@
+"""What every rigsplat node shares: QoS profiles, raw (CDR) publishing, and a main loop
+that shuts down cleanly on SIGINT / SIGTERM."""
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+
+# Sensor streams: best effort, keep last (a late image is worth less than the next one).
+SENSOR_QOS = qos_profile_sensor_data
+# Frames in lockstep replay and acknowledgements: nothing may be lost.
+RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+# Calibration and /tf_static: late joiners must still get them.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def message_type(typename: str):
+    """The rclpy class of 'pkg/msg/Name'."""
+    package, kind, name = typename.split("/")
+    module = __import__(f"{package}.{kind}", fromlist=[name])
+    return getattr(module, name)
+
+
+def run_node(make_node: Callable[[], Node], args=None, on_ready: Callable[[Node], None] | None = None) -> int:
+    """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive."""
+    rclpy.init(args=args)
+    node = make_node()
+    stop = threading.Event()
+
+    def request_stop(*_):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, request_stop)
+    signal.signal(signal.SIGINT, request_stop)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    if on_ready is not None:
+        on_ready(node)
+    try:
+        while not stop.is_set() and rclpy.ok() and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        close = getattr(node, "close", None)
+        if close is not None:
+            close()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return int(getattr(node, "exit_code", 0))

@@ -1,0 +1,20 @@
+"""Test-session isolation for DDS: a private ROS_HOME, localhost-only discovery, and a
+ROS_DOMAIN_ID that no other test session on this machine holds at the same time."""
+from __future__ import annotations
+
+import os
+import tempfile
+
+import pytest
+
+from rigsplat.ros_env import claim_domain_id, ros_environment
+
+
+def pytest_configure(config):
+    ros_home = tempfile.mkdtemp(prefix="rigsplat-ros-home-")
+    os.environ.update(ros_environment(domain_id=claim_domain_id(), localhost_only=True, ros_home=ros_home))
+
+
+@pytest.fixture(scope="session")
+def ros_domain_id() -> int:
+    return int(os.environ["ROS_DOMAIN_ID"])

@@ -1,0 +1,82 @@
+"""rig_driver over DDS, between separate processes."""
+import sys
+
+from tests.ros_processes import Process, read_probe, start_node, start_probe, REPO
+
+IMAGE = "sensor_msgs/msg/Image"
+RIG_FRAME = "gs_interfaces/msg/RigFrame"
+DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
+CAMERAS = ("up", "mid", "down")
+
+
+def image_topics():
+    topics = {}
+    for cam in CAMERAS:
+        topics[f"/rig/{cam}/color/image_raw"] = IMAGE
+        topics[f"/rig/{cam}/depth/image_rect_raw"] = IMAGE
+    return topics
+
+
+def test_sim_source_delivers_95_percent_of_frames_at_30hz_320x240(tmp_path):
+    frames = 60
+    probe, out = start_probe(tmp_path, {**image_topics(), "/rig/frame": RIG_FRAME}, duration=40, until=frames)
+    assert probe.wait_for_log("probe ready", 20), probe.log()
+    driver = start_node("rig_driver.node", tmp_path, {
+        "source": "sim", "sim_frames": frames, "sim_width": 320, "sim_height": 240, "rate": 1.0,
+        "wait_for_subscribers": 1})
+    try:
+        result = read_probe(probe, out, timeout=60)
+        assert driver.wait(30) == 0, driver.log()
+    finally:
+        driver.stop()
+    for topic in image_topics():
+        assert result["counts"][topic] >= 0.95 * frames, (topic, result["counts"], driver.log())
+    assert result["counts"]["/rig/frame"] >= 0.95 * frames, result["counts"]
+    assert result["last"]["/rig/frame"]["cameras"] == list(CAMERAS)
+
+
+def test_live_source_synchronises_camera_topics_into_rig_frames(tmp_path):
+    frames = 40
+    live = start_node("rig_driver.node", tmp_path, {"source": "live", "stats_period_s": 1.0}, name="live")
+    assert live.wait_for_log("live: synchronising", 30), live.log()
+    probe, out = start_probe(tmp_path, {"/rig/frame": RIG_FRAME, "/sim/frame": RIG_FRAME}, duration=60,
+                             until=frames)
+    assert probe.wait_for_log("probe ready", 20), probe.log()
+    sim = start_node("rig_driver.node", tmp_path, {
+        "source": "sim", "sim_frames": frames, "sim_width": 160, "sim_height": 120, "rate": 0.25,
+        "wait_for_subscribers": 1, "wait_for_topic": "/rig/down/depth/image_rect_raw"},
+        remaps={"/rig/frame": "/sim/frame"}, name="sim")
+    try:
+        result = read_probe(probe, out, timeout=90)
+        assert sim.wait(30) == 0, sim.log()
+    finally:
+        sim.stop()
+        live.stop()
+    assert result["counts"]["/sim/frame"] >= 0.95 * frames
+    assert result["counts"]["/rig/frame"] >= 0.8 * frames, (result, live.log())
+    assert result["last"]["/rig/frame"]["cameras"] == list(CAMERAS)
+
+
+def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path):
+    live = start_node("rig_driver.node", tmp_path, {"source": "live", "stats_period_s": 0.5,
+                                                    "reliable_frames": True}, name="live")
+    assert live.wait_for_log("live: synchronising", 30), live.log()
+    probe, out = start_probe(tmp_path, {"/rig/frame": RIG_FRAME, "/diagnostics": DIAGNOSTICS}, duration=25,
+                             reliable=True)
+    assert probe.wait_for_log("probe ready", 20), probe.log()
+    bad = Process("bad_publisher", [sys.executable, str(REPO / "tests" / "bad_rig_publisher.py"), "1"], tmp_path)
+    try:
+        assert bad.wait(60) == 0, bad.log()
+        assert live.wait_for_log("dropped input (stale_stamp", 10), live.log()
+        probe.popen.terminate()
+        result = read_probe(probe, out, timeout=20)
+        assert live.popen.poll() is None, "the live driver died:\n" + live.log()
+    finally:
+        live.stop()
+    counts = result["last"]["/diagnostics"]["/rig_driver"]
+    assert int(counts["dropped_bad_encoding"]) == 3
+    assert int(counts["dropped_size_mismatch"]) == 3
+    assert int(counts["dropped_incomplete_frame"]) >= 3
+    assert int(counts["dropped_stale_stamp"]) >= 2 * 6 - 1
+    # the good frames still come through: 3 before the stale ones and 5 after
+    assert result["counts"]["/rig/frame"] == 8, (result, live.log())

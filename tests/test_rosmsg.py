@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+
+from gs_core import rosmsg
+from tests.helpers import small_rig, synthetic_frames
+
+
+def test_rig_frame_round_trip_through_cdr():
+    rig = small_rig()
+    frame = synthetic_frames(rig, 2)[1]
+    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig), rosmsg.RIG_FRAME_MSG)
+    back, back_rig = rosmsg.rig_frame_from_msg(rosmsg.deserialize(data, rosmsg.RIG_FRAME_MSG), rig)
+    assert back.index == 1 and back.timestamp == pytest.approx(frame.timestamp, abs=1e-6)
+    np.testing.assert_allclose(back.T_world_rig_gt, frame.T_world_rig_gt, atol=1e-12)
+    for cam in rig.cameras:
+        assert np.array_equal(back.images[cam.name].rgb, frame.images[cam.name].rgb)
+        np.testing.assert_allclose(back_rig.camera(cam.name).T_base_cam, cam.T_base_cam, atol=1e-12)
+        np.testing.assert_allclose(back_rig.camera(cam.name).K, cam.K)
+
+
+def test_cdr_is_understood_by_rclpy_both_ways():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from gs_interfaces.msg import RigFrame
+    rig = small_rig()
+    frame = synthetic_frames(rig, 2)[1]
+    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig), rosmsg.RIG_FRAME_MSG)
+    theirs = deserialize_message(data, RigFrame)
+    assert theirs.frame_index == 1 and [c.name for c in theirs.cameras] == list(rig.camera_names)
+    assert bytes(theirs.cameras[2].color.data) == frame.images["down"].rgb.tobytes()
+    assert theirs.cameras[0].depth.encoding == "16UC1"
+    back, _ = rosmsg.rig_frame_from_msg(rosmsg.deserialize(serialize_message(theirs), rosmsg.RIG_FRAME_MSG), rig)
+    assert np.array_equal(back.images["mid"].rgb, frame.images["mid"].rgb)
+    np.testing.assert_allclose(back.T_world_rig_gt, frame.T_world_rig_gt, atol=1e-12)
+
+
+def _image(encoding, width=4, height=3, step=None, payload=None, big_endian=0):
+    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "16UC1": 2, "32FC1": 4, "mono8": 1}[encoding]
+    step = step or width * channels
+    data = np.arange(step * height, dtype=np.uint8) if payload is None else payload
+    return rosmsg.msg_class(rosmsg.IMAGE)(header=rosmsg.header(0, "x"), height=height, width=width,
+                                          encoding=encoding, is_bigendian=big_endian, step=step, data=data)
+
+
+def test_colour_encodings_and_padding():
+    rgb = rosmsg.color_to_numpy(_image("rgb8"))
+    bgr = rosmsg.color_to_numpy(_image("bgr8"))
+    assert np.array_equal(rgb, bgr[:, :, ::-1])
+    padded = rosmsg.color_to_numpy(_image("rgb8", step=16))           # rows padded to 16 bytes
+    assert padded.shape == (3, 4, 3) and padded[1, 0, 0] == 16
+    assert rosmsg.color_to_numpy(_image("rgba8")).shape == (3, 4, 3)
+
+
+def test_depth_encodings():
+    millimetres = np.array([[0, 1000], [2500, 65535]], dtype="<u2")
+    msg = _image("16UC1", 2, 2, payload=millimetres.view(np.uint8).reshape(-1))
+    np.testing.assert_allclose(rosmsg.depth_to_numpy(msg), [[0, 1.0], [2.5, 65.535]], rtol=1e-6)
+    metres = np.array([[np.nan, 1.5], [-1.0, np.inf]], dtype="<f4")
+    msg = _image("32FC1", 2, 2, payload=metres.view(np.uint8).reshape(-1))
+    np.testing.assert_allclose(rosmsg.depth_to_numpy(msg), [[0, 1.5], [0, 0]])
+
+
+@pytest.mark.parametrize("make, reason", [
+    (lambda: rosmsg.color_to_numpy(_image("mono8")), "bad_encoding"),
+    (lambda: rosmsg.depth_to_numpy(_image("rgb8")), "bad_encoding"),
+    (lambda: rosmsg.color_to_numpy(_image("rgb8", payload=np.zeros(5, np.uint8))), "bad_size"),
+    (lambda: rosmsg.color_to_numpy(_image("rgb8", step=5)), "bad_size"),
+    (lambda: rosmsg.color_to_numpy(_image("rgb8", width=0)), "bad_size"),
+])
+def test_malformed_images_raise_message_error_with_reason(make, reason):
+    with pytest.raises(rosmsg.MessageError) as info:
+        make()
+    assert info.value.reason == reason
+
+
+def test_nan_pose_and_size_mismatch_are_rejected():
+    rig = small_rig()
+    frame = synthetic_frames(rig, 1)[0]
+    msg = rosmsg.rig_frame(frame, rig)
+    msg.ground_truth.orientation.w = float("nan")
+    with pytest.raises(rosmsg.MessageError) as info:
+        rosmsg.rig_frame_from_msg(msg, rig)
+    assert info.value.reason == "bad_pose"
+    msg = rosmsg.rig_frame(frame, rig)
+    msg.cameras[0].info.width = 10
+    with pytest.raises(rosmsg.MessageError) as info:
+        rosmsg.rig_frame_from_msg(msg, rig)
+    assert info.value.reason == "size_mismatch"
+    msg = rosmsg.rig_frame(frame, rig)
+    msg.cameras = msg.cameras[:2]
+    with pytest.raises(rosmsg.MessageError) as info:
+        rosmsg.rig_frame_from_msg(msg, rig)
+    assert info.value.reason == "missing_camera"

@@ -1,0 +1,85 @@
+import math
+
+import numpy as np
+
+from gs_core.sync import FrameAssembler
+
+NAMES = ("up", "mid", "down")
+MS = 1_000_000
+
+
+def assembler(**kwargs):
+    a = FrameAssembler(NAMES, **kwargs)
+    for name in NAMES:
+        a.set_camera_size(name, 4, 6)
+    return a
+
+
+def image(kind="color"):
+    return np.zeros((4, 6, 3), np.uint8) if kind == "color" else np.ones((4, 6), np.float32)
+
+
+def feed(a, stamp_ns, cameras=NAMES, jitter_ns=0):
+    out = []
+    for i, name in enumerate(cameras):
+        for kind in ("color", "depth"):
+            out += a.add_image(name, kind, stamp_ns + i * jitter_ns, image(kind))
+    return out
+
+
+def test_equal_stamps_make_one_frame_with_interpolated_motor_angle():
+    a = assembler()
+    a.add_motor(0, 0.0)
+    a.add_motor(100 * MS, 1.0)
+    frames = feed(a, 25 * MS)
+    assert len(frames) == 1
+    assert set(frames[0].images) == set(NAMES)
+    assert math.isclose(frames[0].motor_angle, 0.25)
+    assert not sum(a.drops.values())
+
+
+def test_nearest_within_tolerance_groups_free_running_cameras():
+    a = assembler(tolerance_s=0.005)
+    assert len(feed(a, 1000 * MS, jitter_ns=2 * MS)) == 1
+    # 8 ms apart is two triggers: nothing completes
+    a2 = assembler(tolerance_s=0.005)
+    assert feed(a2, 1000 * MS, jitter_ns=8 * MS) == []
+
+
+def test_missing_camera_is_dropped_and_counted_when_a_later_frame_completes():
+    a = assembler()
+    assert feed(a, 0, cameras=("up", "mid")) == []        # down never arrives
+    frames = feed(a, 33 * MS)
+    assert len(frames) == 1 and frames[0].stamp_ns == 33 * MS
+    assert a.drops["incomplete_frame"] == 1
+
+
+def test_stale_stamps_wrong_sizes_and_missing_camera_info_are_counted():
+    a = assembler()
+    feed(a, 100 * MS)
+    assert a.add_image("up", "color", 50 * MS, image()) == []
+    assert a.drops["stale_stamp"] == 1
+    assert a.add_image("mid", "color", 200 * MS, np.zeros((5, 6, 3), np.uint8)) == []
+    assert a.drops["size_mismatch"] == 1
+    fresh = FrameAssembler(NAMES)
+    assert fresh.add_image("up", "color", 0, image()) == []
+    assert fresh.drops["no_camera_info"] == 1
+    assert a.add_image("side", "color", 300 * MS, image()) == []
+    assert a.drops["unknown_camera"] == 1
+
+
+def test_pending_frames_are_bounded():
+    a = assembler(max_pending=3)
+    for k in range(10):
+        feed(a, k * 33 * MS, cameras=("up",))
+    assert a.drops["incomplete_frame"] == 7
+    assert a.drops["missing_down_mid"] == 7
+
+
+def test_no_motor_reading_keeps_the_frame_with_nan_angle():
+    a = assembler()
+    (frame,) = feed(a, 0)
+    assert math.isnan(frame.motor_angle)
+    assert a.warnings["no_motor_reading"] == 1
+    a.add_motor(10 * 1000 * MS, float("nan"))
+    assert a.drops["motor_not_finite"] == 1
