@@ -38,6 +38,7 @@ class BagRecorder(Node):
         self.finished = False
         self.exit_code = 0
         self.create_timer(0.2, self._discover)
+        self.get_logger().info(f"recorder ready: waiting for {len(self._wanted)} topics, writing {output}")
 
     def _discover(self) -> None:
         if self.deadline is not None and time.monotonic() > self.deadline:
