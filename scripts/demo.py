@@ -42,13 +42,13 @@ def main() -> int:
     print(f"demo: replaying {args.bag.name} ({expected} frames) over DDS, domain {os.environ['ROS_DOMAIN_ID']}")
     logs = {name: open(args.out / f"{name}.log", "w") for name in ("rig_driver", "bag_play")}
     driver = subprocess.Popen([sys.executable, "-m", "rig_driver.node", "--ros-args", "-p", "source:=live",
-                               "-p", "reliable_frames:=true"], stdout=logs["rig_driver"],
+                               "-p", "reliable_frames:=true", "-p", "reliable_inputs:=true"], stdout=logs["rig_driver"],
                               stderr=subprocess.STDOUT, cwd=REPO)
     started = time.monotonic()
     try:
         received = receive(expected, args.out, lambda: subprocess.Popen(
             [sys.executable, "-m", "rigsplat.cli", "bag", "play", str(args.bag), "--lockstep",
-             "--ack-timeout", "5"], stdout=logs["bag_play"], stderr=subprocess.STDOUT, cwd=REPO))
+             "--ack-timeout", "5", "--wait-for-subscribers", "1"], stdout=logs["bag_play"], stderr=subprocess.STDOUT, cwd=REPO))
     finally:
         driver.terminate()
         driver.wait(timeout=10)
@@ -76,8 +76,8 @@ def receive(expected: int, out: Path, start_player) -> dict:
         state["frames"] += 1
         state["angles"].append(frame.motor_angle)
         state["last"] = (frame, rig)
-        ack_pub.publish(rosmsg.serialize(rosmsg.frame_ack(state["frames"] - 1, time.time_ns(), "demo"),
-                                         rosmsg.FRAME_ACK))
+        ack_pub.publish(rosmsg.serialize(rosmsg.frame_ack(frame.index, rosmsg.stamp_to_ns(frame.timestamp),
+                                                          "demo"), rosmsg.FRAME_ACK))
 
     node.create_subscription(message_type(rosmsg.RIG_FRAME_MSG), "/rig/frame", on_frame, RELIABLE_QOS, raw=True)
     deadline = time.monotonic() + 30

@@ -42,7 +42,5 @@ if [ "$(cat "$project_stamp" 2>/dev/null)" != "$project_digest" ]; then
 fi
 
 "$VENV/bin/python" ros_ws/build_into_venv.py "$VENV"
-if [ -f src/gs_core/raster/build.py ]; then
-  "$VENV/bin/python" -m gs_core.raster.build
-fi
+"$VENV/bin/python" -c "import sys; from gs_core.raster.build import main; sys.exit(main())"
 echo "setup: ready ($VENV)"

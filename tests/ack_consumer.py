@@ -3,7 +3,7 @@
     python tests/ack_consumer.py --ack-first N --out result.json [--duration S]
 
 A frame is counted when the middle camera's colour image arrives; the k-th one (0-based)
-is acknowledged with FrameAck(frame_index=k) while k < N.
+is acknowledged (FrameAck stamped with the image's stamp) while k < N.
 """
 from __future__ import annotations
 
@@ -30,13 +30,17 @@ def main() -> int:
 
     def on_image(data: bytes) -> None:
         index = len(seen)
-        seen.append(rosmsg.header_ns(rosmsg.deserialize(data, rosmsg.IMAGE).header))
+        stamp = rosmsg.leading_stamp_ns(data)
+        seen.append(stamp)
         if index < args.ack_first:
-            acks.publish(rosmsg.serialize(rosmsg.frame_ack(index, time.time_ns(), "ack_consumer"),
-                                          rosmsg.FRAME_ACK))
+            acks.publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, "ack_consumer"), rosmsg.FRAME_ACK))
 
-    node.create_subscription(message_type(rosmsg.IMAGE), "/rig/mid/color/image_raw", on_image, RELIABLE_QOS,
-                             raw=True)
+    # Every image topic is subscribed, so that a player waiting for subscribers starts.
+    for camera in ("up", "mid", "down"):
+        for stream in ("color/image_raw", "depth/image_rect_raw"):
+            callback = on_image if (camera, stream) == ("mid", "color/image_raw") else (lambda data: None)
+            node.create_subscription(message_type(rosmsg.IMAGE), f"/rig/{camera}/{stream}", callback, RELIABLE_QOS,
+                                     raw=True)
     print("consumer ready", flush=True)
     deadline = time.monotonic() + args.duration
     while time.monotonic() < deadline:

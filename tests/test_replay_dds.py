@@ -15,7 +15,7 @@ def test_lockstep_play_waits_for_each_acknowledgement(tmp_path):
                                     "--out", str(out), "--duration", "12"], tmp_path)
     assert consumer.wait_for_log("consumer ready", 20), consumer.log()
     player = Process("player", [sys.executable, "-m", "rigsplat.cli", "bag", "play", str(SAMPLE_BAG), "--lockstep",
-                                "--ack-timeout", "60"], tmp_path)
+                                "--ack-timeout", "60", "--wait-for-subscribers", "1"], tmp_path)
     try:
         assert consumer.wait(40) == 0, consumer.log()
     finally:

@@ -2,7 +2,9 @@
 
 Real time never waits for the consumer (what it cannot take it drops, as with a live
 rig); lockstep waits for the consumer's acknowledgement of each frame, so an offline
-evaluation is deterministic on a slow machine.
+evaluation is deterministic on a slow machine. Frames are acknowledged by their stamp:
+an acknowledgement covers every frame up to it, so one frame lost on the way costs one
+timeout, not a stall of every later frame.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ class Pacer:
         self._clock, self._sleep = clock, sleep
         self._first_stamp: float | None = None
         self._start_wall = 0.0
-        self._acked = -1
+        self._acked: int | None = None
         self._ack_changed = threading.Condition()
 
     def wait_until_due(self, stamp_s: float) -> float:
@@ -38,19 +40,20 @@ class Pacer:
             return 0.0
         return -delay
 
-    def acknowledge(self, frame_index: int) -> None:
+    def acknowledge(self, stamp_ns: int) -> None:
         with self._ack_changed:
-            if frame_index > self._acked:
-                self._acked = frame_index
+            if self._acked is None or stamp_ns > self._acked:
+                self._acked = stamp_ns
                 self._ack_changed.notify_all()
 
-    def wait_for_ack(self, frame_index: int, stop: threading.Event | None = None) -> bool:
-        """In lockstep, block until `frame_index` is acknowledged (False on timeout or stop)."""
+    def wait_for_ack(self, stamp_ns: int, stop: threading.Event | None = None) -> bool:
+        """In lockstep, block until the frame stamped `stamp_ns` (or a later one) is
+        acknowledged; False on timeout or stop."""
         if not self.lockstep:
             return True
         deadline = self._clock() + self.ack_timeout_s
         with self._ack_changed:
-            while self._acked < frame_index:
+            while self._acked is None or self._acked < stamp_ns:
                 remaining = deadline - self._clock()
                 if remaining <= 0 or (stop is not None and stop.is_set()):
                     self.ack_timeouts += 1

@@ -101,6 +101,13 @@ def header_ns(msg_header) -> int:
     return int(msg_header.stamp.sec) * 1_000_000_000 + int(msg_header.stamp.nanosec)
 
 
+def leading_stamp_ns(cdr: bytes | memoryview) -> int:
+    """The stamp of a serialised message whose first field is a std_msgs/Header (images,
+    camera_info, JointState, ...), read without deserialising the rest."""
+    sec, nanosec = np.frombuffer(cdr, dtype="<i4", count=2, offset=4)
+    return int(sec) * 1_000_000_000 + int(np.uint32(nanosec))
+
+
 def color_image(rgb: np.ndarray, stamp_ns: int, frame_id: str):
     rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
     height, width = rgb.shape[:2]
@@ -169,6 +176,7 @@ def string_msg(text: str):
 
 
 def frame_ack(frame_index: int, stamp_ns: int, consumer: str):
+    """stamp_ns: the acknowledged frame's own stamp; lockstep players match acks by it."""
     return msg_class(FRAME_ACK)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer)
 
 

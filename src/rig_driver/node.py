@@ -42,6 +42,7 @@ PARAMETERS = {
     "publish_camera_topics": True,  # sim / dataset / bag: also publish per-camera topics
     "reliable_frames": False,       # RigFrame QoS: reliable (lockstep default) or best effort
     "camera_names": list(DEFAULT_CAMERA_NAMES),   # live
+    "reliable_inputs": False,       # live: reliable camera subscriptions (lockstep replays)
     "sync_tolerance_s": 0.005,      # live: stamps within this are one trigger
     "stats_period_s": 5.0,          # period of the counts on /diagnostics and in the log
     "wait_for_subscribers": 0,      # replay: hold the first frame until `wait_for_topic` has this many
@@ -104,8 +105,7 @@ class RigDriver(Node):
         self.counts["frames_published"] += 1
 
     def _on_ack(self, data: bytes) -> None:
-        ack = rosmsg.deserialize(data, rosmsg.FRAME_ACK)
-        self._pacer.acknowledge(int(ack.frame_index))
+        self._pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, rosmsg.FRAME_ACK).header))
 
     def _log_stats(self) -> None:
         if not self.counts:
@@ -164,7 +164,7 @@ class RigDriver(Node):
                     if camera_pubs is not None:
                         self._publish_camera_topics(camera_pubs, frame, rig)
                     self._publish_frame(frame, rig)
-                    if not self._pacer.wait_for_ack(index, self._stop):
+                    if not self._pacer.wait_for_ack(rosmsg.stamp_to_ns(frame.timestamp), self._stop):
                         self.get_logger().warning(f"no acknowledgement of frame {index} within "
                                                   f"{p['ack_timeout_s']} s; going on")
                         self.counts["ack_timeouts"] += 1
@@ -225,13 +225,14 @@ class RigDriver(Node):
         self._live_lock = threading.Lock()
         self._publish_rig_description(self._live_rig)
         image, info, joint = (message_type(t) for t in (rosmsg.IMAGE, rosmsg.CAMERA_INFO, rosmsg.JOINT_STATE))
+        qos = RELIABLE_QOS if p["reliable_inputs"] else SENSOR_QOS
         for name in names:
             self.create_subscription(info, self.topics.info(name), lambda d, n=name: self._on_info(n, d),
-                                     SENSOR_QOS, raw=True)
+                                     qos, raw=True)
             for kind, topic in (("color", self.topics.color(name)), ("depth", self.topics.depth(name))):
                 self.create_subscription(image, topic, lambda d, n=name, k=kind: self._on_image(n, k, d),
-                                         SENSOR_QOS, raw=True)
-        self.create_subscription(joint, self.topics.motor, self._on_motor, SENSOR_QOS, raw=True)
+                                         qos, raw=True)
+        self.create_subscription(joint, self.topics.motor, self._on_motor, qos, raw=True)
         self.get_logger().info(f"live: synchronising cameras {', '.join(names)} on {self.topics.prefix}/*")
 
     def _drop(self, reason: str, detail: str) -> None:

@@ -2,12 +2,13 @@
 
 Messages go out as their recorded CDR bytes under their recorded types. In lockstep the
 player treats messages logged within `group_tolerance_s` of each other as one rig frame
-and, after each frame that carried images, waits for a `gs_interfaces/FrameAck` with that
-frame's index (0-based, in replay order) from the consumer.
+and, after each frame that carried images, waits for a `gs_interfaces/FrameAck` stamped
+with that frame's image stamp (or a later one) from the consumer.
 """
 from __future__ import annotations
 
 import threading
+import time
 from collections import Counter
 
 from rclpy.node import Node
@@ -23,7 +24,7 @@ LATCHED_TOPICS_SUFFIXES = ("/calibration",)
 class BagPlayer(Node):
     def __init__(self, bag_path: str, rate: float = 1.0, lockstep: bool = False, loop: bool = False,
                  ack_topic: str = "/rig/frame_ack", ack_timeout_s: float = 30.0, group_tolerance_s: float = 0.005,
-                 reliable: bool | None = None):
+                 reliable: bool | None = None, wait_for_subscribers: int = 0, wait_timeout_s: float = 30.0):
         super().__init__("rigsplat_bag_player")
         self.bag = RigBag(bag_path)
         self.loop = loop
@@ -33,6 +34,7 @@ class BagPlayer(Node):
         self.finished = False
         self.exit_code = 0
         self._stop = threading.Event()
+        self.wait_for_subscribers, self.wait_timeout_s = wait_for_subscribers, wait_timeout_s
         stream_qos = RELIABLE_QOS if (lockstep if reliable is None else reliable) else SENSOR_QOS
         self._topic_publishers = {}
         for topic, (typename, _) in self.bag.topic_summary().items():
@@ -48,27 +50,42 @@ class BagPlayer(Node):
         self._thread.start()
 
     def _on_ack(self, data: bytes) -> None:
-        self.pacer.acknowledge(int(rosmsg.deserialize(data, rosmsg.FRAME_ACK).frame_index))
+        self.pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, rosmsg.FRAME_ACK).header))
+
+    def _wait_for_subscribers(self) -> None:
+        """Hold the first message until every image topic has that many subscribers: what is
+        published before discovery completes is lost, even to reliable subscribers."""
+        images = [t for t in self._topic_publishers if t.endswith(("/image_raw", "/image_rect_raw"))]
+        deadline = time.monotonic() + self.wait_timeout_s
+        while self.wait_for_subscribers and not self._stop.is_set() and any(
+                self._topic_publishers[t].get_subscription_count() < self.wait_for_subscribers for t in images):
+            if time.monotonic() > deadline:
+                self.get_logger().warning(f"not every image topic has {self.wait_for_subscribers} subscriber(s) "
+                                          f"after {self.wait_timeout_s} s; starting anyway")
+                return
+            time.sleep(0.05)
 
     def _play(self) -> None:
         frame_index = 0
+        self._wait_for_subscribers()
         try:
             while not self._stop.is_set():
-                group_start, group_has_images = None, False
+                group_start, image_stamp = None, None
                 for topic, _, log_ns, data in self.bag.raw_messages():
                     if self._stop.is_set():
                         break
                     if group_start is not None and log_ns - group_start > self.group_tolerance_ns:
-                        frame_index = self._end_group(group_has_images, frame_index)
-                        group_start, group_has_images = None, False
+                        frame_index = self._end_group(image_stamp, frame_index)
+                        group_start, image_stamp = None, None
                     if group_start is None:
                         group_start = log_ns
                     self.pacer.wait_until_due(log_ns * 1e-9)
                     self._topic_publishers[topic].publish(bytes(data))
                     self.counts["messages"] += 1
-                    group_has_images |= topic.endswith("/image_raw") or topic.endswith("/image_rect_raw")
+                    if topic.endswith("/image_raw") or topic.endswith("/image_rect_raw"):
+                        image_stamp = max(image_stamp or 0, rosmsg.leading_stamp_ns(data))
                 if group_start is not None:
-                    frame_index = self._end_group(group_has_images, frame_index)
+                    frame_index = self._end_group(image_stamp, frame_index)
                 if not self.loop:
                     break
         except Exception as exc:
@@ -79,13 +96,16 @@ class BagPlayer(Node):
                                   if self.pacer.ack_timeouts else ""))
         self.finished = True
 
-    def _end_group(self, had_images: bool, frame_index: int) -> int:
-        if not had_images:
+    def _end_group(self, image_stamp: int | None, frame_index: int) -> int:
+        if image_stamp is None:
             return frame_index
-        if not self.pacer.wait_for_ack(frame_index, self._stop):
-            self.get_logger().warning(f"no acknowledgement of frame {frame_index}; going on")
+        if not self.pacer.wait_for_ack(image_stamp, self._stop):
+            self.get_logger().warning(f"no acknowledgement of frame {frame_index} "
+                                      f"(stamp {image_stamp * 1e-9:.3f}); going on")
         return frame_index + 1
 
     def close(self) -> None:
         self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
         self.bag.close()

@@ -74,7 +74,8 @@ def _spin(node_factory) -> int:
 def cmd_bag_play(args) -> int:
     from rigsplat.bag_player import BagPlayer
     return _spin(lambda: BagPlayer(args.bag, rate=args.rate, lockstep=args.lockstep, loop=args.loop,
-                                   ack_topic=args.ack_topic, ack_timeout_s=args.ack_timeout))
+                                   ack_topic=args.ack_topic, ack_timeout_s=args.ack_timeout,
+                                   wait_for_subscribers=args.wait_for_subscribers))
 
 
 def cmd_bag_record(args) -> int:
@@ -90,6 +91,48 @@ def cmd_import_tum(args) -> int:
         [[args.intrinsics[0], 0, args.intrinsics[2]], [0, args.intrinsics[1], args.intrinsics[3]], [0, 0, 1]])
     dataset = import_tum(args.tum, args.out, K=K, depth_scale=args.depth_scale)
     print(f"imported {len(dataset)} frames as a one-camera rig into {args.out}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    import logging
+    from gs_core.config import SlamConfig, baseline_splatam_like
+    from gs_core.runner import run_sequence
+    from gs_core.sources import from_path
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    config = baseline_splatam_like() if args.baseline else SlamConfig()
+    if args.config is not None:
+        config = SlamConfig.from_dict({**config.to_dict(), **SlamConfig.load(args.config).to_dict()},
+                                      str(args.config))
+    if args.no_loop:
+        config.loop.enabled = False
+    if args.frames:
+        config.max_frames = args.frames
+    metrics = run_sequence(from_path(args.sequence), args.out, config)
+    trajectory = metrics.get("trajectory") or {}
+    summary = metrics["views"]["summary"]
+    mid = trajectory.get("mid_unaligned", {})
+    print(f"frames {metrics['frames_processed']}, skipped {metrics['frames_skipped'] or 0}, "
+          f"Gaussians {metrics['gaussians']}, median {metrics['timing'].get('median_s_per_frame', float('nan')):.2f} "
+          f"s/frame")
+    if mid:
+        print(f"ATE (mid camera, first pose known): {mid['rmse_m'] * 100:.3f} cm")
+    psnr = {kind: summary[kind]["psnr_db"] for kind in ("keyframe", "non_keyframe")}
+    print("PSNR: " + ", ".join(f"{kind} views {value:.2f} dB" for kind, value in psnr.items() if value is not None)
+          + f"; outputs in {args.out}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from gs_core.report import evaluate_run
+    metrics = evaluate_run(args.dataset, args.trajectory, args.map, args.out,
+                           keyframes=[int(v) for v in args.keyframes.read_text().split()] if args.keyframes else None,
+                           view_stride=args.stride, backend=args.backend, device=args.device)
+    print(f"wrote {args.out / 'metrics.json'}")
+    trajectory = metrics.get("trajectory") or {}
+    for name, values in trajectory.items():
+        if isinstance(values, dict) and "rmse_m" in values:
+            print(f"ATE {name}: {values['rmse_m'] * 100:.3f} cm")
     return 0
 
 
@@ -125,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--loop", action="store_true")
     play.add_argument("--ack-topic", default="/rig/frame_ack")
     play.add_argument("--ack-timeout", type=float, default=30.0, help="seconds to wait for an ack")
+    play.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                      help="start once every image topic has N subscribers (at most 30 s)")
     play.set_defaults(func=cmd_bag_play)
     record = bag_sub.add_parser("record", help="record live DDS topics")
     record.add_argument("topics", nargs="+")
@@ -133,6 +178,26 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--max-messages", type=int, default=0, help="stop after this many (0: never)")
     record.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
     record.set_defaults(func=cmd_bag_record)
+
+    run = sub.add_parser("run", help="the SLAM offline on a sequence folder or bag, with a report")
+    run.add_argument("sequence", type=Path)
+    run.add_argument("--out", required=True, type=Path)
+    run.add_argument("--config", type=Path, help="YAML overriding any SLAM parameter")
+    run.add_argument("--no-loop", action="store_true", help="without loop closure")
+    run.add_argument("--baseline", action="store_true", help="SplaTAM-like: middle camera, constant velocity")
+    run.add_argument("--frames", type=int, default=0, help="stop after this many frames")
+    run.set_defaults(func=cmd_run)
+
+    evaluate = sub.add_parser("eval", help="evaluate a trajectory and map against a sequence's ground truth")
+    evaluate.add_argument("dataset", type=Path)
+    evaluate.add_argument("trajectory", type=Path)
+    evaluate.add_argument("map", type=Path)
+    evaluate.add_argument("--out", required=True, type=Path)
+    evaluate.add_argument("--keyframes", type=Path, help="keyframes.txt of the run")
+    evaluate.add_argument("--stride", type=int, default=10, help="score every n-th frame")
+    evaluate.add_argument("--backend", default="auto")
+    evaluate.add_argument("--device", default="cpu")
+    evaluate.set_defaults(func=cmd_eval)
 
     tum = sub.add_parser("import-tum", help="a plain TUM RGB-D sequence as a one-camera rig")
     tum.add_argument("tum", type=Path)
@@ -146,11 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from gs_core.bagio import BagError
     from gs_core.dataset import DatasetError
+    from gs_core.config import ConfigError
     from gs_core.rig import CalibrationError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (BagError, DatasetError, CalibrationError, FileExistsError) as exc:
+    except (BagError, DatasetError, CalibrationError, ConfigError, FileExistsError) as exc:
         print(f"rigsplat: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,4 +1,4 @@
 # A consumer's word that it has finished with a frame; lockstep replay waits for it.
-std_msgs/Header header
+std_msgs/Header header            # stamp: the acknowledged frame's own stamp
 uint64 frame_index
 string consumer                   # node name of the acknowledging consumer

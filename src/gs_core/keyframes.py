@@ -1,0 +1,113 @@
+"""The keyframe database and the rand-list (the paper's Keyframe Selection).
+
+Every `every`-th frame is a keyframe and keeps all cameras; the frame in the middle of two
+keyframes goes to the rand-list with its middle camera only. Mapping draws from both:
+one keyframe that overlaps the current frame, and, against forgetting, one keyframe and
+one rand-list frame that do not. Overlap is measured geometrically: the share of the
+current frame's back-projected depth samples that land inside the other view's images.
+Poses are stored so that loop closure can correct them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import KeyframeConfig
+from .frames import RigFrameData
+from .geometry import invert
+from .rig import Rig
+
+MIDDLE_CAMERA = "mid"
+
+
+@dataclass
+class StoredFrame:
+    index: int
+    timestamp: float
+    T_world_rig: np.ndarray
+    frame: RigFrameData           # images of the kept cameras only
+    kind: str                     # "keyframe" or "rand"
+
+
+class KeyframeDatabase:
+    def __init__(self, rig: Rig, config: KeyframeConfig, seed: int = 0):
+        self.rig = rig
+        self.config = config
+        self.keyframes: list[StoredFrame] = []
+        self.rand_list: list[StoredFrame] = []
+        self.middle = MIDDLE_CAMERA if MIDDLE_CAMERA in rig.camera_names else rig.camera_names[0]
+        self._rng = np.random.default_rng(seed)
+
+    def is_keyframe(self, index: int) -> bool:
+        return index % self.config.every == 0
+
+    def is_rand_frame(self, index: int) -> bool:
+        """The middle frame(s) between two keyframes."""
+        every, count = self.config.every, self.config.rand_list_per_interval
+        if count <= 0 or every < 2:
+            return False
+        offsets = {int(round(every * (k + 1) / (count + 1))) for k in range(count)}
+        return index % every in offsets - {0}
+
+    def add(self, frame: RigFrameData, T_world_rig: np.ndarray) -> str | None:
+        if self.is_keyframe(frame.index):
+            stored = StoredFrame(frame.index, frame.timestamp, T_world_rig.copy(), frame, "keyframe")
+            self.keyframes.append(stored)
+            return "keyframe"
+        if self.is_rand_frame(frame.index):
+            only_middle = RigFrameData(frame.index, frame.timestamp, frame.motor_angle,
+                                       {self.middle: frame.images[self.middle]}, frame.T_world_rig_gt)
+            self.rand_list.append(StoredFrame(frame.index, frame.timestamp, T_world_rig.copy(), only_middle,
+                                              "rand"))
+            return "rand"
+        return None
+
+    def all_frames(self) -> list[StoredFrame]:
+        return sorted(self.keyframes + self.rand_list, key=lambda s: s.index)
+
+    # --- overlap --------------------------------------------------------------------------
+    def sample_points(self, frame: RigFrameData, T_world_rig: np.ndarray, stride: int = 8) -> np.ndarray:
+        """World points from a sparse grid of every camera's valid depth."""
+        points = []
+        for name, image in frame.images.items():
+            cam = self.rig.camera(name)
+            depth = image.depth[::stride, ::stride]
+            v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+            z = depth[v, u].astype(np.float64)
+            u, v = u * stride, v * stride
+            local = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], axis=1)
+            T = T_world_rig @ cam.T_base_cam
+            points.append(local @ T[:3, :3].T + T[:3, 3])
+        return np.concatenate(points) if points else np.zeros((0, 3))
+
+    def overlap(self, points_world: np.ndarray, stored: StoredFrame) -> float:
+        """Share of the points that one of the stored frame's cameras sees (in front, inside)."""
+        if len(points_world) == 0:
+            return 0.0
+        seen = np.zeros(len(points_world), dtype=bool)
+        for name in stored.frame.images:
+            cam = self.rig.camera(name)
+            T_cam_world = invert(stored.T_world_rig @ cam.T_base_cam)
+            local = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+            z = local[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = cam.fx * local[:, 0] / z + cam.cx
+                v = cam.fy * local[:, 1] / z + cam.cy
+            seen |= (z > 0.05) & (u >= -0.5) & (u < cam.width - 0.5) & (v >= -0.5) & (v < cam.height - 0.5)
+        return float(seen.mean())
+
+    def choose(self, points_world: np.ndarray, current_index: int, threshold: float,
+               overlapping: bool, pool: str) -> StoredFrame | None:
+        """A random stored frame (not the current one) whose overlap is above (or below) the threshold."""
+        frames = self.keyframes if pool == "keyframe" else self.rand_list
+        candidates = [s for s in frames if s.index != current_index
+                      and (self.overlap(points_world, s) >= threshold) == overlapping]
+        if not candidates:
+            return None
+        return candidates[int(self._rng.integers(len(candidates)))]
+
+    def update_poses(self, poses: dict[int, np.ndarray]) -> None:
+        for stored in self.keyframes + self.rand_list:
+            if stored.index in poses:
+                stored.T_world_rig = np.asarray(poses[stored.index], dtype=np.float64).copy()

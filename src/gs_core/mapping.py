@@ -1,0 +1,133 @@
+"""Densification and Gaussian optimisation (the paper's Gaussian Densification and mapping).
+
+Densify: after tracking, render the current frame's cameras; where the silhouette says
+the map is thin (S < 0.5) or the rendered surface lies well in front of the observed one,
+back-project new Gaussians anchored to the current frame.
+
+Map: with poses fixed, minimise over the map
+
+    L_map = lambda L_up + L_mid + lambda L_down    (current frame, and one overlapping keyframe)
+    L_m   = 0.8 L1(colour) + 0.2 D-SSIM + 2 L1(depth)
+
+plus, against forgetting, the middle camera of one keyframe and one rand-list frame that
+do not overlap the current frame; in those only novel Gaussians are rendered when the view
+holds both history and novel ones.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .config import DensifyConfig, MappingConfig
+from .gaussian_map import GaussianMap
+from .metrics import ssim
+from .raster import render
+from .rig import Rig
+from .views import View
+
+SIDE_CAMERAS = ("up", "down")
+
+
+@dataclass
+class MappingTarget:
+    """Views of one frame that share a rig pose, with a weight per camera."""
+    views: list[View]
+    T_world_rig: np.ndarray
+    weights: list[float]
+    mask: torch.Tensor | None = None     # which Gaussians to render (None: all)
+
+
+def camera_weight(name: str, lambda_side: float) -> float:
+    return lambda_side if name in SIDE_CAMERAS else 1.0
+
+
+def view_loss(out, view: View, config: MappingConfig) -> torch.Tensor:
+    valid = view.depth > 0
+    color_l1 = (out.color - view.color).abs().mean()
+    d_ssim = 1.0 - ssim(out.color.clamp(0, 1), view.color)
+    depth_l1 = (out.depth - view.depth).abs()[valid].mean() if valid.any() else out.depth.sum() * 0.0
+    return (1.0 - config.ssim_weight) * color_l1 + config.ssim_weight * d_ssim + config.depth_weight * depth_l1
+
+
+class Mapper:
+    def __init__(self, rig: Rig, mapping: MappingConfig, densify: DensifyConfig, backend: str = "auto"):
+        self.rig = rig
+        self.config = mapping
+        self.densify_config = densify
+        self.backend = backend
+        self.optimizer: torch.optim.Optimizer | None = None
+
+    def bind(self, gmap: GaussianMap) -> None:
+        c = self.config
+        self.optimizer = gmap.make_optimizer({"means": c.lr_means, "colors": c.lr_colors,
+                                              "opacity_logits": c.lr_opacity, "log_scales": c.lr_scales})
+
+    # --- densification ---------------------------------------------------------------------
+    def densify(self, gmap: GaussianMap, views: dict[str, View], T_world_rig: np.ndarray,
+                frame_index: int, timestamp: float) -> int:
+        cameras = [v.camera for v in views.values()]
+        thin = {}
+        if len(gmap):
+            with torch.no_grad():
+                outputs = render(gmap, cameras, T_world_rig, backend=self.backend)
+            for out, (name, view) in zip(outputs, views.items()):
+                thin[name] = self.densification_mask(out.silhouette, out.depth, view.depth)
+        added = 0
+        k = self.densify_config.subsample
+        for name, view in views.items():
+            mask = thin.get(name, view.depth > 0)
+            grid = torch.zeros_like(mask)
+            grid[k // 2::k, k // 2::k] = True       # a sparser grid, each Gaussian k pixels wide
+            mask = mask & grid & (view.depth > 0)
+            if not mask.any():
+                continue
+            added += gmap.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
+                                         T_world_rig @ view.camera.T_base_cam, frame_index, timestamp,
+                                         mask=mask.cpu().numpy(), radius_factor=float(k),
+                                         opacity=self.densify_config.initial_opacity, optimizer=self.optimizer)
+        return added
+
+    def densification_mask(self, silhouette: torch.Tensor, rendered_depth: torch.Tensor,
+                           observed_depth: torch.Tensor) -> torch.Tensor:
+        """SplaTAM's mask: a thin silhouette, or an observed surface well in front of the rendered
+        one (new geometry before the map; where the map is in front instead, new Gaussians
+        behind it would stay hidden)."""
+        valid = observed_depth > 0
+        normalised = rendered_depth / silhouette.clamp(min=1e-6)
+        error = (normalised - observed_depth).abs()
+        reference = error[valid & (silhouette > 0.99)]
+        median = reference.median() if reference.numel() else torch.tensor(0.0)
+        nearer = (normalised > observed_depth) & (error > self.densify_config.depth_error_factor * median)
+        return valid & ((silhouette < self.densify_config.silhouette_threshold) | nearer)
+
+    # --- optimisation --------------------------------------------------------------------------
+    def optimise(self, gmap: GaussianMap, targets: list[MappingTarget], iterations: int) -> list[float]:
+        if self.optimizer is None:
+            raise RuntimeError("Mapper.bind(map) first")
+        losses = []
+        for _ in range(iterations):
+            self.optimizer.zero_grad(set_to_none=True)
+            total = 0.0
+            for target in targets:
+                outputs = render(gmap, [v.camera for v in target.views], target.T_world_rig, mask=target.mask,
+                                 backend=self.backend)
+                for out, view, weight in zip(outputs, target.views, target.weights):
+                    total = total + weight * view_loss(out, view, self.config)
+            total.backward()
+            self.optimizer.step()
+            with torch.no_grad():
+                gmap.colors.clamp_(0.0, 1.0)
+            losses.append(float(total.detach()))
+        return losses
+
+    def prune(self, gmap: GaussianMap) -> int:
+        return gmap.prune(self.config.min_opacity, self.config.max_scale, optimizer=self.optimizer)
+
+
+def frame_target(views: dict[str, View], T_world_rig: np.ndarray, lambda_side: float,
+                 mask: torch.Tensor | None = None) -> MappingTarget:
+    names = list(views)
+    return MappingTarget([views[n] for n in names], T_world_rig, [camera_weight(n, lambda_side) for n in names],
+                         mask)

@@ -1,0 +1,147 @@
+"""`rigsplat run`: the whole SLAM offline on a sequence folder or a bag, with its report.
+
+Writes into the output folder:
+    trajectory.txt            rig poses (TUM, world <- rig base)
+    trajectory_<camera>.txt   each camera's poses (world <- camera optical frame)
+    keyframes.txt             indices of the keyframes
+    map.ply                   the Gaussian map (standard 3DGS layout)
+    metrics.json              ATE, PSNR / SSIM / depth L1 on keyframe and other views, timing
+    report/*.png              trajectory from above, per-frame error, rendered vs observed, depth errors
+"""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import SlamConfig
+from .dataset import write_trajectory
+from .frames import RigFrameData
+from .report import ViewImages, plot_color_views, plot_depth_errors, plot_trajectory_xy, plot_translation_errors, \
+    write_metrics_json
+from .slam import RigSlam
+from .sources import FrameSource
+from .trajectory import ate
+from .view_eval import evaluate_views, render_views
+
+log = logging.getLogger("rigsplat.run")
+
+
+def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | None = None,
+                 progress: bool = True, eval_stride: int = 10) -> dict[str, Any]:
+    config = config or SlamConfig()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    slam = RigSlam(source.rig, config)
+    truth: dict[int, np.ndarray] = {}
+    held_out: list[RigFrameData] = []          # non-keyframes kept for evaluation
+    frame_seconds: list[float] = []
+    total = source.length if not config.max_frames else min(source.length or config.max_frames,
+                                                            config.max_frames)
+    bar = _progress_bar(total, source.description, progress)
+    started = time.perf_counter()
+    for count, frame in enumerate(source.frames()):
+        if config.max_frames and count >= config.max_frames:
+            break
+        clock = time.perf_counter()
+        result = slam.process(frame, frame.T_world_rig_gt if not slam.poses else None)
+        elapsed = time.perf_counter() - clock
+        if result is None:
+            bar.update(1)
+            continue
+        frame_seconds.append(elapsed)
+        if frame.T_world_rig_gt is not None:
+            truth[frame.index] = frame.T_world_rig_gt
+        if result.kind != "keyframe" and frame.index % eval_stride == eval_stride // 2:
+            held_out.append(frame)
+        bar.update(1)
+        bar.set_postfix(fps=f"{len(frame_seconds) / (time.perf_counter() - started):.2f}",
+                        gaussians=len(slam.map), s_per_frame=f"{elapsed:.2f}")
+    bar.close()
+    return write_outputs(slam, source, out_dir, truth, held_out, frame_seconds, config)
+
+
+def _progress_bar(total, description, enabled):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=description, unit="frame", disable=not enabled, dynamic_ncols=True)
+
+
+def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict[int, np.ndarray],
+                  held_out: list[RigFrameData], frame_seconds: list[float], config: SlamConfig) -> dict[str, Any]:
+    stamps, poses = slam.trajectory()
+    write_trajectory(out_dir / "trajectory.txt", stamps, poses)
+    for cam in source.rig.cameras:
+        write_trajectory(out_dir / f"trajectory_{cam.name}.txt", stamps, [T @ cam.T_base_cam for T in poses])
+    keyframe_indices = [k.index for k in slam.keyframes.keyframes]
+    (out_dir / "keyframes.txt").write_text("".join(f"{i}\n" for i in keyframe_indices))
+    slam.map.save_ply(out_dir / "map.ply")
+    report = out_dir / "report"
+    report.mkdir(exist_ok=True)
+    metrics: dict[str, Any] = {
+        "sequence": source.description,
+        "frames_processed": len(slam.poses),
+        "frames_skipped": dict(slam.skipped),
+        "gaussians": len(slam.map),
+        "config": config.to_dict(),
+        "timing": timing_summary(frame_seconds),
+    }
+    indices = sorted(slam.poses)
+    if truth and all(i in truth for i in indices):
+        metrics["trajectory"] = trajectory_metrics(slam, source, indices, truth, report)
+    keyframes = [k.frame for k in slam.keyframes.keyframes]
+    eval_frames = sorted(keyframes[:: max(1, len(keyframes) // 12)] + held_out, key=lambda f: f.index)
+    views = evaluate_views(slam.map, source.rig, eval_frames, [slam.poses[f.index] for f in eval_frames],
+                           backend=config.backend, is_keyframe=set(keyframe_indices).__contains__)
+    metrics["views"] = {"summary": views.summary(), "lpips_note": views.lpips_note, "per_view": views.as_dicts()}
+    drawn = [eval_frames[i] for i in np.linspace(0, len(eval_frames) - 1, min(3, len(eval_frames))).astype(int)]
+    images = [image for frame in drawn for image in _view_images(slam, source, frame, config.backend)]
+    plot_color_views(report / "color_views.png", images)
+    plot_depth_errors(report / "depth_error.png", images)
+    write_metrics_json(out_dir / "metrics.json", metrics)
+    return metrics
+
+
+def trajectory_metrics(slam: RigSlam, source: FrameSource, indices: list[int], truth: dict[int, np.ndarray],
+                       report: Path) -> dict[str, Any]:
+    """ATE on each camera's trajectory (the rig base turns in place, so its positions alone
+    cannot be aligned) and on the rig base without alignment (the first pose is known)."""
+    gt_rig = np.stack([truth[i] for i in indices])
+    est_rig = np.stack([slam.poses[i] for i in indices])
+    result: dict[str, Any] = {"rig_unaligned": ate(gt_rig, est_rig, align=False).summary()}
+    for cam in source.rig.cameras:
+        gt_cam, est_cam = gt_rig @ cam.T_base_cam, est_rig @ cam.T_base_cam
+        result[f"{cam.name}_aligned"] = ate(gt_cam, est_cam, align=True).summary()
+        result[f"{cam.name}_unaligned"] = ate(gt_cam, est_cam, align=False).summary()
+    middle = slam.keyframes.middle
+    errors = ate(gt_rig @ source.rig.camera(middle).T_base_cam, est_rig @ source.rig.camera(middle).T_base_cam,
+                 align=False)
+    plot_trajectory_xy(report / "trajectory_xy.png", (gt_rig @ source.rig.camera(middle).T_base_cam)[:, :3, 3],
+                       (est_rig @ source.rig.camera(middle).T_base_cam)[:, :3, 3], f"estimate ({middle} camera)")
+    plot_translation_errors(report / "translation_error.png", errors.errors, indices)
+    return result
+
+
+def timing_summary(frame_seconds: list[float]) -> dict[str, Any]:
+    if not frame_seconds:
+        return {}
+    seconds = np.asarray(frame_seconds)
+    quarters = np.array_split(seconds, 4) if len(seconds) >= 4 else [seconds]
+    return {"median_s_per_frame": float(np.median(seconds)), "mean_s_per_frame": float(seconds.mean()),
+            "max_s_per_frame": float(seconds.max()),
+            # Flat time per frame as the sequence grows: medians of each quarter of the run.
+            "median_s_per_frame_by_quarter": [float(np.median(q)) for q in quarters],
+            "per_frame_s": [round(float(s), 4) for s in seconds]}
+
+
+def _view_images(slam: RigSlam, source: FrameSource, frame: RigFrameData, backend: str) -> list[ViewImages]:
+    rendered = render_views(slam.map, source.rig, slam.poses[frame.index], list(frame.images), backend)
+    images = []
+    for name, out in rendered.items():
+        image = frame.images[name]
+        images.append(ViewImages(f"frame {frame.index} {name}", image.rgb,
+                                 out.color.clamp(0, 1).cpu().numpy(), image.depth, out.depth.cpu().numpy(),
+                                 out.silhouette.cpu().numpy()))
+    return images

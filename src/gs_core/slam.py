@@ -1,0 +1,170 @@
+"""The SLAM pipeline for one rig frame at a time: track, densify, map, keep keyframes.
+
+`rigsplat run` drives it offline; the ROS nodes wrap the same pieces. Frames that cannot
+be used (a missing camera, no valid depth, non-finite values) are skipped with a counted
+reason, and the run goes on.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .config import SlamConfig
+from .frames import RigFrameData
+from .gaussian_map import GaussianMap
+from .keyframes import KeyframeDatabase
+from .mapping import Mapper, MappingTarget, camera_weight, frame_target
+from .rig import Rig
+from .tracking import PosePredictor, RigTracker, TrackingResult
+from .views import View, view_of
+
+log = logging.getLogger("rigsplat.slam")
+MIN_VALID_DEPTH_FRACTION = 0.01
+
+
+class FrameRejected(ValueError):
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+@dataclass
+class FrameResult:
+    index: int
+    timestamp: float
+    T_world_rig: np.ndarray
+    tracking: TrackingResult | None
+    added: int
+    kind: str | None
+    mapping_losses: list[float] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+class RigSlam:
+    def __init__(self, rig: Rig, config: SlamConfig | None = None):
+        self.rig = rig
+        self.config = config or SlamConfig()
+        if self.config.threads > 0:
+            torch.set_num_threads(self.config.threads)
+        self.device = pick_device(self.config.device)
+        self.map = GaussianMap(self.device)
+        self.tracker = RigTracker(rig, self.config.tracking, self.config.backend)
+        self.mapper = Mapper(rig, self.config.mapping, self.config.densify, self.config.backend)
+        self.mapper.bind(self.map)
+        self.predictor = PosePredictor(rig, self.config.tracking)
+        self.keyframes = KeyframeDatabase(rig, self.config.keyframes)
+        self.poses: dict[int, np.ndarray] = {}
+        self.timestamps: dict[int, float] = {}
+        self.skipped: Counter[str] = Counter()
+        self._last_index: int | None = None
+
+    # --- input checks --------------------------------------------------------------------------
+    def validate(self, frame: RigFrameData) -> None:
+        missing = set(self.rig.camera_names) - set(frame.images)
+        if missing:
+            raise FrameRejected("missing_camera", f"frame {frame.index} lacks {sorted(missing)}")
+        if self._last_index is not None and frame.index <= self._last_index:
+            raise FrameRejected("out_of_order", f"frame {frame.index} after frame {self._last_index}")
+        for name in self.rig.camera_names:
+            image, cam = frame.images[name], self.rig.camera(name)
+            if image.rgb.shape != (cam.height, cam.width, 3) or image.depth.shape != (cam.height, cam.width):
+                raise FrameRejected("bad_size", f"camera {name} of frame {frame.index}")
+            valid = np.isfinite(image.depth) & (image.depth > 0)
+            if valid.mean() < MIN_VALID_DEPTH_FRACTION:
+                raise FrameRejected("no_depth", f"camera {name} of frame {frame.index} has "
+                                                f"{valid.mean():.1%} valid depth")
+
+    def views(self, frame: RigFrameData) -> dict[str, View]:
+        max_depth = self.config.densify.max_depth
+        return {name: view_of(self.rig.camera(name), frame.images[name], self.device, max_depth)
+                for name in self.rig.camera_names}
+
+    # --- one frame -----------------------------------------------------------------------------
+    def process(self, frame: RigFrameData, T_world_rig0: np.ndarray | None = None) -> FrameResult | None:
+        """Track and map one frame. Returns None (and counts why) if the frame is unusable."""
+        try:
+            self.validate(frame)
+        except FrameRejected as exc:
+            self.skipped[exc.reason] += 1
+            log.warning("skipping frame %s: %s", frame.index, exc)
+            return None
+        seconds: dict[str, float] = {}
+        clock = time.perf_counter()
+        views = self.views(frame)
+        tracking = None
+        if not self.poses:
+            T = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, dtype=np.float64)
+            self.predictor.start(T, frame.motor_angle)
+        else:
+            T_init = self.predictor.predict(frame.motor_angle)
+            mask = self.map.novel_mask(frame.index, self.config.loop.tau_t) if self.config.loop.enabled else None
+            tracking = self.tracker.track(self.map, views, T_init, mask)
+            T = tracking.T_world_rig
+        self.predictor.record(T, frame.motor_angle)
+        seconds["tracking"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        added = self.mapper.densify(self.map, views, T, frame.index, frame.timestamp)
+        seconds["densify"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        kind = self.keyframes.add(frame, T)
+        losses = self._map(frame, views, T, kind)
+        if frame.index % self.config.mapping.prune_every == 0:
+            self.mapper.prune(self.map)
+        seconds["mapping"] = time.perf_counter() - clock
+        self.poses[frame.index] = T
+        self.timestamps[frame.index] = frame.timestamp
+        self._last_index = frame.index
+        return FrameResult(frame.index, frame.timestamp, T, tracking, added, kind, losses, seconds)
+
+    def _map(self, frame: RigFrameData, views: dict[str, View], T: np.ndarray, kind: str | None) -> list[float]:
+        c = self.config.mapping
+        iterations = c.iterations_keyframe if kind == "keyframe" else c.iterations
+        if iterations <= 0:
+            return []
+        targets = [frame_target(views, T, c.lambda_side)]
+        points = self.keyframes.sample_points(frame, T)
+        overlapping = self.keyframes.choose(points, frame.index, c.overlap_threshold, True, "keyframe")
+        if overlapping is not None:
+            targets.append(frame_target(self._stored_views(overlapping), overlapping.T_world_rig, c.lambda_side))
+        if c.anti_forgetting:
+            for pool in ("keyframe", "rand"):
+                stored = self.keyframes.choose(points, frame.index, c.overlap_threshold, False, pool)
+                if stored is not None:
+                    targets.append(self._forgetting_target(stored, frame.index))
+        return self.mapper.optimise(self.map, targets, iterations)
+
+    def _stored_views(self, stored) -> dict[str, View]:
+        max_depth = self.config.densify.max_depth
+        return {name: view_of(self.rig.camera(name), image, self.device, max_depth)
+                for name, image in stored.frame.images.items()}
+
+    def _forgetting_target(self, stored, current_index: int) -> MappingTarget:
+        """The middle camera of a non-overlapping frame; if it sees history and novel Gaussians
+        alike, only the novel ones are optimised against it (the paper)."""
+        middle = self.keyframes.middle
+        view = view_of(self.rig.camera(middle), stored.frame.images[middle], self.device,
+                       self.config.densify.max_depth)
+        mask = None
+        if self.config.loop.enabled:
+            novel = self.map.novel_mask(current_index, self.config.loop.tau_t)
+            if novel.any() and (~novel).any():
+                mask = novel
+        return MappingTarget([view], stored.T_world_rig, [camera_weight(middle, self.config.mapping.lambda_side)],
+                             mask)
+
+    # --- results -------------------------------------------------------------------------------
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        indices = sorted(self.poses)
+        return (np.array([self.timestamps[i] for i in indices]),
+                np.stack([self.poses[i] for i in indices]) if indices else np.zeros((0, 4, 4)))

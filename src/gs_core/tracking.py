@@ -1,0 +1,178 @@
+"""Rig tracking by render-and-compare (the paper's Tracking section).
+
+One rig pose is solved for all cameras, since they are rigid on the mast:
+
+    L_track = sum_cameras sum_p [S(p) > 0.99] [D(p) > 0] ( |D^(p) - D(p)| + 0.5 |C^(p) - C(p)| )
+
+rendering only the novel Gaussians (anchored within tau_t frames). The pose is a right
+perturbation xi of the initial rig pose, optimised with Adam, coarse to fine over an image
+pyramid, each level stopping once an update moves the pose less than a threshold.
+
+The initial pose comes from the motor: T_world_base * Rot(axis, angle), combined with the
+correction that tracking applied to the previous frames (see TrackingConfig.prior).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .config import TrackingConfig
+from .geometry import invert
+from .raster import Gaussians, render, se3_exp
+from .rig import Rig
+from .views import View, downsample
+
+
+@dataclass
+class TrackingResult:
+    T_world_rig: np.ndarray
+    iterations: int = 0
+    loss_start: float = float("nan")
+    loss_end: float = float("nan")
+    pixels: int = 0                    # pixels that took part at the finest level
+    converged_levels: list[bool] = field(default_factory=list)
+
+
+class PosePredictor:
+    """Initial rig poses from the motor prior and the history of tracking corrections."""
+
+    def __init__(self, rig: Rig, config: TrackingConfig):
+        self.rig = rig
+        self.config = config
+        self.T_world_base: np.ndarray | None = None
+        self._corrections: list[np.ndarray] = []     # C_t = T_est_t @ T_prior_t^-1 (world frame)
+        self._poses: list[np.ndarray] = []
+
+    def start(self, T_world_rig0: np.ndarray, motor_angle: float) -> None:
+        """Anchor the world frame: the first rig pose is known."""
+        angle = motor_angle if np.isfinite(motor_angle) else 0.0
+        self.T_world_base = T_world_rig0 @ invert(self.rig.motor_transform(angle))
+
+    def prior(self, motor_angle: float) -> np.ndarray | None:
+        if self.T_world_base is None or not np.isfinite(motor_angle):
+            return None
+        return self.T_world_base @ self.rig.motor_transform(motor_angle)
+
+    def predict(self, motor_angle: float) -> np.ndarray:
+        prior = self.prior(motor_angle) if self.config.use_motor_prior else None
+        if prior is None:
+            return self._constant_velocity()
+        mode = self.config.prior
+        if mode == "none" or not self._corrections:
+            return prior
+        last = self._corrections[-1]
+        if mode == "last" or len(self._corrections) < 2:
+            return last @ prior
+        if mode == "velocity":
+            return last @ invert(self._corrections[-2]) @ last @ prior
+        raise ValueError(f"tracking.prior must be none, last or velocity, got {mode!r}")
+
+    def _constant_velocity(self) -> np.ndarray:
+        if len(self._poses) >= 2:
+            return self._poses[-1] @ invert(self._poses[-2]) @ self._poses[-1]
+        return self._poses[-1].copy()
+
+    def record(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
+        self._poses.append(np.asarray(T_world_rig, dtype=np.float64).copy())
+        prior = self.prior(motor_angle)
+        if prior is not None:
+            self._corrections.append(self._poses[-1] @ invert(prior))
+        self._poses, self._corrections = self._poses[-3:], self._corrections[-3:]
+
+    def rebase(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
+        """After a loop closure moved the last pose: continue from the corrected one."""
+        self._poses = [np.asarray(T_world_rig, dtype=np.float64).copy()]
+        prior = self.prior(motor_angle)
+        self._corrections = [] if prior is None else [self._poses[0] @ invert(prior)]
+
+
+def tracking_loss(outputs, views: list[View], config: TrackingConfig) -> tuple[torch.Tensor, int]:
+    """The paper's loss, with depth and colour divided by the silhouette. The blended depth
+    sum_i w_i z_i falls short of the surface by (1 - S) z: at S = 0.99 and 4 m that is 4 cm,
+    far more than the jitter tracking must resolve."""
+    total = 0.0
+    pixels = 0
+    for out, view in zip(outputs, views):
+        mask = (out.silhouette.detach() > config.silhouette_threshold) & (view.depth > 0)
+        if not mask.any():
+            continue
+        silhouette = out.silhouette[mask]
+        depth_error = (out.depth[mask] / silhouette - view.depth[mask]).abs()
+        color_error = (out.color[mask] / silhouette[:, None] - view.color[mask]).abs().sum(dim=-1)
+        total = total + config.depth_weight * depth_error.sum() + config.color_weight * color_error.sum()
+        pixels += int(mask.sum())
+    if pixels == 0:
+        return torch.zeros((), requires_grad=True), 0
+    return total / pixels, pixels
+
+
+class RigTracker:
+    def __init__(self, rig: Rig, config: TrackingConfig, backend: str = "auto"):
+        self.rig = rig
+        self.config = config
+        self.backend = backend
+        names = config.cameras or list(rig.camera_names)
+        unknown = set(names) - set(rig.camera_names)
+        if unknown:
+            raise ValueError(f"tracking.cameras names unknown camera(s) {sorted(unknown)}")
+        self.camera_names = names
+        if len(config.iterations) != len(config.scales):
+            raise ValueError("tracking.iterations and tracking.scales need one entry per pyramid level")
+
+    def track(self, gaussians, views: dict[str, View], T_init: np.ndarray,
+              mask: torch.Tensor | None = None) -> TrackingResult:
+        gaussians = self._tracking_splats(gaussians)
+        T = np.asarray(T_init, dtype=np.float64).copy()
+        result = TrackingResult(T)
+        for scale, iterations in zip(self.config.scales, self.config.iterations):
+            factor = max(1, int(round(1.0 / scale)))
+            level_views = [downsample(views[name], factor) for name in self.camera_names]
+            T, converged = self._optimise_level(gaussians, level_views, T, iterations, mask, result)
+            result.converged_levels.append(converged)
+        result.T_world_rig = T
+        return result
+
+    def _tracking_splats(self, source) -> Gaussians:
+        g = source.activated() if hasattr(source, "activated") else Gaussians(*source)
+        with torch.no_grad():
+            scales = g.scales * self.config.render_scale
+            opacities = g.opacities if self.config.render_opacity <= 0 else \
+                torch.full_like(g.opacities, self.config.render_opacity)
+            return Gaussians(g.means.detach(), scales.detach(), g.colors.detach(), opacities.detach())
+
+    def _optimise_level(self, gaussians, views: list[View], T: np.ndarray, iterations: int,
+                        mask, result: TrackingResult) -> tuple[np.ndarray, bool]:
+        rho = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+        phi = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+        optimiser = torch.optim.Adam([{"params": [rho], "lr": self.config.lr_translation},
+                                      {"params": [phi], "lr": self.config.lr_rotation}])
+        cameras = [v.camera for v in views]
+        best_loss, best_delta = float("inf"), torch.zeros(6, dtype=torch.float64)
+        converged = False
+        for _ in range(iterations):
+            delta = torch.cat([rho, phi])
+            outputs = render(gaussians, cameras, T, pose_delta=delta, mask=mask, backend=self.backend)
+            loss, pixels = tracking_loss(outputs, views, self.config)
+            if pixels == 0:
+                break
+            value = float(loss.detach())
+            if np.isnan(result.loss_start):
+                result.loss_start = value
+            if value < best_loss:
+                best_loss, best_delta = value, delta.detach().clone()
+            result.pixels = pixels
+            optimiser.zero_grad()
+            loss.backward()
+            before = torch.cat([rho, phi]).detach().clone()
+            optimiser.step()
+            result.iterations += 1
+            step = torch.cat([rho, phi]).detach() - before
+            if step[:3].norm() < self.config.converged_translation and step[3:].norm() < self.config.converged_rotation:
+                converged = True
+                break
+        if np.isfinite(best_loss):
+            result.loss_end = best_loss
+        with torch.no_grad():
+            return T @ se3_exp(best_delta).numpy(), converged
