@@ -38,10 +38,7 @@ def run_subscriber(out: str, expected: int, timeout: float) -> None:
     arrivals = {t: [] for t in topics()}
 
     def callback(data, topic):
-        now = time.time_ns()
-        # The stamp sits right after the CDR header: sec (int32), nanosec (uint32).
-        sec, nanosec = np.frombuffer(data, dtype="<i4", count=2, offset=4)
-        arrivals[topic].append((now - (int(sec) * 10**9 + int(np.uint32(nanosec)))) * 1e-6)
+        arrivals[topic].append((time.time_ns() - rosmsg.leading_stamp_ns(data)) * 1e-6)
 
     for topic in topics():
         node.create_subscription(Image, topic, lambda d, t=topic: callback(d, t), SENSOR_QOS, raw=True)
@@ -52,7 +49,6 @@ def run_subscriber(out: str, expected: int, timeout: float) -> None:
     Path(out).write_text(json.dumps(arrivals))
     node.destroy_node()
     rclpy.shutdown()
-    del rosmsg
 
 
 def run_publisher(frames: int, width: int, height: int) -> None:

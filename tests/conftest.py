@@ -6,6 +6,7 @@ import os
 import tempfile
 
 import pytest
+import torch
 
 from rigsplat.ros_env import claim_domain_id, ros_environment
 
@@ -18,3 +19,12 @@ def pytest_configure(config):
 @pytest.fixture(scope="session")
 def ros_domain_id() -> int:
     return int(os.environ["ROS_DOMAIN_ID"])
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Two OpenMP threads on cores shared with other jobs make small tensor ops ~30x slower."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -20,13 +20,7 @@ from gs_core.raster import RenderOutput
 from gs_core.view_eval import evaluate_views, score_view
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Two OpenMP threads on cores shared with other jobs make small tensor ops ~30x slower."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _images(shape, noise, seed=0, dtype=torch.float64):

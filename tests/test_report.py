@@ -18,14 +18,7 @@ from gs_core.report import (REPORT_FILES, ViewImages, depth_error_cm, evaluate_r
                             to_json_value, write_metrics_json)
 from gs_core.rig import CameraModel, default_rig
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Two OpenMP threads on cores shared with other jobs make small tensor ops ~30x slower."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _png_shape(path: Path) -> tuple[int, int]:

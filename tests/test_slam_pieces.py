@@ -16,15 +16,7 @@ from gs_core.tracking import PosePredictor
 from gs_core.views import View, downsample, view_of
 from tests.helpers import synthetic_frames
 
-pytestmark = pytest.mark.usefixtures("single_torch_thread")
-
-
-@pytest.fixture
-def single_torch_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_config_defaults_are_the_papers_and_yaml_overrides_are_checked(tmp_path):

@@ -19,16 +19,22 @@ class ConfigError(ValueError):
 
 @dataclass
 class TrackingConfig:
-    iterations: list[int] = field(default_factory=lambda: [25, 10])   # per pyramid level
-    scales: list[float] = field(default_factory=lambda: [0.25, 0.5])   # resolution factor per level
-    lr_translation: float = 1e-3          # Adam step, metres
-    lr_rotation: float = 2e-3             # Adam step, radians
+    iterations: list[int] = field(default_factory=lambda: [30, 20, 10])   # per pyramid level
+    scales: list[float] = field(default_factory=lambda: [0.25, 0.5, 1.0])  # resolution per level
+    lr_translation: float = 1e-3          # Adam step at the coarsest level, metres
+    lr_rotation: float = 2e-3             # Adam step at the coarsest level, radians
+    lr_decay_per_level: float = 0.4       # each finer level takes steps this much smaller
+    # Compare with the observation splatted like the map ("splatted") or as measured ("raw").
+    # Isotropic splats on a slanted surface let nearer neighbours occlude a pixel's own
+    # Gaussian, which shifts a render by up to a pixel; the raw images lack that shift, so
+    # the loss is least a centimetre or more from the true pose. Splatting the observation
+    # the way the map was made puts the same shift on both sides.
+    target: str = "splatted"
+    # Which Gaussians tracking renders: "fresh" copies of the densified Gaussians as they were
+    # added, or the "optimised" map. Mapping makes the optimised map reproduce the raw images,
+    # which no longer matches a splatted target: measured, that drifts (see the issue notes).
+    map: str = "fresh"
     silhouette_threshold: float = 0.99    # paper: pixels with S(p) < 0.99 are ignored
-    # Isotropic splats overlapping on a slanted surface let nearer neighbours occlude a pixel's
-    # own Gaussian: the render shifts by up to a pixel towards the far side. Tracking renders
-    # the same map with shrunken, opaque splats, so each pixel shows its own surface point.
-    render_scale: float = 1.0             # factor on the Gaussians' sigma in tracking renders
-    render_opacity: float = 0.0           # opacity in tracking renders; 0 keeps the map's
     depth_weight: float = 1.0             # L_track = 1 L1(depth) + 0.5 L1(colour)
     color_weight: float = 0.5
     converged_translation: float = 5e-5   # stop a level once an update moves less than this (m)
@@ -38,6 +44,12 @@ class TrackingConfig:
     # extrapolated at constant velocity, "last" the last correction, "none" the bare prior.
     prior: str = "velocity"
     use_motor_prior: bool = True          # False: constant velocity of the rig pose (SplaTAM-like)
+    # The encoder pose as a Gaussian prior in the loss: weight * |xi / sigma|^2, xi the
+    # deviation from T_world_base * Rot(axis, angle). Frame-to-map tracking chains small
+    # errors into drift; the encoder does not drift, so it bounds them. 0 disables.
+    prior_weight: float = 0.02
+    prior_sigma_translation: float = 0.003   # metres: the axis wobble of a real motor
+    prior_sigma_rotation: float = 0.005      # radians (0.3 degrees)
 
 
 @dataclass

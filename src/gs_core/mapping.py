@@ -23,7 +23,7 @@ import torch
 from .config import DensifyConfig, MappingConfig
 from .gaussian_map import GaussianMap
 from .metrics import ssim
-from .raster import render
+from .raster import Gaussians, render
 from .rig import Rig
 from .views import View
 
@@ -88,6 +88,23 @@ class Mapper:
                                          mask=mask.cpu().numpy(), radius_factor=float(k),
                                          opacity=self.densify_config.initial_opacity, optimizer=self.optimizer)
         return added
+
+    def observation_splats(self, views: dict[str, View]) -> Gaussians:
+        """The frame's observation as fresh Gaussians in the rig frame, made exactly as
+        densification makes them (tracking's splatted target)."""
+        splats = GaussianMap(self.optimizer_device())
+        k = self.densify_config.subsample
+        for view in views.values():
+            grid = torch.zeros_like(view.depth, dtype=torch.bool)
+            grid[k // 2::k, k // 2::k] = True
+            splats.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
+                                  view.camera.T_base_cam, 0, 0.0, mask=(grid & (view.depth > 0)).cpu().numpy(),
+                                  radius_factor=float(k), opacity=self.densify_config.initial_opacity)
+        with torch.no_grad():
+            return Gaussians(*(t.detach() for t in splats.activated()))
+
+    def optimizer_device(self) -> torch.device:
+        return self.optimizer.param_groups[0]["params"][0].device if self.optimizer else torch.device("cpu")
 
     def densification_mask(self, silhouette: torch.Tensor, rendered_depth: torch.Tensor,
                            observed_depth: torch.Tensor) -> torch.Tensor:

@@ -247,20 +247,20 @@ def depth_to_numpy(msg) -> np.ndarray:
     return depth
 
 
-def transform_from_msg(msg) -> np.ndarray:
-    t = np.array([msg.translation.x, msg.translation.y, msg.translation.z], dtype=np.float64)
-    q = np.array([msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w], dtype=np.float64)
+def _rigid(point, quaternion, what: str) -> np.ndarray:
+    t = np.array([point.x, point.y, point.z], dtype=np.float64)
+    q = np.array([quaternion.x, quaternion.y, quaternion.z, quaternion.w], dtype=np.float64)
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 1e-9:
-        raise MessageError("bad_pose", f"transform with translation {t} and quaternion {q}")
+        raise MessageError("bad_pose", f"{what} with translation {t} and quaternion {q}")
     return make_transform(quaternion_to_matrix(q), t)
+
+
+def transform_from_msg(msg) -> np.ndarray:
+    return _rigid(msg.translation, msg.rotation, "transform")
 
 
 def pose_from_msg(msg) -> np.ndarray:
-    t = np.array([msg.position.x, msg.position.y, msg.position.z], dtype=np.float64)
-    q = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w], dtype=np.float64)
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 1e-9:
-        raise MessageError("bad_pose", f"pose with position {t} and quaternion {q}")
-    return make_transform(quaternion_to_matrix(q), t)
+    return _rigid(msg.position, msg.orientation, "pose")
 
 
 def camera_model_from_info(info, name: str, T_base_cam: np.ndarray) -> CameraModel:

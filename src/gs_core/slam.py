@@ -59,6 +59,7 @@ class RigSlam:
             torch.set_num_threads(self.config.threads)
         self.device = pick_device(self.config.device)
         self.map = GaussianMap(self.device)
+        self.tracking_map = GaussianMap(self.device)     # see TrackingConfig.map
         self.tracker = RigTracker(rig, self.config.tracking, self.config.backend)
         self.mapper = Mapper(rig, self.config.mapping, self.config.densify, self.config.backend)
         self.mapper.bind(self.map)
@@ -108,13 +109,23 @@ class RigSlam:
             self.predictor.start(T, frame.motor_angle)
         else:
             T_init = self.predictor.predict(frame.motor_angle)
-            mask = self.map.novel_mask(frame.index, self.config.loop.tau_t) if self.config.loop.enabled else None
-            tracking = self.tracker.track(self.map, views, T_init, mask)
+            rendered = self._tracked_map()
+            mask = rendered.novel_mask(frame.index, self.config.loop.tau_t) if self.config.loop.enabled else None
+            splats = self.mapper.observation_splats(views) if self.config.tracking.target == "splatted" else None
+            T_prior = self.predictor.prior(frame.motor_angle) if self.config.tracking.use_motor_prior else None
+            tracking = self.tracker.track(rendered, views, T_init, mask, splats, T_prior)
             T = tracking.T_world_rig
         self.predictor.record(T, frame.motor_angle)
         seconds["tracking"] = time.perf_counter() - clock
         clock = time.perf_counter()
+        before = len(self.map)
         added = self.mapper.densify(self.map, views, T, frame.index, frame.timestamp)
+        if self.config.tracking.map == "fresh" and added:
+            with torch.no_grad():
+                fresh = slice(before, len(self.map))
+                self.tracking_map.append(self.map.means[fresh], self.map.log_scales[fresh], self.map.colors[fresh],
+                                         self.map.opacity_logits[fresh], self.map.anchor_frame[fresh],
+                                         self.map.anchor_time[fresh])
         seconds["densify"] = time.perf_counter() - clock
         clock = time.perf_counter()
         kind = self.keyframes.add(frame, T)
@@ -126,6 +137,12 @@ class RigSlam:
         self.timestamps[frame.index] = frame.timestamp
         self._last_index = frame.index
         return FrameResult(frame.index, frame.timestamp, T, tracking, added, kind, losses, seconds)
+
+    def _tracked_map(self) -> GaussianMap:
+        mode = self.config.tracking.map
+        if mode not in ("fresh", "optimised"):
+            raise ValueError(f"tracking.map must be fresh or optimised, got {mode!r}")
+        return self.tracking_map if mode == "fresh" else self.map
 
     def _map(self, frame: RigFrameData, views: dict[str, View], T: np.ndarray, kind: str | None) -> list[float]:
         c = self.config.mapping

@@ -29,8 +29,8 @@ from .views import View, downsample
 class TrackingResult:
     T_world_rig: np.ndarray
     iterations: int = 0
-    loss_start: float = float("nan")
-    loss_end: float = float("nan")
+    loss_start: float = float("nan")   # first evaluation, at the coarsest level
+    loss_end: float = float("nan")     # best, at the finest level (levels differ in scale)
     pixels: int = 0                    # pixels that took part at the finest level
     converged_levels: list[bool] = field(default_factory=list)
 
@@ -122,32 +122,56 @@ class RigTracker:
             raise ValueError("tracking.iterations and tracking.scales need one entry per pyramid level")
 
     def track(self, gaussians, views: dict[str, View], T_init: np.ndarray,
-              mask: torch.Tensor | None = None) -> TrackingResult:
-        gaussians = self._tracking_splats(gaussians)
+              mask: torch.Tensor | None = None, observation_splats: Gaussians | None = None,
+              T_prior: np.ndarray | None = None) -> TrackingResult:
+        """observation_splats: the current frame's observation as Gaussians in the rig frame
+        (made like the map's); with config.target == "splatted" their renders are the target."""
+        if self.config.target not in ("splatted", "raw"):
+            raise ValueError(f"tracking.target must be splatted or raw, got {self.config.target!r}")
+        map_splats = _frozen(gaussians)
         T = np.asarray(T_init, dtype=np.float64).copy()
         result = TrackingResult(T)
-        for scale, iterations in zip(self.config.scales, self.config.iterations):
+        for level, (scale, iterations) in enumerate(zip(self.config.scales, self.config.iterations)):
             factor = max(1, int(round(1.0 / scale)))
             level_views = [downsample(views[name], factor) for name in self.camera_names]
-            T, converged = self._optimise_level(gaussians, level_views, T, iterations, mask, result)
+            if self.config.target == "splatted" and observation_splats is not None:
+                level_views = self._splatted_targets(observation_splats, level_views)
+            step = self.config.lr_decay_per_level ** level
+            T, converged = self._optimise_level(map_splats, level_views, T, iterations, mask, result, step, T_prior)
             result.converged_levels.append(converged)
         result.T_world_rig = T
         return result
 
-    def _tracking_splats(self, source) -> Gaussians:
-        g = source.activated() if hasattr(source, "activated") else Gaussians(*source)
+    def _splatted_targets(self, splats: Gaussians, views: list[View]) -> list[View]:
         with torch.no_grad():
-            scales = g.scales * self.config.render_scale
-            opacities = g.opacities if self.config.render_opacity <= 0 else \
-                torch.full_like(g.opacities, self.config.render_opacity)
-            return Gaussians(g.means.detach(), scales.detach(), g.colors.detach(), opacities.detach())
+            outputs = render(splats, [v.camera for v in views], np.eye(4), backend=self.backend)
+        targets = []
+        for out, view in zip(outputs, views):
+            covered = (out.silhouette > self.config.silhouette_threshold) & (view.depth > 0)
+            silhouette = out.silhouette.clamp(min=1e-6)
+            targets.append(View(view.camera, torch.where(covered[..., None], out.color / silhouette[..., None],
+                                                         view.color),
+                                torch.where(covered, out.depth / silhouette, torch.zeros_like(view.depth))))
+        return targets
+
+    def _prior_loss(self, T: np.ndarray, T_prior: np.ndarray | None, delta: torch.Tensor) -> torch.Tensor:
+        c = self.config
+        if T_prior is None or c.prior_weight <= 0:
+            return delta.sum() * 0.0
+        # log(T_prior^-1 T exp(delta)) ~ xi0 + delta for the small deviations at stake.
+        relative = invert(T_prior) @ T
+        xi0 = torch.as_tensor(np.concatenate([relative[:3, 3], _rotation_vector(relative[:3, :3])]))
+        xi = xi0 + delta
+        return c.prior_weight * ((xi[:3] / c.prior_sigma_translation).square().sum()
+                                 + (xi[3:] / c.prior_sigma_rotation).square().sum())
 
     def _optimise_level(self, gaussians, views: list[View], T: np.ndarray, iterations: int,
-                        mask, result: TrackingResult) -> tuple[np.ndarray, bool]:
+                        mask, result: TrackingResult, step: float,
+                        T_prior: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
         rho = torch.zeros(3, dtype=torch.float64, requires_grad=True)
         phi = torch.zeros(3, dtype=torch.float64, requires_grad=True)
-        optimiser = torch.optim.Adam([{"params": [rho], "lr": self.config.lr_translation},
-                                      {"params": [phi], "lr": self.config.lr_rotation}])
+        optimiser = torch.optim.Adam([{"params": [rho], "lr": self.config.lr_translation * step},
+                                      {"params": [phi], "lr": self.config.lr_rotation * step}])
         cameras = [v.camera for v in views]
         best_loss, best_delta = float("inf"), torch.zeros(6, dtype=torch.float64)
         converged = False
@@ -157,6 +181,7 @@ class RigTracker:
             loss, pixels = tracking_loss(outputs, views, self.config)
             if pixels == 0:
                 break
+            loss = loss + self._prior_loss(T, T_prior, delta)
             value = float(loss.detach())
             if np.isnan(result.loss_start):
                 result.loss_start = value
@@ -168,11 +193,25 @@ class RigTracker:
             before = torch.cat([rho, phi]).detach().clone()
             optimiser.step()
             result.iterations += 1
-            step = torch.cat([rho, phi]).detach() - before
-            if step[:3].norm() < self.config.converged_translation and step[3:].norm() < self.config.converged_rotation:
+            moved = torch.cat([rho, phi]).detach() - before
+            if moved[:3].norm() < self.config.converged_translation and moved[3:].norm() < self.config.converged_rotation:
                 converged = True
                 break
         if np.isfinite(best_loss):
             result.loss_end = best_loss
         with torch.no_grad():
             return T @ se3_exp(best_delta).numpy(), converged
+
+
+def _frozen(source) -> Gaussians:
+    """The map's tensors without their autograd history: tracking moves only the pose."""
+    g = source.activated() if hasattr(source, "activated") else Gaussians(*source)
+    return Gaussians(*(t.detach() for t in g))
+
+
+def _rotation_vector(R: np.ndarray) -> np.ndarray:
+    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * axis
+    return angle / (2.0 * np.sin(angle)) * axis
