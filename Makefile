@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test bench bench-sim bench-transport bench-raster bags clean
+.PHONY: setup demo test bench bench-sim bench-transport bench-raster bench-slam bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -16,7 +16,7 @@ demo: setup
 test: setup
 	@$(PY) -m pytest -q
 
-bench: bench-sim bench-transport bench-raster
+bench: bench-sim bench-transport bench-raster bench-slam
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -26,6 +26,11 @@ bench-transport: setup
 
 bench-raster: setup
 	$(PY) -m bench.bench_raster
+
+# The whole turn on room3, office3, room3n1, office3n1 at 320x240, rigsplat and the
+# SplaTAM-like baseline: about 5 s a frame, so well over an hour on this machine.
+bench-slam: setup
+	$(PY) -m bench.bench_slam
 
 # Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
 bags: setup

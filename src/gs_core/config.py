@@ -88,7 +88,8 @@ class KeyframeConfig:
 @dataclass
 class LoopConfig:
     enabled: bool = True
-    tau_t: int = 60                       # frames: history vs novel Gaussians by anchor age
+    tau_t: int = 60                       # frames: history vs novel Gaussians by anchor age (tracking
+                                          # renders only the novel ones, with or without loop closure)
     tau_r: float = 0.8                    # reprojection ratio N_h / N_n for a candidate
     tau_ssim: float = 25.0                # paper's SSIM threshold (their scale: percent)
 

@@ -110,7 +110,7 @@ class RigSlam:
         else:
             T_init = self.predictor.predict(frame.motor_angle)
             rendered = self._tracked_map()
-            mask = rendered.novel_mask(frame.index, self.config.loop.tau_t) if self.config.loop.enabled else None
+            mask = rendered.novel_mask(frame.index, self.config.loop.tau_t)
             splats = self.mapper.observation_splats(views) if self.config.tracking.target == "splatted" else None
             T_prior = self.predictor.prior(frame.motor_angle) if self.config.tracking.use_motor_prior else None
             tracking = self.tracker.track(rendered, views, T_init, mask, splats, T_prior)
@@ -172,11 +172,8 @@ class RigSlam:
         middle = self.keyframes.middle
         view = view_of(self.rig.camera(middle), stored.frame.images[middle], self.device,
                        self.config.densify.max_depth)
-        mask = None
-        if self.config.loop.enabled:
-            novel = self.map.novel_mask(current_index, self.config.loop.tau_t)
-            if novel.any() and (~novel).any():
-                mask = novel
+        novel = self.map.novel_mask(current_index, self.config.loop.tau_t)
+        mask = novel if novel.any() and (~novel).any() else None
         return MappingTarget([view], stored.T_world_rig, [camera_weight(middle, self.config.mapping.lambda_side)],
                              mask)
 

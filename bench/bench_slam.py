@@ -1,0 +1,87 @@
+"""The SLAM on simulated sequences, side by side: rigsplat and the SplaTAM-like baseline.
+
+    python -m bench.bench_slam [--sequences room3 room3n1 office3 office3n1] [--size 320x240]
+                               [--frames N] [--no-baseline]
+
+For each sequence (the whole 370-degree turn unless --frames) it runs `run_sequence`
+without loop closure and records ATE (mid camera, first pose known, and aligned), PSNR /
+SSIM / depth L1 on keyframe and other views, seconds per frame (median, and the median of
+each quarter of the run, to show that time per frame stays flat). Results go to
+bench/results/slam.json; each run's outputs to bench/results/slam_runs/<name>/.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import time
+from pathlib import Path
+
+from bench.common import RESULTS_DIR, write_results
+from gs_core.config import SlamConfig, baseline_splatam_like
+from gs_core.runner import run_sequence
+from gs_core.sources import simulated
+
+SEQUENCE = re.compile(r"^(room|office)(\d)(n1)?$")
+
+
+def parse_sequence(name: str) -> dict:
+    match = SEQUENCE.match(name)
+    if not match:
+        raise SystemExit(f"sequence names look like room3, office3n1; got {name!r}")
+    scene, deg, noise = match.groups()
+    return {"scene": scene, "deg": float(deg), "noise": noise}
+
+
+def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
+    trajectory = metrics.get("trajectory") or {}
+    views = metrics["views"]["summary"]
+    timing = metrics["timing"]
+    return {
+        "sequence": name, "variant": variant, "frames": metrics["frames_processed"],
+        "gaussians": metrics["gaussians"], "wall_s": round(wall_s, 1),
+        "ate_cm_mid_first_pose_known": _cm(trajectory.get("mid_unaligned")),
+        "ate_cm_mid_aligned": _cm(trajectory.get("mid_aligned")),
+        "psnr_db_keyframes": views["keyframe"]["psnr_db"], "psnr_db_other": views["non_keyframe"]["psnr_db"],
+        "ssim_keyframes": views["keyframe"]["ssim"],
+        "depth_l1_cm_keyframes": views["keyframe"]["depth_l1_cm"],
+        "median_s_per_frame": timing.get("median_s_per_frame"),
+        "median_s_per_frame_by_quarter": timing.get("median_s_per_frame_by_quarter"),
+    }
+
+
+def _cm(entry: dict | None) -> float | None:
+    return None if not entry else round(entry["rmse_m"] * 100, 4)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sequences", nargs="+", default=["room3", "office3", "room3n1", "office3n1"])
+    parser.add_argument("--size", default="320x240")
+    parser.add_argument("--frames", type=int, default=0, help="0: the whole turn")
+    parser.add_argument("--no-baseline", action="store_true")
+    args = parser.parse_args()
+    width, height = (int(v) for v in args.size.split("x"))
+    runs_dir = RESULTS_DIR / "slam_runs"
+    rows = []
+    for name in args.sequences:
+        spec = parse_sequence(name)
+        variants = [("rigsplat", SlamConfig())]
+        if not args.no_baseline:
+            variants.append(("splatam_like", baseline_splatam_like()))
+        for variant, config in variants:
+            config.loop.enabled = False          # before loop closure, as the issue asks
+            source = simulated(spec["scene"], spec["deg"], spec["noise"], args.frames or None, width, height)
+            out = runs_dir / f"{name}_{variant}"
+            shutil.rmtree(out, ignore_errors=True)
+            started = time.perf_counter()
+            metrics = run_sequence(source, Path(out), config, progress=True)
+            row = summarise(name, variant, metrics, time.perf_counter() - started)
+            print(row, flush=True)
+            rows.append(row)
+            write_results("slam", {"size": [width, height], "runs": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
