@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 from gs_core.bagio import RigBag
-from tests.ros_processes import REPO, Process, read_probe, start_node, start_probe
+from tests.ros_processes import REPO, Process, start_node
 
 SAMPLE_BAG = REPO / "bags" / "sample_room3_160x120"
 

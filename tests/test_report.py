@@ -7,7 +7,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from gs_core.dataset import DatasetWriter, write_trajectory
 from gs_core.frames import CameraImage, RigFrameData

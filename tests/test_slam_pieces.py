@@ -1,5 +1,4 @@
 """Keyframe selection, configuration, densification and the offline run's outputs."""
-import json
 
 import numpy as np
 import pytest
@@ -112,8 +111,14 @@ def test_motor_prior_predicts_the_next_pose_from_the_encoder_angle():
     shifted[0, 3] += 0.01
     predictor.record(shifted, 0.0)
     assert predictor.predict(0.1)[0, 3] == pytest.approx((T0 @ rig.motor_transform(0.1))[0, 3] + 0.01)
+    # ... unless it strays beyond the gate from the encoder: then the bare prior is used.
+    far = T0.copy()
+    far[0, 3] += 10 * config.prior_sigma_translation * config.prior_gate
+    predictor.record(far, 0.0)
+    np.testing.assert_allclose(predictor.predict(0.1), T0 @ rig.motor_transform(0.1), atol=1e-12)
+    assert predictor.gated == 1
     # ... and an unknown angle falls back to constant velocity of the pose.
-    assert np.allclose(predictor.predict(float("nan")), shifted)
+    assert np.allclose(predictor.predict(float("nan")), far @ np.linalg.inv(shifted) @ far)
 
 
 def test_pyramid_level_keeps_pixel_centres_and_drops_depth_edges():

@@ -40,9 +40,13 @@ class TrackingConfig:
     converged_translation: float = 5e-5   # stop a level once an update moves less than this (m)
     converged_rotation: float = 5e-5      # ... and rotates less than this (rad)
     cameras: list[str] = field(default_factory=list)   # empty: every camera of the rig
-    # How the motor prior is combined with the past: "velocity" applies the last correction
-    # extrapolated at constant velocity, "last" the last correction, "none" the bare prior.
-    prior: str = "velocity"
+    # How the motor prior is combined with the past: "last" applies the last correction,
+    # "velocity" the last correction extrapolated at constant velocity, "none" the bare prior.
+    # A prediction further than `prior_gate` sigmas from the bare prior falls back to it:
+    # measured on room3n1, "velocity" amplified correction noise until tracking was lost
+    # (frame 38 of the turn).
+    prior: str = "last"
+    prior_gate: float = 5.0
     use_motor_prior: bool = True          # False: constant velocity of the rig pose (SplaTAM-like)
     # The encoder pose as a Gaussian prior in the loss: weight * |xi / sigma|^2, xi the
     # deviation from T_world_base * Rot(axis, angle). Frame-to-map tracking chains small

@@ -39,6 +39,7 @@ def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | 
     truth: dict[int, np.ndarray] = {}
     held_out: list[RigFrameData] = []          # non-keyframes kept for evaluation
     frame_seconds: list[float] = []
+    non_keyframes = 0
     total = source.length if not config.max_frames else min(source.length or config.max_frames,
                                                             config.max_frames)
     bar = _progress_bar(total, source.description, progress)
@@ -55,8 +56,10 @@ def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | 
         frame_seconds.append(elapsed)
         if frame.T_world_rig_gt is not None:
             truth[frame.index] = frame.T_world_rig_gt
-        if result.kind != "keyframe" and frame.index % eval_stride == eval_stride // 2:
-            held_out.append(frame)
+        if result.kind != "keyframe":
+            non_keyframes += 1
+            if non_keyframes % eval_stride == 1:
+                held_out.append(frame)
         bar.update(1)
         bar.set_postfix(fps=f"{len(frame_seconds) / (time.perf_counter() - started):.2f}",
                         gaussians=len(slam.map), s_per_frame=f"{elapsed:.2f}")

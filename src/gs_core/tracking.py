@@ -43,6 +43,7 @@ class PosePredictor:
         self.config = config
         self.T_world_base: np.ndarray | None = None
         self._corrections: list[np.ndarray] = []     # C_t = T_est_t @ T_prior_t^-1 (world frame)
+        self.gated = 0                               # predictions that fell back to the bare prior
         self._poses: list[np.ndarray] = []
 
     def start(self, T_world_rig0: np.ndarray, motor_angle: float) -> None:
@@ -60,14 +61,26 @@ class PosePredictor:
         if prior is None:
             return self._constant_velocity()
         mode = self.config.prior
+        if mode not in ("none", "last", "velocity"):
+            raise ValueError(f"tracking.prior must be none, last or velocity, got {mode!r}")
         if mode == "none" or not self._corrections:
             return prior
         last = self._corrections[-1]
         if mode == "last" or len(self._corrections) < 2:
-            return last @ prior
-        if mode == "velocity":
-            return last @ invert(self._corrections[-2]) @ last @ prior
-        raise ValueError(f"tracking.prior must be none, last or velocity, got {mode!r}")
+            predicted = last @ prior
+        else:
+            predicted = last @ invert(self._corrections[-2]) @ last @ prior
+        return predicted if self._within_gate(predicted, prior) else prior
+
+    def _within_gate(self, predicted: np.ndarray, prior: np.ndarray) -> bool:
+        c = self.config
+        relative = invert(prior) @ predicted
+        translation = np.linalg.norm(relative[:3, 3]) / c.prior_sigma_translation
+        rotation = np.linalg.norm(_rotation_vector(relative[:3, :3])) / c.prior_sigma_rotation
+        inside = max(translation, rotation) <= c.prior_gate
+        if not inside:
+            self.gated += 1
+        return inside
 
     def _constant_velocity(self) -> np.ndarray:
         if len(self._poses) >= 2:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 from rclpy.node import Node
