@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test bench bench-sim bench-transport bench-raster bench-slam bags clean
+.PHONY: setup demo test bench bench-sim bench-transport bench-raster bench-slam bench-ablation bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -16,7 +16,7 @@ demo: setup
 test: setup
 	@$(PY) -m pytest -q
 
-bench: bench-sim bench-transport bench-raster bench-slam
+bench: bench-sim bench-transport bench-raster bench-slam bench-ablation
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -31,6 +31,9 @@ bench-raster: setup
 # SplaTAM-like baseline: about 5 s a frame, so well over an hour on this machine.
 bench-slam: setup
 	$(PY) -m bench.bench_slam
+
+bench-ablation: setup
+	$(PY) -m bench.bench_ablation
 
 # Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
 bags: setup

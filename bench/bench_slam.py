@@ -22,7 +22,7 @@ from gs_core.config import SlamConfig, baseline_splatam_like
 from gs_core.runner import run_sequence
 from gs_core.sources import simulated
 
-SEQUENCE = re.compile(r"^(room|office)(\d)(n1)?$")
+SEQUENCE = re.compile(r"^(room|office)(\d+)(n1)?$")
 
 
 def parse_sequence(name: str) -> dict:
@@ -43,6 +43,7 @@ def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
         "ate_cm_mid_first_pose_known": _cm(trajectory.get("mid_unaligned")),
         "ate_cm_mid_aligned": _cm(trajectory.get("mid_aligned")),
         "psnr_db_keyframes": views["keyframe"]["psnr_db"], "psnr_db_other": views["non_keyframe"]["psnr_db"],
+        "psnr_db_keyframes_mid": (views.get("keyframe_mid") or {}).get("psnr_db"),
         "ssim_keyframes": views["keyframe"]["ssim"],
         "depth_l1_cm_keyframes": views["keyframe"]["depth_l1_cm"],
         "median_s_per_frame": timing.get("median_s_per_frame"),
@@ -60,16 +61,19 @@ def main() -> int:
     parser.add_argument("--size", default="320x240")
     parser.add_argument("--frames", type=int, default=0, help="0: the whole turn")
     parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     runs_dir = RESULTS_DIR / "slam_runs"
     rows = []
-    for name in args.sequences:
-        spec = parse_sequence(name)
-        variants = [("rigsplat", SlamConfig())]
-        if not args.no_baseline:
-            variants.append(("splatam_like", baseline_splatam_like()))
-        for variant, config in variants:
+    variants = [("rigsplat", SlamConfig)] + ([] if args.no_baseline else [("splatam_like", baseline_splatam_like)])
+    # Every sequence with rigsplat first, then the baseline: results are written after each
+    # run, so a run cut short still holds the main figures.
+    for variant, make_config in variants:
+        for name in args.sequences:
+            spec = parse_sequence(name)
+            config = make_config()
+            config.threads = args.threads
             config.loop.enabled = False          # before loop closure, as the issue asks
             source = simulated(spec["scene"], spec["deg"], spec["noise"], args.frames or None, width, height)
             out = runs_dir / f"{name}_{variant}"

@@ -35,6 +35,20 @@ def test_config_defaults_are_the_papers_and_yaml_overrides_are_checked(tmp_path)
         SlamConfig.load(path)
     baseline = baseline_splatam_like()
     assert baseline.tracking.cameras == ["mid"] and not baseline.tracking.use_motor_prior
+    assert baseline.mapping.cameras == ["mid"] and not baseline.loop.timestamps and not baseline.loop.enabled
+
+
+def test_a_mid_only_configuration_densifies_only_the_middle_camera():
+    rig = default_rig(160, 120)          # splats stay below mapping.max_scale and survive pruning
+    frame = synthetic_frames(rig, 1)[0]
+    config = baseline_splatam_like()
+    config.mapping.iterations_keyframe = 0           # count what densification added
+    slam = RigSlam(rig, config)
+    slam.process(frame, frame.T_world_rig_gt)
+    valid = int(((frame.images["mid"].depth > 0)[1::2, 1::2]).sum())   # densify.subsample 2
+    assert len(slam.map) == valid
+    with pytest.raises(ValueError, match="mapping.cameras"):
+        RigSlam(rig, SlamConfig.from_dict({"mapping": {"cameras": ["left"]}}))
 
 
 def test_every_fifth_frame_is_a_keyframe_and_the_middle_one_joins_the_rand_list():

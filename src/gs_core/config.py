@@ -19,7 +19,9 @@ class ConfigError(ValueError):
 
 @dataclass
 class TrackingConfig:
-    iterations: list[int] = field(default_factory=lambda: [30, 20, 10])   # per pyramid level
+    # Per pyramid level. Measured on room3n1 (30 frames): [30, 20, 10] and [20, 12, 6] give
+    # the same ATE (0.142 / 0.143 cm); Adam rarely meets the convergence test before the cap.
+    iterations: list[int] = field(default_factory=lambda: [20, 12, 6])
     scales: list[float] = field(default_factory=lambda: [0.25, 0.5, 1.0])  # resolution per level
     lr_translation: float = 1e-3          # Adam step at the coarsest level, metres
     lr_rotation: float = 2e-3             # Adam step at the coarsest level, radians
@@ -40,24 +42,29 @@ class TrackingConfig:
     converged_translation: float = 5e-5   # stop a level once an update moves less than this (m)
     converged_rotation: float = 5e-5      # ... and rotates less than this (rad)
     cameras: list[str] = field(default_factory=list)   # empty: every camera of the rig
-    # How the motor prior is combined with the past: "last" applies the last correction,
-    # "velocity" the last correction extrapolated at constant velocity, "none" the bare prior.
-    # A prediction further than `prior_gate` sigmas from the bare prior falls back to it:
-    # measured on room3n1, "velocity" amplified correction noise until tracking was lost
-    # (frame 38 of the turn).
-    prior: str = "last"
+    # How the motor prior is combined with the past: "none" takes the bare encoder pose,
+    # "last" applies the last correction, "velocity" the last correction extrapolated at
+    # constant velocity. A prediction further than `prior_gate` sigmas from the bare prior
+    # falls back to it. Measured on room3n1 (first 30 frames, 320x240): the axis wobble is
+    # new each frame, so carrying a correction over adds last frame's wobble to this one's;
+    # "velocity" amplified it until tracking was lost (frame 38).
+    prior: str = "none"
     prior_gate: float = 5.0
     use_motor_prior: bool = True          # False: constant velocity of the rig pose (SplaTAM-like)
     # The encoder pose as a Gaussian prior in the loss: weight * |xi / sigma|^2, xi the
-    # deviation from T_world_base * Rot(axis, angle). Frame-to-map tracking chains small
-    # errors into drift; the encoder does not drift, so it bounds them. 0 disables.
-    prior_weight: float = 0.02
+    # deviation from T_world_base * Rot(axis, angle). It keeps frame-to-map tracking from
+    # wandering where the images say little; too strong and it is all tracking follows.
+    # Measured (room3n1, first 30 frames, 320x240, ATE mid, first pose known; the encoder pose
+    # alone is 0.190 cm off): weight 0.02 -> 0.175 cm (with prior "last"), 0.001 -> 0.142 cm,
+    # 0 -> 0.517 cm.
+    prior_weight: float = 0.001
     prior_sigma_translation: float = 0.003   # metres: the axis wobble of a real motor
     prior_sigma_rotation: float = 0.005      # radians (0.3 degrees)
 
 
 @dataclass
 class MappingConfig:
+    cameras: list[str] = field(default_factory=list)   # densified and mapped; empty: every camera
     iterations: int = 8
     iterations_keyframe: int = 20         # more work where a keyframe is stored
     lambda_side: float = 0.5              # paper: lambda, weight of the up/down cameras (0.4 real)
@@ -66,7 +73,10 @@ class MappingConfig:
     lr_means: float = 1e-4
     lr_colors: float = 2.5e-3
     lr_opacity: float = 5e-2
-    lr_scales: float = 1e-3
+    # Log-scale step. Splats start two pixels wide (densify.subsample) and must shrink where
+    # the texture is finer; measured on room3, first 30 frames, keyframe PSNR: 1e-3 -> 32.0 dB,
+    # 1e-2 -> 33.4 dB, 2e-2 (with lr_colors 5e-3) -> 33.4 dB.
+    lr_scales: float = 1e-2
     anti_forgetting: bool = True          # one keyframe and one rand-list frame not overlapping
     overlap_threshold: float = 0.2        # fraction of pixels of one view that reproject into another
     prune_every: int = 5
@@ -92,10 +102,29 @@ class KeyframeConfig:
 @dataclass
 class LoopConfig:
     enabled: bool = True
-    tau_t: int = 60                       # frames: history vs novel Gaussians by anchor age (tracking
-                                          # renders only the novel ones, with or without loop closure)
+    # Split the map by anchor age (the paper's timestamps): tracking and the anti-forgetting
+    # views render only novel Gaussians. False (ablation row 1) renders the whole map.
+    timestamps: bool = True
+    tau_t: int = 60                       # frames: history vs novel Gaussians by anchor age
     tau_r: float = 0.8                    # reprojection ratio N_h / N_n for a candidate
-    tau_ssim: float = 25.0                # paper's SSIM threshold (their scale: percent)
+    tau_ssim: float = 25.0                # SSIM (percent) of history vs novel render a candidate needs
+    visibility_tolerance: float = 0.05    # a projected mean counts if within 5 % of the observed depth
+                                          # (0: the paper's plain count, see loop/detection.py)
+    min_history_hits: int = 500           # too few visible history Gaussians say nothing
+    render_downsample: int = 2            # the SSIM renders are made at 1/2 resolution
+    window: int = 5                       # close on the best of at most this many consecutive candidates
+    min_interval: int = 10                # frames between two loop closures
+    odometry_sigma_rotation: float = 0.002     # rad, per odometry edge
+    odometry_sigma_translation: float = 0.002  # m
+    loop_sigma_rotation: float = 0.001         # rad, per loop edge
+    loop_sigma_translation: float = 0.001      # m
+    huber_scale: float = 3.0              # robust kernel of loop edges, in sigmas
+    reject_sigma: float = 5.0             # a loop edge this many sigmas off the odometry is dropped
+    gaussian_update: bool = True          # mu* = T_opt T_origin^-1 mu after the pose graph
+    refine_iterations: int = 0            # ablation: map refinement after the pose graph (paper: 3000)
+    bundle_adjustment: bool = True        # bin-wise pose refinement, then a last pose graph
+    bin_size: int = 5                     # N: frames per bin
+    bundle_iterations: list[int] = field(default_factory=lambda: [10, 10])   # finest pyramid levels
 
 
 @dataclass
@@ -130,11 +159,14 @@ class SlamConfig:
 
 
 def baseline_splatam_like() -> SlamConfig:
-    """The comparison baseline: middle camera only, constant velocity of the pose, no loop."""
+    """The comparison baseline: the middle camera only (tracked, densified and mapped),
+    constant velocity of the pose, the whole map rendered (no timestamps), no loop."""
     config = SlamConfig()
     config.tracking.cameras = ["mid"]
+    config.mapping.cameras = ["mid"]
     config.tracking.use_motor_prior = False
     config.loop.enabled = False
+    config.loop.timestamps = False
     config.mapping.anti_forgetting = False
     return config
 

@@ -30,16 +30,49 @@ from .view_eval import evaluate_views, render_views
 log = logging.getLogger("rigsplat.run")
 
 
+class SequenceRun:
+    """One offline run, frame by frame: the SLAM plus what its evaluation needs.
+
+    A run can be copied (copy.deepcopy) between frames to continue it under another
+    configuration from the same state; the ablation benchmark forks its rows that way.
+    """
+
+    def __init__(self, rig, config: SlamConfig, eval_stride: int = 10):
+        self.config = config
+        self.slam = RigSlam(rig, config)
+        self.truth: dict[int, np.ndarray] = {}
+        self.held_out: list[RigFrameData] = []      # non-keyframes kept for evaluation
+        self.frame_seconds: list[float] = []
+        self.eval_stride = eval_stride
+        self._non_keyframes = 0
+
+    def step(self, frame: RigFrameData):
+        clock = time.perf_counter()
+        result = self.slam.process(frame, frame.T_world_rig_gt if not self.slam.poses else None)
+        elapsed = time.perf_counter() - clock
+        if result is None:
+            return None
+        self.frame_seconds.append(elapsed)
+        if frame.T_world_rig_gt is not None:
+            self.truth[frame.index] = frame.T_world_rig_gt
+        if result.kind != "keyframe":
+            self._non_keyframes += 1
+            if self._non_keyframes % self.eval_stride == 1:
+                self.held_out.append(frame)
+        return result
+
+    def finish(self, source: FrameSource, out_dir: str | Path) -> dict[str, Any]:
+        self.slam.finish()
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        return write_outputs(self.slam, source, out_dir, self.truth, self.held_out, self.frame_seconds,
+                             self.config)
+
+
 def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | None = None,
                  progress: bool = True, eval_stride: int = 10) -> dict[str, Any]:
     config = config or SlamConfig()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    slam = RigSlam(source.rig, config)
-    truth: dict[int, np.ndarray] = {}
-    held_out: list[RigFrameData] = []          # non-keyframes kept for evaluation
-    frame_seconds: list[float] = []
-    non_keyframes = 0
+    run = SequenceRun(source.rig, config, eval_stride)
     total = source.length if not config.max_frames else min(source.length or config.max_frames,
                                                             config.max_frames)
     bar = _progress_bar(total, source.description, progress)
@@ -47,24 +80,13 @@ def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | 
     for count, frame in enumerate(source.frames()):
         if config.max_frames and count >= config.max_frames:
             break
-        clock = time.perf_counter()
-        result = slam.process(frame, frame.T_world_rig_gt if not slam.poses else None)
-        elapsed = time.perf_counter() - clock
-        if result is None:
-            bar.update(1)
-            continue
-        frame_seconds.append(elapsed)
-        if frame.T_world_rig_gt is not None:
-            truth[frame.index] = frame.T_world_rig_gt
-        if result.kind != "keyframe":
-            non_keyframes += 1
-            if non_keyframes % eval_stride == 1:
-                held_out.append(frame)
+        result = run.step(frame)
         bar.update(1)
-        bar.set_postfix(fps=f"{len(frame_seconds) / (time.perf_counter() - started):.2f}",
-                        gaussians=len(slam.map), s_per_frame=f"{elapsed:.2f}")
+        if result is not None:
+            bar.set_postfix(fps=f"{len(run.frame_seconds) / (time.perf_counter() - started):.2f}",
+                            gaussians=len(run.slam.map), s_per_frame=f"{run.frame_seconds[-1]:.2f}")
     bar.close()
-    return write_outputs(slam, source, out_dir, truth, held_out, frame_seconds, config)
+    return run.finish(source, out_dir)
 
 
 def _progress_bar(total, description, enabled):
@@ -90,6 +112,7 @@ def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict
         "gaussians": len(slam.map),
         "config": config.to_dict(),
         "timing": timing_summary(frame_seconds),
+        "loops": [loop.summary() for loop in slam.loops],
     }
     indices = sorted(slam.poses)
     if truth and all(i in truth for i in indices):

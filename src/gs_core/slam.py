@@ -18,6 +18,7 @@ from .config import SlamConfig
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .keyframes import KeyframeDatabase
+from .loop import LoopCandidate, LoopCloser, LoopClosureResult, LoopDetector
 from .mapping import Mapper, MappingTarget, camera_weight, frame_target
 from .rig import Rig
 from .tracking import PosePredictor, RigTracker, TrackingResult
@@ -43,6 +44,7 @@ class FrameResult:
     kind: str | None
     mapping_losses: list[float] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+    loop: LoopClosureResult | None = None
 
 
 def pick_device(name: str) -> torch.device:
@@ -60,6 +62,10 @@ class RigSlam:
         self.device = pick_device(self.config.device)
         self.map = GaussianMap(self.device)
         self.tracking_map = GaussianMap(self.device)     # see TrackingConfig.map
+        self.mapping_cameras = list(self.config.mapping.cameras or rig.camera_names)
+        unknown = set(self.mapping_cameras) - set(rig.camera_names)
+        if unknown:
+            raise ValueError(f"mapping.cameras names unknown camera(s) {sorted(unknown)}")
         self.tracker = RigTracker(rig, self.config.tracking, self.config.backend)
         self.mapper = Mapper(rig, self.config.mapping, self.config.densify, self.config.backend)
         self.mapper.bind(self.map)
@@ -67,6 +73,10 @@ class RigSlam:
         self.keyframes = KeyframeDatabase(rig, self.config.keyframes)
         self.poses: dict[int, np.ndarray] = {}
         self.timestamps: dict[int, float] = {}
+        self.motor_angles: dict[int, float] = {}
+        self.loop_detector = LoopDetector(self.config.loop, self.config.backend)
+        self.loop_closer = LoopCloser(rig, self.config, self.mapper, self.keyframes.middle, self._prior_of)
+        self.loops: list[LoopClosureResult] = []
         self.skipped: Counter[str] = Counter()
         self._last_index: int | None = None
 
@@ -103,6 +113,7 @@ class RigSlam:
         seconds: dict[str, float] = {}
         clock = time.perf_counter()
         views = self.views(frame)
+        mapped = {name: views[name] for name in self.mapping_cameras}
         tracking = None
         if not self.poses:
             T = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, dtype=np.float64)
@@ -110,8 +121,8 @@ class RigSlam:
         else:
             T_init = self.predictor.predict(frame.motor_angle)
             rendered = self._tracked_map()
-            mask = rendered.novel_mask(frame.index, self.config.loop.tau_t)
-            splats = self.mapper.observation_splats(views) if self.config.tracking.target == "splatted" else None
+            mask = self._novel(rendered, frame.index)
+            splats = self.mapper.observation_splats(mapped) if self.config.tracking.target == "splatted" else None
             T_prior = self.predictor.prior(frame.motor_angle) if self.config.tracking.use_motor_prior else None
             tracking = self.tracker.track(rendered, views, T_init, mask, splats, T_prior)
             T = tracking.T_world_rig
@@ -119,7 +130,7 @@ class RigSlam:
         seconds["tracking"] = time.perf_counter() - clock
         clock = time.perf_counter()
         before = len(self.map)
-        added = self.mapper.densify(self.map, views, T, frame.index, frame.timestamp)
+        added = self.mapper.densify(self.map, mapped, T, frame.index, frame.timestamp)
         if self.config.tracking.map == "fresh" and added:
             with torch.no_grad():
                 fresh = slice(before, len(self.map))
@@ -129,14 +140,55 @@ class RigSlam:
         seconds["densify"] = time.perf_counter() - clock
         clock = time.perf_counter()
         kind = self.keyframes.add(frame, T)
-        losses = self._map(frame, views, T, kind)
+        losses = self._map(frame, mapped, T, kind)
         if frame.index % self.config.mapping.prune_every == 0:
             self.mapper.prune(self.map)
         seconds["mapping"] = time.perf_counter() - clock
         self.poses[frame.index] = T
         self.timestamps[frame.index] = frame.timestamp
+        self.motor_angles[frame.index] = frame.motor_angle
         self._last_index = frame.index
-        return FrameResult(frame.index, frame.timestamp, T, tracking, added, kind, losses, seconds)
+        loop = None
+        if self.config.loop.enabled:
+            clock = time.perf_counter()
+            candidate = self.loop_detector.evaluate(self.map, views, T, frame.index, frame.motor_angle)
+            chosen = self.loop_detector.offer(candidate, frame.index)
+            loop = self.close_loop(chosen) if chosen is not None else None
+            seconds["loop"] = time.perf_counter() - clock
+        return FrameResult(frame.index, frame.timestamp, self.poses[frame.index], tracking, added, kind, losses,
+                           seconds, loop)
+
+    def finish(self) -> LoopClosureResult | None:
+        """At the end of a sequence: close the loop a run of candidates was still building."""
+        if not self.config.loop.enabled or self._last_index is None:
+            return None
+        chosen = self.loop_detector.flush(self._last_index)
+        return self.close_loop(chosen) if chosen is not None else None
+
+    def close_loop(self, candidate: LoopCandidate) -> LoopClosureResult:
+        """Close the loop at `candidate` and apply the corrected poses everywhere."""
+        result = self.loop_closer.close(candidate, self.poses, self.tracking_map, self.map, self.keyframes,
+                                        self.device)
+        self.loops.append(result)
+        if not result.accepted:
+            log.warning("loop at frame %d not closed: %s", candidate.frame_index, result.reason)
+            return result
+        self.poses.update(result.poses)
+        self.keyframes.update_poses(result.poses)
+        last = self._last_index
+        self.predictor.rebase(self.poses[last], self.motor_angles[last])
+        return result
+
+    def _prior_of(self, index: int) -> np.ndarray | None:
+        if not self.config.tracking.use_motor_prior:
+            return None
+        return self.predictor.prior(self.motor_angles.get(index, float("nan")))
+
+    def _novel(self, gmap: GaussianMap, index: int) -> torch.Tensor | None:
+        """The novel set tracking and the anti-forgetting views render (None: all Gaussians)."""
+        if not self.config.loop.timestamps:
+            return None
+        return gmap.novel_mask(index, self.config.loop.tau_t)
 
     def _tracked_map(self) -> GaussianMap:
         mode = self.config.tracking.map
@@ -164,7 +216,7 @@ class RigSlam:
     def _stored_views(self, stored) -> dict[str, View]:
         max_depth = self.config.densify.max_depth
         return {name: view_of(self.rig.camera(name), image, self.device, max_depth)
-                for name, image in stored.frame.images.items()}
+                for name, image in stored.frame.images.items() if name in self.mapping_cameras}
 
     def _forgetting_target(self, stored, current_index: int) -> MappingTarget:
         """The middle camera of a non-overlapping frame; if it sees history and novel Gaussians
@@ -172,8 +224,8 @@ class RigSlam:
         middle = self.keyframes.middle
         view = view_of(self.rig.camera(middle), stored.frame.images[middle], self.device,
                        self.config.densify.max_depth)
-        novel = self.map.novel_mask(current_index, self.config.loop.tau_t)
-        mask = novel if novel.any() and (~novel).any() else None
+        novel = self._novel(self.map, current_index)
+        mask = novel if novel is not None and novel.any() and (~novel).any() else None
         return MappingTarget([view], stored.T_world_rig, [camera_weight(middle, self.config.mapping.lambda_side)],
                              mask)
 

@@ -39,11 +39,15 @@ class ViewEvaluation:
     lpips_note: str           # lpips_available()'s reason: which weights, or what is missing
 
     def summary(self) -> dict:
-        """Means over all views, keyframe views and non-keyframe views: a group without
+        """Means over all views, keyframe views, non-keyframe views and each camera's keyframe
+        views (keyframe_<camera>): a group without
         views has None for its means; depth_l1_cm averages only views with valid depth."""
         groups = {"all": self.views,
                   "keyframe": [v for v in self.views if v.keyframe is True],
                   "non_keyframe": [v for v in self.views if v.keyframe is False]}
+        # Per camera too: a baseline that maps one camera is compared on that camera.
+        for camera in dict.fromkeys(v.camera for v in self.views):
+            groups[f"keyframe_{camera}"] = [v for v in self.views if v.keyframe is True and v.camera == camera]
         return {name: _group_summary(views) for name, views in groups.items()}
 
     def as_dicts(self) -> list[dict]:

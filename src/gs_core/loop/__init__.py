@@ -1,0 +1,8 @@
+"""Loop closure: detection by history/novel Gaussians, the GTSAM pose graph, Gaussian
+updating and bin-wise bundle adjustment (the paper's Loop Closure section)."""
+from .closure import LoopCloser, LoopClosureResult
+from .detection import LoopCandidate, LoopDetector, visible_gaussians
+from .pose_graph import Edge, PoseGraph, PoseGraphResult, odometry_edges
+
+__all__ = ["Edge", "LoopCandidate", "LoopCloser", "LoopClosureResult", "LoopDetector", "PoseGraph",
+           "PoseGraphResult", "odometry_edges", "visible_gaussians"]

@@ -1,0 +1,142 @@
+"""Loop closure: the pose graph, detection by history/novel Gaussians, and a closed loop."""
+
+import logging
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from gs_core.config import LoopConfig
+from gs_core.gaussian_map import GaussianMap
+from gs_core.geometry import invert, make_transform, rotation_about_axis
+from gs_core.loop import Edge, LoopDetector, PoseGraph, odometry_edges
+from gs_core.rig import default_rig
+from gs_core.views import View
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def _turn(n: int, step: float, yaw_error: float = 0.0) -> dict[int, np.ndarray]:
+    """A rig turning about z on a 10 cm lever arm; yaw_error adds a slow drift per frame."""
+    poses = {}
+    for k in range(n):
+        angle = k * (step + yaw_error)
+        R = rotation_about_axis(Z, angle)
+        poses[k] = make_transform(R, R @ np.array([0.1, 0.0, 0.0]))
+    return poses
+
+
+def _yaw_errors(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> np.ndarray:
+    return np.array([abs(np.arctan2((invert(a[k]) @ b[k])[1, 0], (invert(a[k]) @ b[k])[0, 0])) for k in a])
+
+
+def _graph() -> PoseGraph:
+    config = LoopConfig()
+    return PoseGraph((config.odometry_sigma_rotation, config.odometry_sigma_translation),
+                     (config.loop_sigma_rotation, config.loop_sigma_translation),
+                     config.huber_scale, config.reject_sigma)
+
+
+def test_pose_graph_removes_an_injected_yaw_drift_once_a_loop_edge_is_added():
+    truth = _turn(40, np.radians(9.0))
+    drifted = _turn(40, np.radians(9.0), yaw_error=np.radians(0.05))
+    loop = Edge(0, 39, invert(truth[0]) @ truth[39], "loop")
+    result = _graph().optimise(drifted, odometry_edges(drifted) + [loop])
+    before, after = _yaw_errors(truth, drifted), _yaw_errors(truth, result.poses)
+    assert before.max() > np.radians(1.9)
+    assert after.max() < 0.1 * before.max()
+    assert not result.rejected and result.error_after < result.error_before
+    np.testing.assert_allclose(result.poses[0], drifted[0], atol=1e-6)   # the first pose is held
+
+
+def test_a_loop_edge_that_contradicts_the_odometry_is_rejected_and_logged(caplog):
+    poses = _turn(40, np.radians(9.0), yaw_error=np.radians(0.01))
+    wrong = invert(poses[0]) @ poses[39] @ make_transform(np.eye(3), np.array([0.3, 0.0, 0.0]))
+    bad = Edge(0, 39, wrong, "loop")
+    with caplog.at_level(logging.WARNING, logger="rigsplat.loop"):
+        result = _graph().optimise(poses, odometry_edges(poses) + [bad])
+    assert result.rejected == [bad]
+    assert "rejected" in caplog.text
+    for k in poses:
+        np.testing.assert_allclose(result.poses[k], poses[k], atol=1e-5)
+
+
+# --- detection ---------------------------------------------------------------------------
+def _scene(rig, T_world_rig, rng):
+    """Views of a textured wall 2 m in front of every camera, and a map made from them."""
+    views = {}
+    for cam in rig.cameras:
+        coarse = rng.random((cam.height // 8 + 1, cam.width // 8 + 1, 3)).astype(np.float32)
+        colour = cv2.resize(coarse, (cam.width, cam.height), interpolation=cv2.INTER_CUBIC).clip(0, 1)
+        views[cam.name] = View(cam, torch.tensor(colour, dtype=torch.float32),
+                               torch.full((cam.height, cam.width), 2.0))
+    return views
+
+
+def _map_from(views, T_world_rig, anchor):
+    gmap = GaussianMap()
+    for view in views.values():
+        gmap.add_from_depth(view.depth.numpy(), view.color.numpy(), view.camera, T_world_rig @ view.camera.T_base_cam,
+                            anchor, float(anchor), radius_factor=1.0, opacity=0.99)
+    return gmap
+
+
+def test_detection_fires_on_a_revisit_and_not_before_tau_t_nor_facing_away():
+    rig = default_rig(64, 48)
+    views = _scene(rig, np.eye(4), np.random.default_rng(0))
+    gmap = _map_from(views, np.eye(4), anchor=0)
+    config = LoopConfig(tau_t=60, min_history_hits=50)
+    detector = LoopDetector(config, backend="cpu")
+    assert detector.evaluate(gmap, views, np.eye(4), 59, 0.0) is None          # still novel
+    away = make_transform(rotation_about_axis(Z, np.pi), np.zeros(3))
+    assert detector.evaluate(gmap, views, away, 70, 0.0) is None               # history behind the rig
+    candidate = detector.evaluate(gmap, views, np.eye(4), 70, 0.0)
+    assert candidate is not None and candidate.partner == 0
+    assert candidate.history_hits > 1000 and candidate.novel_hits == 0 and candidate.ssim > 0.6
+
+
+def test_the_best_aligned_candidate_is_chosen_by_ssim():
+    rig = default_rig(64, 48)
+    views = _scene(rig, np.eye(4), np.random.default_rng(1))
+    gmap = _map_from(views, np.eye(4), anchor=0)
+    detector = LoopDetector(LoopConfig(tau_t=60, min_history_hits=50, tau_ssim=0.0, window=5), backend="cpu")
+    shifted = make_transform(np.eye(3), np.array([0.0, 0.12, 0.0]))
+    first = detector.evaluate(gmap, views, shifted, 70, 0.0)
+    second = detector.evaluate(gmap, views, np.eye(4), 71, 0.0)
+    assert first is not None and second is not None and second.ssim > first.ssim + 0.1
+    assert detector.offer(first, 70) is None and detector.offer(second, 71) is None    # the run goes on
+    chosen = detector.offer(None, 72)                                                  # ... and ends
+    assert chosen is second
+    assert detector.evaluate(gmap, views, np.eye(4), 75, 0.0) is None   # within min_interval of the last
+
+
+# --- a closed loop on a simulated turn --------------------------------------------------------
+def _run_turn(degrees: float):
+    from gs_core.config import SlamConfig
+    from gs_core.runner import SequenceRun
+    from gs_core.sources import simulated
+    step = 15.0
+    frames = int(round(degrees / step)) + 1
+    source = simulated("room", step, None, frames, 80, 60)
+    # tau_t as half a turn, as the paper's 60 frames are at 3 degrees a frame.
+    config = SlamConfig.from_dict({"loop": {"tau_t": 12, "min_history_hits": 200},
+                                   "mapping": {"iterations": 3, "iterations_keyframe": 5}})
+    run = SequenceRun(source.rig, config)
+    for frame in source.frames():
+        run.step(frame)
+    run.slam.finish()
+    return run.slam
+
+
+def test_a_full_turn_closes_a_loop_and_half_a_turn_does_not():
+    slam = _run_turn(370.0)
+    accepted = [loop for loop in slam.loops if loop.accepted]
+    assert accepted, [loop.reason for loop in slam.loops]
+    loop = accepted[0]
+    assert loop.frame >= 20 and loop.partner <= 3          # at 300+ degrees, back to the start
+    assert loop.loop_edge.i == loop.partner and loop.seconds["pose_graph"] < 1.0
+    assert slam.poses[loop.frame] is not None and len(loop.graph) == 2     # pose graph, BA, pose graph
+    half = _run_turn(180.0)
+    assert half.loops == [] and half.loop_detector.pending == []
