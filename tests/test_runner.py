@@ -1,6 +1,7 @@
 """`rigsplat run` end to end on a tiny simulated sequence: the files a user gets."""
 import json
 
+import numpy as np
 import pytest
 
 from gs_core.config import SlamConfig
@@ -32,3 +33,21 @@ def test_run_writes_trajectories_map_metrics_and_report(tmp_path):
     for name in ("trajectory_xy", "translation_error", "color_views", "depth_error"):
         assert (tmp_path / "report" / f"{name}.png").stat().st_size > 1000
     assert metrics["gaussians"] == written["gaussians"] > 0
+
+
+def test_a_short_sequence_tracks_within_a_centimetre_without_the_motor_prior(tmp_path):
+    """Constant velocity instead of the encoder: tracking must find every turn itself. A tracker
+    that never moves the pose would leave the rig where it started: centimetres off."""
+    config = SlamConfig()
+    config.tracking.use_motor_prior = False
+    config.loop.enabled = False
+    config.mapping.iterations, config.mapping.iterations_keyframe = 4, 8
+    source = simulated("room", 3.0, None, 20, 160, 120, 0)
+    metrics = run_sequence(source, tmp_path, config, progress=False)
+    ate_cm = 100 * metrics["trajectory"]["mid_unaligned"]["rmse_m"]
+    truth = [frame.T_world_rig_gt for frame in source.frames()]
+    mid = source.rig.camera("mid").T_base_cam
+    standing_still_cm = 100 * np.sqrt(np.mean([np.sum(((truth[0] @ mid)[:3, 3] - (T @ mid)[:3, 3]) ** 2)
+                                               for T in truth]))
+    assert standing_still_cm > 3.0
+    assert ate_cm < 1.0, ate_cm

@@ -166,3 +166,20 @@ def test_bad_frames_are_skipped_with_a_counted_reason():
     assert dict(slam.skipped) == {"no_depth": 2, "missing_camera": 1, "out_of_order": 1}
     assert slam.process(good[2]) is not None        # and the run goes on
     assert sorted(slam.poses) == [0, 2]
+
+
+def test_mapping_lowers_the_mapping_loss():
+    from gs_core.mapping import frame_target
+    from gs_core.sources import simulated
+    source = simulated("room", 3.0, None, 1, 64, 48, 0)
+    frame = next(source.frames())
+    config = SlamConfig()
+    gmap = GaussianMap()
+    mapper = Mapper(source.rig, config.mapping, config.densify, "cpu")
+    mapper.bind(gmap)
+    views = {c.name: view_of(c, frame.images[c.name], torch.device("cpu")) for c in source.rig.cameras}
+    mapper.densify(gmap, views, frame.T_world_rig_gt, 0, frame.timestamp)
+    with torch.no_grad():       # colours off by up to +-0.1: something for mapping to fix
+        gmap.colors.add_(0.2 * torch.rand(gmap.colors.shape, generator=torch.Generator().manual_seed(0)) - 0.1)
+    losses = mapper.optimise(gmap, [frame_target(views, frame.T_world_rig_gt, config.mapping.lambda_side)], 15)
+    assert losses[-1] < 0.8 * losses[0], losses

@@ -5,6 +5,7 @@ A YAML file overrides any subset: `rigsplat run SEQ --config cfg.yaml`, or a nod
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,7 +148,8 @@ class SlamConfig:
         return _build(cls, data or {}, source, "")
 
     @classmethod
-    def load(cls, path: str | Path) -> "SlamConfig":
+    def load(cls, path: str | Path, base: "SlamConfig | None" = None) -> "SlamConfig":
+        """The YAML file's keys over `base` (default: the paper's defaults)."""
         path = Path(path)
         try:
             data = yaml.safe_load(path.read_text())
@@ -155,7 +157,7 @@ class SlamConfig:
             raise ConfigError(f"{path}: cannot read the configuration: {exc}") from exc
         if data is not None and not isinstance(data, dict):
             raise ConfigError(f"{path}: must be a mapping at the top level")
-        return cls.from_dict(data, str(path))
+        return _build(cls, data or {}, str(path), "", copy.deepcopy(base) if base is not None else None)
 
 
 def baseline_splatam_like() -> SlamConfig:
@@ -171,20 +173,20 @@ def baseline_splatam_like() -> SlamConfig:
     return config
 
 
-def _build(cls, data: dict, source: str, prefix: str):
+def _build(cls, data: dict, source: str, prefix: str, defaults=None):
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: '{prefix.rstrip('.') or '<top level>'}' must be a mapping")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = set(data) - set(fields)
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {', '.join(prefix + k for k in sorted(unknown))}")
-    defaults = cls()
+    defaults = cls() if defaults is None else defaults
     values = {}
     for name, value in data.items():
         default = getattr(defaults, name)
         key = prefix + name
         if dataclasses.is_dataclass(default):
-            values[name] = _build(type(default), value, source, key + ".")
+            values[name] = _build(type(default), value, source, key + ".", default)
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"{source}: '{key}' must be true or false, got {value!r}")

@@ -43,6 +43,10 @@ class GaussianMap:
         self.opacity_logits = self._parameter(torch.empty(0))
         self.anchor_frame = torch.empty(0, dtype=torch.int64, device=self.device)
         self.anchor_time = torch.empty(0, dtype=torch.float64, device=self.device)
+        # A stable identity per Gaussian, increasing in the order they were added, so replicas
+        # of the map (another process's) can be told what was added, changed and removed.
+        self.ids = torch.empty(0, dtype=torch.int64, device=self.device)
+        self.next_id = 0
 
     def _parameter(self, values: torch.Tensor) -> torch.nn.Parameter:
         return torch.nn.Parameter(values.to(device=self.device, dtype=self.dtype).contiguous())
@@ -74,7 +78,9 @@ class GaussianMap:
     def append(self, means: torch.Tensor, log_scales: torch.Tensor, colors: torch.Tensor,
                opacity_logits: torch.Tensor, anchor_frame: int | torch.Tensor,
                anchor_time: float | torch.Tensor,
-               optimizer: torch.optim.Optimizer | None = None) -> None:
+               optimizer: torch.optim.Optimizer | None = None, ids: torch.Tensor | None = None) -> None:
+        """Append k Gaussians. ids: their identities when they copy another map's (they must
+        be above every id held here); by default the next k unused ones."""
         added = {"means": means, "log_scales": log_scales, "colors": colors,
                  "opacity_logits": opacity_logits}
         k = means.shape[0]
@@ -90,6 +96,16 @@ class GaussianMap:
             anchor_frame, dtype=torch.int64, device=self.device).expand(k)])
         self.anchor_time = torch.cat([self.anchor_time, torch.as_tensor(
             anchor_time, dtype=torch.float64, device=self.device).expand(k)])
+        if ids is None:
+            ids = torch.arange(self.next_id, self.next_id + k, dtype=torch.int64)
+        ids = torch.as_tensor(ids, dtype=torch.int64).to(self.device)
+        if ids.shape != (k,):
+            raise ValueError(f"ids must have shape ({k},), got {tuple(ids.shape)}")
+        if k and ((ids[1:] <= ids[:-1]).any() or (len(self.ids) and ids[0] <= self.ids[-1])):
+            raise ValueError("appended ids must increase and exceed every id in the map")
+        self.ids = torch.cat([self.ids, ids])
+        if k:
+            self.next_id = max(self.next_id, int(ids[-1]) + 1)
 
     def keep(self, keep: torch.Tensor, optimizer: torch.optim.Optimizer | None = None) -> None:
         """Keep only the Gaussians where the (N,) bool `keep` is true."""
@@ -100,6 +116,7 @@ class GaussianMap:
         self._replace(optimizer, n, lambda name, old: old[keep], lambda state: state[keep])
         self.anchor_frame = self.anchor_frame[keep]
         self.anchor_time = self.anchor_time[keep]
+        self.ids = self.ids[keep]
 
     def _replace(self, optimizer, n, new_values, new_state) -> None:
         """Swap every parameter for new_values(name, old) and, in `optimizer`, move its

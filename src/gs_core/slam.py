@@ -136,7 +136,7 @@ class RigSlam:
                 fresh = slice(before, len(self.map))
                 self.tracking_map.append(self.map.means[fresh], self.map.log_scales[fresh], self.map.colors[fresh],
                                          self.map.opacity_logits[fresh], self.map.anchor_frame[fresh],
-                                         self.map.anchor_time[fresh])
+                                         self.map.anchor_time[fresh], ids=self.map.ids[fresh])
         seconds["densify"] = time.perf_counter() - clock
         clock = time.perf_counter()
         kind = self.keyframes.add(frame, T)

@@ -102,8 +102,7 @@ def cmd_run(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = baseline_splatam_like() if args.baseline else SlamConfig()
     if args.config is not None:
-        config = SlamConfig.from_dict({**config.to_dict(), **SlamConfig.load(args.config).to_dict()},
-                                      str(args.config))
+        config = SlamConfig.load(args.config, base=config)
     if args.no_loop:
         config.loop.enabled = False
     if args.frames:
