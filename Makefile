@@ -11,7 +11,7 @@ setup:
 	@VENV=$(VENV) scripts/setup.sh
 
 demo: setup
-	@$(PY) scripts/demo.py --out $(OUT)/demo
+	@$(PY) -m rigsplat.cli launch --bag bags/sample_room3_160x120 --lockstep --out $(OUT)/demo
 
 test: setup
 	@$(PY) -m pytest -q

@@ -98,6 +98,8 @@ def main() -> int:
     parser.add_argument("--refine-iterations", type=int, default=300,
                         help="the iterative-optimisation row's map refinement (paper: 3000; CPU-bound here)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--name", default="ablation", help="results file bench/results/<name>.json (one per "
+                                                           "process when sequences run side by side)")
     parser.add_argument("--tau-t", type=int, default=0, help="override tau_t (frames), for quick looks at "
                                                              "coarser turns; 0: the paper's 60")
     args = parser.parse_args()
@@ -106,7 +108,7 @@ def main() -> int:
     for name in args.sequences:
         rows += run_sequence_rows(name, width, height, args.refine_iterations, args.frames or None,
                                   args.tau_t or None, args.threads)
-        write_results("ablation", {"size": [width, height], "refine_iterations": args.refine_iterations,
+        write_results(args.name, {"size": [width, height], "refine_iterations": args.refine_iterations,
                                    "rows": rows})
     return 0
 

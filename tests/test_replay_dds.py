@@ -1,4 +1,4 @@
-"""Bag replay and recording over DDS, and the demo pipeline, between separate processes."""
+"""Bag replay and recording over DDS, and the replay check (bag play -> live rig_driver), between separate processes."""
 import json
 import subprocess
 import sys
@@ -56,8 +56,8 @@ def test_record_live_topics_into_a_bag_that_reads_back(tmp_path):
     assert frames[-1].images["up"].rgb.shape == (48, 64, 3)
 
 
-def test_demo_replays_the_sample_bag_through_rig_driver(tmp_path):
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "demo.py"), "--out", str(tmp_path)],
+def test_the_replay_check_plays_the_sample_bag_through_rig_driver(tmp_path):
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_check.py"), "--out", str(tmp_path)],
                             capture_output=True, text=True, timeout=180, cwd=REPO)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "40 of 40 rig frames arrived complete" in result.stdout

@@ -90,18 +90,7 @@ class Mapper:
         return added
 
     def observation_splats(self, views: dict[str, View]) -> Gaussians:
-        """The frame's observation as fresh Gaussians in the rig frame, made exactly as
-        densification makes them (tracking's splatted target)."""
-        splats = GaussianMap(self.optimizer_device())
-        k = self.densify_config.subsample
-        for view in views.values():
-            grid = torch.zeros_like(view.depth, dtype=torch.bool)
-            grid[k // 2::k, k // 2::k] = True
-            splats.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
-                                  view.camera.T_base_cam, 0, 0.0, mask=(grid & (view.depth > 0)).cpu().numpy(),
-                                  radius_factor=float(k), opacity=self.densify_config.initial_opacity)
-        with torch.no_grad():
-            return Gaussians(*(t.detach() for t in splats.activated()))
+        return observation_splats(views, self.densify_config, self.optimizer_device())
 
     def optimizer_device(self) -> torch.device:
         return self.optimizer.param_groups[0]["params"][0].device if self.optimizer else torch.device("cpu")
@@ -141,6 +130,21 @@ class Mapper:
 
     def prune(self, gmap: GaussianMap) -> int:
         return gmap.prune(self.config.min_opacity, self.config.max_scale, optimizer=self.optimizer)
+
+
+def observation_splats(views: dict[str, View], densify: DensifyConfig, device: torch.device) -> Gaussians:
+    """The frame's observation as fresh Gaussians in the rig frame, made exactly as
+    densification makes them (tracking's splatted target)."""
+    splats = GaussianMap(device)
+    k = densify.subsample
+    for view in views.values():
+        grid = torch.zeros_like(view.depth, dtype=torch.bool)
+        grid[k // 2::k, k // 2::k] = True
+        splats.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
+                              view.camera.T_base_cam, 0, 0.0, mask=(grid & (view.depth > 0)).cpu().numpy(),
+                              radius_factor=float(k), opacity=densify.initial_opacity)
+    with torch.no_grad():
+        return Gaussians(*(t.detach() for t in splats.activated()))
 
 
 def frame_target(views: dict[str, View], T_world_rig: np.ndarray, lambda_side: float,

@@ -160,6 +160,17 @@ def pose_stamped(T: np.ndarray, stamp_ns: int, frame_id: str = WORLD_FRAME):
     return msg_class(POSE_STAMPED)(header=header(stamp_ns, frame_id), pose=pose_msg(T))
 
 
+def odometry(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: str):
+    """nav_msgs/Odometry with the pose only (no twist estimate: covariances left at zero)."""
+    vector = msg_class("geometry_msgs/msg/Vector3")
+    twist = msg_class("geometry_msgs/msg/Twist")(linear=vector(x=0.0, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0,
+                                                                                                    z=0.0))
+    return msg_class("nav_msgs/msg/Odometry")(
+        header=header(stamp_ns, frame_id), child_frame_id=child_frame_id,
+        pose=msg_class("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(T), covariance=np.zeros(36)),
+        twist=msg_class("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=np.zeros(36)))
+
+
 def transform_stamped(T: np.ndarray, stamp_ns: int, parent: str, child: str):
     return msg_class("geometry_msgs/msg/TransformStamped")(header=header(stamp_ns, parent), child_frame_id=child,
                                                            transform=transform_msg(T))

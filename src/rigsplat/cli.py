@@ -135,6 +135,57 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_launch(args) -> int:
+    import json
+    from gs_core.dataset import DatasetWriter
+    from gs_core.report import evaluate_run
+    from gs_core.sources import from_path
+    from rigsplat.launch import launch
+    if args.bag is None:
+        raise SystemExit("rigsplat launch: --bag is the source (the simulator runs through `rigsplat sim` "
+                         "and `bag convert` first)")
+    source = from_path(args.bag)
+    result = launch({"source": "bag", "path": str(args.bag)}, args.out, lockstep=args.lockstep,
+                    params_file=str(args.params) if args.params else None,
+                    config=str(args.config) if args.config else None, expected_frames=source.length)
+    print(f"launch: {result['frames_acknowledged']} frames mapped in {result['wall_s']:.1f} s; "
+          f"exit codes {result['exit_codes']}")
+    trajectory = args.out / "trajectory.txt"
+    if not trajectory.exists():
+        print(f"launch: the mapper wrote no trajectory; see the logs in {args.out}")
+        return 1
+    dataset = args.out / "source_dataset"
+    with DatasetWriter(dataset, source.rig) as writer:   # ground truth and images to score against
+        for frame in source.frames():
+            writer.write(frame)
+    keyframes = [int(v) for v in (args.out / "keyframes.txt").read_text().split()]
+    metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes)
+    result["ate_cm_mid_first_pose_known"] = _camera_ate_cm(source, trajectory, "mid")
+    (args.out / "launch.json").write_text(json.dumps(result, indent=2))
+    summary = metrics["views"]["summary"]
+    if result["ate_cm_mid_first_pose_known"] is not None:
+        print(f"ATE (mid camera, first pose known): {result['ate_cm_mid_first_pose_known']:.3f} cm")
+    print(f"PSNR keyframes {summary['keyframe']['psnr_db']}, others {summary['non_keyframe']['psnr_db']} dB; "
+          f"outputs in {args.out}")
+    return 0 if all(code == 0 for code in result["exit_codes"].values()) else 1
+
+
+def _camera_ate_cm(source, trajectory: Path, camera: str) -> float | None:
+    """ATE of one camera's positions, frames matched by stamp, without alignment (the rig
+    base turns in place, so its own positions say little)."""
+    import numpy as np
+    from gs_core.dataset import read_trajectory
+    from gs_core.trajectory import ate
+    stamps, poses = read_trajectory(trajectory)
+    truth = {round(f.timestamp, 6): f.T_world_rig_gt for f in source.frames() if f.T_world_rig_gt is not None}
+    pairs = [(truth[round(t, 6)], T) for t, T in zip(stamps, poses) if round(t, 6) in truth]
+    if not pairs:
+        return None
+    T_base_cam = source.rig.camera(camera).T_base_cam
+    gt, est = (np.stack([pair[k] @ T_base_cam for pair in pairs]) for k in (0, 1))
+    return 100.0 * ate(gt, est, align=False).summary()["rmse_m"]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rigsplat", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -183,6 +234,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", required=True, type=Path)
     run.add_argument("--config", type=Path, help="YAML overriding any SLAM parameter")
     run.add_argument("--no-loop", action="store_true", help="without loop closure")
+    launch = sub.add_parser("launch", help="the node suite (rig_driver, gs_tracker, gs_mapper, gs_loop) "
+                                           "as separate processes over DDS")
+    launch.add_argument("--bag", type=Path, help="replay this bag through rig_driver")
+    launch.add_argument("--lockstep", action="store_true", help="each frame waits until the previous is mapped")
+    launch.add_argument("--params", type=Path, help="ROS 2 parameter file for the nodes")
+    launch.add_argument("--config", type=Path, help="SLAM configuration (YAML) for the SLAM nodes")
+    launch.add_argument("--out", type=Path, required=True)
+    launch.set_defaults(func=cmd_launch)
     run.add_argument("--baseline", action="store_true", help="SplaTAM-like: middle camera, constant velocity")
     run.add_argument("--frames", type=int, default=0, help="stop after this many frames")
     run.set_defaults(func=cmd_run)

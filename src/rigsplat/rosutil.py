@@ -17,7 +17,11 @@ SENSOR_QOS = qos_profile_sensor_data
 # Frames in lockstep replay and acknowledgements: nothing may be lost.
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
-# Calibration and /tf_static: late joiners must still get them.
+# Map updates, tracked frames and loop closures: a lost one breaks a replica, and a burst
+# (a snapshot, a loop correction) must not push out the next ones.
+MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+# Calibration, /tf_static and the map cloud: late joiners must still get them.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 

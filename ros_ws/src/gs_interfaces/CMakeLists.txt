@@ -12,6 +12,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RigCamera.msg"
   "msg/RigFrame.msg"
   "msg/FrameAck.msg"
+  "msg/GaussianBlock.msg"
+  "msg/MapUpdate.msg"
+  "msg/TrackedFrame.msg"
+  "msg/LoopClosure.msg"
   DEPENDENCIES std_msgs sensor_msgs geometry_msgs builtin_interfaces
 )
 

@@ -84,9 +84,18 @@ class LoopCloser:
 
     def close(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
               gmap: GaussianMap, keyframes: KeyframeDatabase, device: torch.device) -> LoopClosureResult:
-        c = self.config.loop
+        """Both halves in one process (what `rigsplat run` does)."""
+        result = self.propose(candidate, poses, tracking_map)
+        if not result.accepted:
+            return result
+        return self.apply(result, poses, tracking_map, gmap, keyframes, device)
+
+    def propose(self, candidate: LoopCandidate, poses: dict[int, np.ndarray],
+                tracking_map: GaussianMap) -> LoopClosureResult:
+        """The loop server's half: the loop edge and the pose graph. `accepted` with the
+        optimised poses, or refused with a reason; nothing is changed."""
         seconds: dict[str, float] = {}
-        result = LoopClosureResult(candidate.frame_index, candidate.partner, False)
+        result = LoopClosureResult(candidate.frame_index, candidate.partner, False, seconds=seconds)
         if candidate.partner not in poses:
             result.reason = f"partner frame {candidate.partner} has no pose"
             return result
@@ -94,19 +103,27 @@ class LoopCloser:
         edge = self.loop_edge(candidate, poses, tracking_map)
         seconds["relative_pose"] = time.perf_counter() - clock
         result.loop_edge = edge
-
         clock = time.perf_counter()
-        odometry = odometry_edges(poses)
-        first = self.graph.optimise(poses, odometry + self.edges + [edge])
+        first = self.graph.optimise(poses, odometry_edges(poses) + self.edges + [edge])
         seconds["pose_graph"] = time.perf_counter() - clock
         result.graph.append(first)
         if edge in first.rejected:
             result.reason = "loop edge contradicts the odometry (rejected by the pose graph)"
-            result.seconds = seconds
             return result
-        new_poses = first.poses
-        self.edges.append(edge)
+        result.accepted = True
+        result.poses = first.poses
+        result.correction_m = _moved(poses, first.poses, candidate.frame_index)
+        return result
 
+    def apply(self, proposal: LoopClosureResult, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
+              gmap: GaussianMap, keyframes: KeyframeDatabase, device: torch.device) -> LoopClosureResult:
+        """The mapper's half, on an accepted proposal: Gaussian updating (or map refinement),
+        bundle adjustment and the last pose graph. `poses` are the poses before the loop."""
+        c = self.config.loop
+        result = proposal
+        seconds = result.seconds
+        new_poses = {i: result.poses.get(i, T) for i, T in poses.items()}
+        self.edges.append(result.loop_edge)
         clock = time.perf_counter()
         if c.gaussian_update:
             result.gaussians_moved = self.update_gaussians([gmap, tracking_map], poses, new_poses)
@@ -115,21 +132,18 @@ class LoopCloser:
             clock = time.perf_counter()
             self.refine_map(gmap, keyframes, new_poses, device)
             seconds["refine_map"] = time.perf_counter() - clock
-
         if c.bundle_adjustment:
             clock = time.perf_counter()
             adjusted = self.bundle_adjust(tracking_map, keyframes, new_poses, device)
             seconds["bundle_adjustment"] = time.perf_counter() - clock
             clock = time.perf_counter()
-            second = self.graph.optimise(new_poses, odometry + self.edges, fixed=adjusted)
+            second = self.graph.optimise(new_poses, odometry_edges(poses) + self.edges, fixed=adjusted)
             seconds["pose_graph_2"] = time.perf_counter() - clock
             result.graph.append(second)
             new_poses = second.poses
-        result.accepted = True
         result.poses = new_poses
-        result.correction_m = float(np.linalg.norm(new_poses[candidate.frame_index][:3, 3]
-                                                   - poses[candidate.frame_index][:3, 3]))
-        result.seconds = seconds
+        result.correction_m = _moved(poses, new_poses, result.frame)
+        edge = result.loop_edge
         log.info("loop %d-%d closed: F_j moved %.2f mm, %d Gaussians moved, %s", edge.i, edge.j,
                  1000 * result.correction_m, result.gaussians_moved,
                  ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
@@ -185,6 +199,10 @@ class LoopCloser:
         max_depth = self.config.densify.max_depth
         return {name: view_of(self.rig.camera(name), image, device, max_depth)
                 for name, image in stored.frame.images.items()}
+
+
+def _moved(before: dict[int, np.ndarray], after: dict[int, np.ndarray], index: int) -> float:
+    return float(np.linalg.norm(after[index][:3, 3] - before[index][:3, 3]))
 
 
 def _detached(gmap: GaussianMap) -> Gaussians:

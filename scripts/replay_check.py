@@ -1,12 +1,12 @@
-"""`make demo`: replay the demo bag over DDS through rig_driver and report what arrived.
+"""The transport path alone: replay the demo bag over DDS through rig_driver and report what arrived.
 
     bags/sample_room3_160x120  --rigsplat bag play (lockstep)-->  per-camera topics
         --> rig_driver (source: live, synchronising the three cameras) --> /rig/frame
         --> this script: counts frames, checks them, acknowledges each (lockstep), and
             writes the last frame's images to <out>/last_frame.png
 
-Separate processes, talking over Fast DDS on a private domain on localhost. Until the
-SLAM nodes exist this is the whole pipeline; they will hang off /rig/frame.
+Separate processes, talking over Fast DDS on a private domain on localhost; the live
+rig_driver path a real rig takes. `make demo` runs the whole SLAM node suite instead.
 """
 from __future__ import annotations
 

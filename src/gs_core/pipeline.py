@@ -1,0 +1,265 @@
+"""The SLAM's three roles, each usable alone: what a process of the node suite runs.
+
+    FrameTracker   rig frames in, rig poses out, against a map it is given (a replica)
+    MapBuilder     tracked frames in: densify, keyframes and rand-list, mapping, pruning;
+                   owns the Gaussian map and applies loop closures to it
+    LoopServer     tracked frames and a map replica in: detection, loop edge, pose graph
+
+RigSlam runs all three in one process on one map; the gs_tracker, gs_mapper and gs_loop
+nodes each run one, with the map kept in step by map_sync deltas. The classes hold the
+logic; whoever composes them only passes data along.
+"""
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .config import SlamConfig
+from .frames import RigFrameData
+from .gaussian_map import GaussianMap
+from .keyframes import KeyframeDatabase
+from .loop import LoopCandidate, LoopCloser, LoopClosureResult, LoopDetector
+from .mapping import Mapper, MappingTarget, camera_weight, frame_target, observation_splats
+from .rig import Rig
+from .tracking import PosePredictor, RigTracker, TrackingResult
+from .views import View, view_of
+
+log = logging.getLogger("rigsplat.slam")
+MIN_VALID_DEPTH_FRACTION = 0.01
+
+
+class FrameRejected(ValueError):
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def frame_views(rig: Rig, frame: RigFrameData, device: torch.device, max_depth: float,
+                names: list[str] | None = None) -> dict[str, View]:
+    return {name: view_of(rig.camera(name), image, device, max_depth)
+            for name, image in frame.images.items() if names is None or name in names}
+
+
+def mapping_cameras(rig: Rig, config: SlamConfig) -> list[str]:
+    names = list(config.mapping.cameras or rig.camera_names)
+    unknown = set(names) - set(rig.camera_names)
+    if unknown:
+        raise ValueError(f"mapping.cameras names unknown camera(s) {sorted(unknown)}")
+    return names
+
+
+def novel_set(gmap: GaussianMap, index: int, config: SlamConfig) -> torch.Tensor | None:
+    """The Gaussians tracking and the anti-forgetting views render (None: all of them)."""
+    if not config.loop.timestamps:
+        return None
+    return gmap.novel_mask(index, config.loop.tau_t)
+
+
+@dataclass
+class Tracked:
+    index: int
+    T_world_rig: np.ndarray
+    views: dict[str, View]
+    tracking: TrackingResult | None      # None for the first frame (its pose is given)
+
+
+class FrameTracker:
+    """Validates a frame and solves its rig pose against a map (the novel set of it)."""
+
+    def __init__(self, rig: Rig, config: SlamConfig, device: torch.device):
+        self.rig = rig
+        self.config = config
+        self.device = device
+        self.mapped = mapping_cameras(rig, config)
+        self.tracker = RigTracker(rig, config.tracking, config.backend)
+        self.predictor = PosePredictor(rig, config.tracking)
+        self.last_index: int | None = None
+        self.started = False
+
+    def validate(self, frame: RigFrameData) -> None:
+        missing = set(self.rig.camera_names) - set(frame.images)
+        if missing:
+            raise FrameRejected("missing_camera", f"frame {frame.index} lacks {sorted(missing)}")
+        if self.last_index is not None and frame.index <= self.last_index:
+            raise FrameRejected("out_of_order", f"frame {frame.index} after frame {self.last_index}")
+        for name in self.rig.camera_names:
+            image, cam = frame.images[name], self.rig.camera(name)
+            if image.rgb.shape != (cam.height, cam.width, 3) or image.depth.shape != (cam.height, cam.width):
+                raise FrameRejected("bad_size", f"camera {name} of frame {frame.index}")
+            valid = np.isfinite(image.depth) & (image.depth > 0)
+            if valid.mean() < MIN_VALID_DEPTH_FRACTION:
+                raise FrameRejected("no_depth", f"camera {name} of frame {frame.index} has "
+                                                f"{valid.mean():.1%} valid depth")
+
+    def track(self, frame: RigFrameData, gmap: GaussianMap, T_world_rig0: np.ndarray | None = None) -> Tracked:
+        """The frame's pose; validate() first. The first frame takes T_world_rig0 (or identity)."""
+        views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, list(self.rig.camera_names))
+        tracking = None
+        if not self.started:
+            T = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, dtype=np.float64)
+            self.predictor.start(T, frame.motor_angle)
+            self.started = True
+        else:
+            c = self.config.tracking
+            T_init = self.predictor.predict(frame.motor_angle)
+            splats = None
+            if c.target == "splatted":
+                splats = observation_splats({n: views[n] for n in self.mapped}, self.config.densify, self.device)
+            T_prior = self.predictor.prior(frame.motor_angle) if c.use_motor_prior else None
+            tracking = self.tracker.track(gmap, views, T_init, novel_set(gmap, frame.index, self.config), splats,
+                                          T_prior)
+            T = tracking.T_world_rig
+        self.predictor.record(T, frame.motor_angle)
+        self.last_index = frame.index
+        return Tracked(frame.index, T, views, tracking)
+
+    def rebase(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
+        self.predictor.rebase(T_world_rig, motor_angle)
+
+
+class MapBuilder:
+    """Owns the map (optimised) and the tracking map (as densified), the keyframe database and
+    every frame's pose; maps each tracked frame and applies loop closures."""
+
+    def __init__(self, rig: Rig, config: SlamConfig, device: torch.device):
+        self.rig = rig
+        self.config = config
+        self.device = device
+        self.map = GaussianMap(device)
+        self.tracking_map = GaussianMap(device)      # see TrackingConfig.map
+        self.mapped = mapping_cameras(rig, config)
+        self.mapper = Mapper(rig, config.mapping, config.densify, config.backend)
+        self.mapper.bind(self.map)
+        self.keyframes = KeyframeDatabase(rig, config.keyframes)
+        self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
+        self.closer = LoopCloser(rig, config, self.mapper, self.keyframes.middle, self.encoder_pose)
+        self.poses: dict[int, np.ndarray] = {}
+        self.timestamps: dict[int, float] = {}
+        self.motor_angles: dict[int, float] = {}
+
+    @property
+    def tracked_map(self) -> GaussianMap:
+        """The map tracking renders (and a tracker's replica copies)."""
+        mode = self.config.tracking.map
+        if mode not in ("fresh", "optimised"):
+            raise ValueError(f"tracking.map must be fresh or optimised, got {mode!r}")
+        return self.tracking_map if mode == "fresh" else self.map
+
+    def add(self, frame: RigFrameData, T: np.ndarray, views: dict[str, View] | None = None) -> tuple[int, str | None, list[float]]:
+        """Densify, store, map and prune for one tracked frame: (added, kind, mapping losses)."""
+        if not self.poses:
+            self.encoder.start(T, frame.motor_angle)
+        if views is None:
+            views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, self.mapped)
+        mapped = {name: views[name] for name in self.mapped}
+        before = len(self.map)
+        added = self.mapper.densify(self.map, mapped, T, frame.index, frame.timestamp)
+        if self.config.tracking.map == "fresh" and added:
+            with torch.no_grad():
+                fresh = slice(before, len(self.map))
+                self.tracking_map.append(self.map.means[fresh], self.map.log_scales[fresh], self.map.colors[fresh],
+                                         self.map.opacity_logits[fresh], self.map.anchor_frame[fresh],
+                                         self.map.anchor_time[fresh], ids=self.map.ids[fresh])
+        kind = self.keyframes.add(frame, T)
+        losses = self._map(frame, mapped, T, kind)
+        if frame.index % self.config.mapping.prune_every == 0:
+            self.mapper.prune(self.map)
+        self.poses[frame.index] = T
+        self.timestamps[frame.index] = frame.timestamp
+        self.motor_angles[frame.index] = frame.motor_angle
+        return added, kind, losses
+
+    def apply_loop(self, proposal: LoopClosureResult) -> LoopClosureResult:
+        """Gaussian updating, bundle adjustment, last pose graph; then every pose follows."""
+        before = dict(self.poses)
+        result = self.closer.apply(proposal, before, self.tracking_map, self.map, self.keyframes, self.device)
+        self.poses.update(result.poses)
+        self.keyframes.update_poses(result.poses)
+        return result
+
+    def encoder_pose(self, index: int) -> np.ndarray | None:
+        if not self.config.tracking.use_motor_prior:
+            return None
+        return self.encoder.prior(self.motor_angles.get(index, float("nan")))
+
+    # --- mapping -----------------------------------------------------------------------------
+    def _map(self, frame: RigFrameData, views: dict[str, View], T: np.ndarray, kind: str | None) -> list[float]:
+        c = self.config.mapping
+        iterations = c.iterations_keyframe if kind == "keyframe" else c.iterations
+        if iterations <= 0:
+            return []
+        targets = [frame_target(views, T, c.lambda_side)]
+        points = self.keyframes.sample_points(frame, T)
+        overlapping = self.keyframes.choose(points, frame.index, c.overlap_threshold, True, "keyframe")
+        if overlapping is not None:
+            stored = frame_views(self.rig, overlapping.frame, self.device, self.config.densify.max_depth, self.mapped)
+            targets.append(frame_target(stored, overlapping.T_world_rig, c.lambda_side))
+        if c.anti_forgetting:
+            for pool in ("keyframe", "rand"):
+                stored = self.keyframes.choose(points, frame.index, c.overlap_threshold, False, pool)
+                if stored is not None:
+                    targets.append(self._forgetting_target(stored, frame.index))
+        return self.mapper.optimise(self.map, targets, iterations)
+
+    def _forgetting_target(self, stored, current_index: int) -> MappingTarget:
+        """The middle camera of a non-overlapping frame; if it sees history and novel Gaussians
+        alike, only the novel ones are optimised against it (the paper)."""
+        middle = self.keyframes.middle
+        view = view_of(self.rig.camera(middle), stored.frame.images[middle], self.device,
+                       self.config.densify.max_depth)
+        novel = novel_set(self.map, current_index, self.config)
+        mask = novel if novel is not None and novel.any() and (~novel).any() else None
+        return MappingTarget([view], stored.T_world_rig, [camera_weight(middle, self.config.mapping.lambda_side)],
+                             mask)
+
+
+class LoopServer:
+    """Watches tracked frames for loops against a map (a replica) and proposes closures."""
+
+    def __init__(self, rig: Rig, config: SlamConfig, closer: LoopCloser):
+        self.config = config
+        self.detector = LoopDetector(config.loop, config.backend)
+        self.closer = closer
+        self.poses: dict[int, np.ndarray] = {}
+        self.proposals: list[LoopClosureResult] = []
+        self.refused: Counter[str] = Counter()
+
+    def observe(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
+                gmap: GaussianMap) -> LoopClosureResult | None:
+        """Record the frame's pose; a proposal when a run of candidates is complete."""
+        self.poses[index] = T
+        if not self.config.loop.enabled:
+            return None
+        candidate = self.detector.evaluate(gmap, views, T, index, motor_angle)
+        chosen = self.detector.offer(candidate, index)
+        return self._propose(chosen, gmap) if chosen is not None else None
+
+    def finish(self, gmap: GaussianMap) -> LoopClosureResult | None:
+        if not self.config.loop.enabled or not self.poses:
+            return None
+        chosen = self.detector.flush(max(self.poses))
+        return self._propose(chosen, gmap) if chosen is not None else None
+
+    def applied(self, result: LoopClosureResult) -> None:
+        """The mapper closed the loop: take its poses (and its edge, if another process's)."""
+        self.poses.update(result.poses)
+        if result.loop_edge is not None and all(e is not result.loop_edge for e in self.closer.edges):
+            self.closer.edges.append(result.loop_edge)
+
+    def _propose(self, candidate: LoopCandidate, gmap: GaussianMap) -> LoopClosureResult:
+        result = self.closer.propose(candidate, self.poses, gmap)
+        self.proposals.append(result)
+        if not result.accepted:
+            self.refused[result.reason] += 1
+            log.warning("loop at frame %d not closed: %s", candidate.frame_index, result.reason)
+        return result

@@ -1,0 +1,78 @@
+"""gs_loop: the loop-closure server.
+
+In:  /slam/tracked_frame gs_interfaces/TrackedFrame; /map/updates gs_interfaces/MapUpdate
+     (its replica of the map); /loop/applied gs_interfaces/LoopClosure (the mapper's result).
+Out: /loop/closure gs_interfaces/LoopClosure: the loop edge (measured against the history
+     Gaussians) and the pose graph's corrected poses, or a refusal with its reason;
+     /map/resync std_msgs/String when its replica missed an update.
+Detection, the loop edge and the GTSAM pose graph are gs_core's LoopServer; the mapper
+applies the Gaussian update and the bundle adjustment.
+"""
+from __future__ import annotations
+
+from gs_core import rosmsg, rosmsg_map
+from gs_core.loop import LoopCloser
+from gs_core.mapping import Mapper
+from gs_core.pipeline import LoopServer, frame_views, pick_device
+from gs_core.rig import Rig
+from rigsplat import slam_topics as topics
+from rigsplat.node_base import SlamNode
+from rigsplat.rosutil import MAP_QOS, message_type, run_node
+
+PARAMETERS = {"map_frame": rosmsg.WORLD_FRAME}
+
+
+class GsLoop(SlamNode):
+    def __init__(self):
+        super().__init__("gs_loop", PARAMETERS)
+        self.device = pick_device(self.config.device)
+        self.keep_replica(self.device)
+        self.server: LoopServer | None = None
+        self._proposals = self.create_publisher(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_PROPOSAL,
+                                                MAP_QOS)
+        self.create_subscription(message_type(rosmsg_map.TRACKED_FRAME), topics.TRACKED_FRAME, self._on_frame,
+                                 MAP_QOS, raw=True)
+        self.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_applied,
+                                 MAP_QOS, raw=True)
+
+    def on_rig(self, rig: Rig) -> None:
+        if self.server is None:
+            mapper = Mapper(rig, self.config.mapping, self.config.densify, self.config.backend)
+            closer = LoopCloser(rig, self.config, mapper, "mid" if "mid" in rig.camera_names else rig.camera_names[0],
+                                lambda index: None)
+            self.server = LoopServer(rig, self.config, closer)
+
+    def _on_frame(self, data: bytes) -> None:
+        parsed = self.parse_tracked_frame(data)
+        if parsed is None or self.server is None:
+            return
+        msg, frame, T = parsed
+        views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth)
+        try:
+            proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)
+        except Exception as exc:          # a failed detection must not stop the server
+            self.counts["frames_failed"] += 1
+            self.get_logger().error(f"loop detection on frame {frame.index} failed: {exc!r}")
+            return
+        self.counts["frames_observed"] += 1
+        if proposal is not None:
+            self.counts["loops_accepted" if proposal.accepted else "loops_refused"] += 1
+            self._proposals.publish(rosmsg.serialize(
+                rosmsg_map.loop_closure(proposal, rosmsg.header_ns(msg.header), self.params["map_frame"]),
+                rosmsg_map.LOOP_CLOSURE))
+
+    def _on_applied(self, data: bytes) -> None:
+        if self.server is None:
+            return
+        try:
+            self.server.applied(rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE)))
+        except rosmsg.MessageError as exc:
+            self.drop(exc.reason, f"loop closure: {exc}")
+
+
+def main(args=None) -> int:
+    return run_node(GsLoop, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,187 @@
+"""gs_tracker: rig frames in, rig poses out, against a replica of the mapper's map.
+
+In:  <frame_topic> gs_interfaces/RigFrame; /map/updates gs_interfaces/MapUpdate (reliable);
+     /loop/applied gs_interfaces/LoopClosure (reliable); the latched rig calibration.
+Out: /slam/pose geometry_msgs/PoseStamped (map), /slam/odometry nav_msgs/Odometry
+     (odom -> rig_base), /slam/path nav_msgs/Path (map), /tf map -> odom -> rig_base (REP-105:
+     odom -> rig_base is continuous, loop corrections go into map -> odom),
+     /slam/tracked_frame gs_interfaces/TrackedFrame (reliable) for the mapper and the loop
+     server, /map/resync std_msgs/String (its name, when its replica missed an update).
+
+`lockstep`: track frame k+1 only once the map update for frame k has arrived, so a replay
+gives what `rigsplat run` gives. Otherwise the tracker takes the newest frame and the
+replica as they are, and frames it could not take are counted as dropped.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from gs_core import rosmsg, rosmsg_map
+from gs_core.geometry import invert
+from gs_core.keyframes import KeyframeDatabase
+from gs_core.pipeline import FrameRejected, FrameTracker, pick_device
+from gs_core.rig import Rig
+from rigsplat import slam_topics as topics
+from rigsplat.node_base import SlamNode
+from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, SENSOR_QOS, message_type, run_node
+
+PARAMETERS = {
+    "frame_topic": "/rig/frame",
+    "reliable_frames": False,       # RigFrame QoS (lockstep replays publish reliably)
+    "lockstep": False,
+    "map_frame": rosmsg.WORLD_FRAME,
+    "odom_frame": "odom",
+    "base_frame": rosmsg.RIG_FRAME,
+    "replica_out": "",              # on shutdown, write the map replica here (PLY), for checks
+}
+ODOMETRY = "nav_msgs/msg/Odometry"
+PATH = "nav_msgs/msg/Path"
+
+
+class GsTracker(SlamNode):
+    def __init__(self):
+        super().__init__("gs_tracker", PARAMETERS)
+        p = self.params
+        self.device = pick_device(self.config.device)
+        self.keep_replica(self.device, self._on_update)
+        self.frontend: FrameTracker | None = None
+        self.schedule: KeyframeDatabase | None = None
+        self.pending: deque = deque()
+        self.awaiting_stamp: int | None = None        # lockstep: the map update we wait for
+        self.T_map_odom = np.eye(4)
+        self.path: dict[int, tuple[int, np.ndarray]] = {}     # index -> (stamp, T_map_rig)
+        self.angles: dict[int, float] = {}
+        self.last_index: int | None = None
+        self._pubs = {
+            "pose": self.create_publisher(message_type(rosmsg.POSE_STAMPED), topics.POSE, RELIABLE_QOS),
+            "odometry": self.create_publisher(message_type(ODOMETRY), topics.ODOMETRY, RELIABLE_QOS),
+            "path": self.create_publisher(message_type(PATH), topics.PATH, RELIABLE_QOS),
+            "tf": self.create_publisher(message_type(rosmsg.TF_MESSAGE), topics.TF, RELIABLE_QOS),
+            "tracked": self.create_publisher(message_type(rosmsg_map.TRACKED_FRAME), topics.TRACKED_FRAME, MAP_QOS),
+        }
+        frame_qos = RELIABLE_QOS if (p["reliable_frames"] or p["lockstep"]) else SENSOR_QOS
+        self.create_subscription(message_type(rosmsg.RIG_FRAME_MSG), p["frame_topic"], self._on_frame, frame_qos,
+                                 raw=True)
+        self.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_loop,
+                                 RELIABLE_QOS, raw=True)
+
+    def on_rig(self, rig: Rig) -> None:
+        if self.frontend is None:
+            self.frontend = FrameTracker(rig, self.config, self.device)
+            self.schedule = KeyframeDatabase(rig, self.config.keyframes)
+
+    # --- frames ------------------------------------------------------------------------------
+    def _on_frame(self, data: bytes) -> None:
+        if self.frontend is None:
+            self.drop("no_calibration", "rig frame before the rig calibration arrived")
+            return
+        try:
+            msg = rosmsg.deserialize(data, rosmsg.RIG_FRAME_MSG)
+            frame, _ = rosmsg.rig_frame_from_msg(msg, self.rig)
+            self.frontend.validate(frame)
+        except rosmsg.MessageError as exc:
+            self.drop(exc.reason, str(exc))
+            return
+        except FrameRejected as exc:
+            self.drop(exc.reason, str(exc))
+            return
+        except Exception as exc:          # a message rosbags cannot decode at all
+            self.drop("undecodable", str(exc))
+            return
+        if self.params["lockstep"] and self.awaiting_stamp is not None:
+            self.pending.append((msg, frame))
+            return
+        self._track(msg, frame)
+
+    def _track(self, msg, frame) -> None:
+        try:
+            self._track_frame(msg, frame)
+        except Exception as exc:          # one bad frame must not take the node (and its replica) down
+            self.counts["frames_failed"] += 1
+            self.get_logger().error(f"tracking frame {frame.index} failed: {exc!r}")
+
+    def _track_frame(self, msg, frame) -> None:
+        if self.last_index is not None and frame.index > self.last_index + 1:
+            self.counts["frames_missed_upstream"] += frame.index - self.last_index - 1
+        T0 = frame.T_world_rig_gt if self.last_index is None else None    # the first pose is known
+        clock = time.perf_counter()
+        tracked = self.frontend.track(frame, self.replica.map, T0)
+        self.counts["frames_tracked"] += 1
+        self.last_index = frame.index
+        stamp = rosmsg.stamp_to_ns(frame.timestamp)
+        self.path[frame.index] = (stamp, tracked.T_world_rig)
+        self.angles[frame.index] = frame.motor_angle
+        kind = "keyframe" if self.schedule.is_keyframe(frame.index) else \
+            "rand" if self.schedule.is_rand_frame(frame.index) else ""
+        self._pubs["tracked"].publish(rosmsg.serialize(
+            rosmsg_map.tracked_frame(msg, tracked.T_world_rig, kind, stamp, self.params["map_frame"]),
+            rosmsg_map.TRACKED_FRAME))
+        if self.params["lockstep"]:
+            self.awaiting_stamp = stamp
+        self._publish_pose(stamp, tracked.T_world_rig)
+        self.get_logger().debug(f"frame {frame.index} tracked in {time.perf_counter() - clock:.2f} s")
+
+    def _publish_pose(self, stamp: int, T_map_rig: np.ndarray) -> None:
+        p = self.params
+        T_odom_rig = invert(self.T_map_odom) @ T_map_rig
+        self._pubs["pose"].publish(rosmsg.serialize(rosmsg.pose_stamped(T_map_rig, stamp, p["map_frame"]),
+                                                    rosmsg.POSE_STAMPED))
+        odometry = rosmsg.odometry(T_odom_rig, stamp, p["odom_frame"], p["base_frame"])
+        self._pubs["odometry"].publish(rosmsg.serialize(odometry, ODOMETRY))
+        tf = rosmsg.msg_class(rosmsg.TF_MESSAGE)(transforms=[
+            rosmsg.transform_stamped(self.T_map_odom, stamp, p["map_frame"], p["odom_frame"]),
+            rosmsg.transform_stamped(T_odom_rig, stamp, p["odom_frame"], p["base_frame"])])
+        self._pubs["tf"].publish(rosmsg.serialize(tf, rosmsg.TF_MESSAGE))
+        self._publish_path(stamp)
+
+    def _publish_path(self, stamp: int) -> None:
+        frame_id = self.params["map_frame"]
+        poses = [rosmsg.pose_stamped(T, s, frame_id) for _, (s, T) in sorted(self.path.items())]
+        path = rosmsg.msg_class(PATH)(header=rosmsg.header(stamp, frame_id), poses=poses)
+        self._pubs["path"].publish(rosmsg.serialize(path, PATH))
+
+    # --- the map replica and loop closures ----------------------------------------------------
+    def _on_update(self, msg) -> None:
+        """Lockstep: the update of the last tracked frame releases the next frame."""
+        stamp = rosmsg.header_ns(msg.header)
+        if self.awaiting_stamp is not None and stamp >= self.awaiting_stamp:
+            self.awaiting_stamp = None
+            if self.pending:
+                self._track(*self.pending.popleft())
+
+    def _on_loop(self, data: bytes) -> None:
+        try:
+            accepted, poses = rosmsg_map.loop_closure_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE))
+        except rosmsg.MessageError as exc:
+            self.drop(exc.reason, f"loop closure: {exc}")
+            return
+        known = [i for i in poses if i in self.path]
+        if not accepted or not known or self.last_index is None:
+            return
+        newest = max(known)
+        correction = poses[newest] @ invert(self.path[newest][1])     # carries frames the loop did not see
+        odom_rig_before = invert(self.T_map_odom) @ self.path[self.last_index][1]
+        for index, (stamp, T) in list(self.path.items()):
+            self.path[index] = (stamp, poses[index] if index in poses else correction @ T)
+        T_last = self.path[self.last_index][1]
+        # Loop corrections go into map -> odom, so odom -> rig_base does not jump (REP-105).
+        self.T_map_odom = T_last @ invert(odom_rig_before)
+        self.frontend.rebase(T_last, self.angles[self.last_index])
+        self.counts["loops_applied"] += 1
+        self.get_logger().info(f"loop closure applied: frame {self.last_index} re-based "
+                               f"({1000 * np.linalg.norm(correction[:3, 3]):.1f} mm)")
+
+    def close(self) -> None:
+        if self.params["replica_out"]:
+            self.replica.map.save_ply(self.params["replica_out"])
+
+
+def main(args=None) -> int:
+    return run_node(GsTracker, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
