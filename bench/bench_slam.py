@@ -1,13 +1,15 @@
 """The SLAM on simulated sequences, side by side: rigsplat and the SplaTAM-like baseline.
 
     python -m bench.bench_slam [--sequences room3 room3n1 office3 office3n1] [--size 320x240]
-                               [--frames N] [--no-baseline]
+                               [--frames N] [--no-baseline] [--baseline-frames 40]
 
 For each sequence (the whole 370-degree turn unless --frames) it runs `run_sequence`
 without loop closure and records ATE (mid camera, first pose known, and aligned), PSNR /
 SSIM / depth L1 on keyframe and other views, seconds per frame (median, and the median of
-each quarter of the run, to show that time per frame stays flat). Results go to
-bench/results/slam.json; each run's outputs to bench/results/slam_runs/<name>/.
+each quarter of the run, to show that time per frame stays flat). The SplaTAM-like
+baseline runs on the first --baseline-frames frames of the clean sequences, with rigsplat
+on the same frames beside it. Results go to bench/results/slam.json; each run's outputs to
+bench/results/slam_runs/<name>_<variant>[_<frames>]/.
 """
 from __future__ import annotations
 
@@ -61,22 +63,30 @@ def main() -> int:
     parser.add_argument("--size", default="320x240")
     parser.add_argument("--frames", type=int, default=0, help="0: the whole turn")
     parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument("--baseline-frames", type=int, default=40,
+                        help="the baseline (and rigsplat beside it) on the first N frames of the clean sequences: "
+                             "it loses track on this rig after about 30 frames and its map then grows without "
+                             "bound (457k Gaussians and 44 s a frame by frame 62 of room3)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     runs_dir = RESULTS_DIR / "slam_runs"
     rows = []
-    variants = [("rigsplat", SlamConfig)] + ([] if args.no_baseline else [("splatam_like", baseline_splatam_like)])
-    # Every sequence with rigsplat first, then the baseline: results are written after each
-    # run, so a run cut short still holds the main figures.
-    for variant, make_config in variants:
-        for name in args.sequences:
+    # (variant, config, sequences, frames): every whole-turn rigsplat row first, results
+    # written after each run, so a run cut short still holds the main figures.
+    runs = [("rigsplat", SlamConfig, args.sequences, args.frames or None)]
+    if not args.no_baseline:
+        clean = [name for name in args.sequences if not parse_sequence(name)["noise"]]
+        runs += [("rigsplat", SlamConfig, clean, args.baseline_frames),
+                 ("splatam_like", baseline_splatam_like, clean, args.baseline_frames)]
+    for variant, make_config, sequences, frames in runs:
+        for name in sequences:
             spec = parse_sequence(name)
             config = make_config()
             config.threads = args.threads
             config.loop.enabled = False          # before loop closure, as the issue asks
-            source = simulated(spec["scene"], spec["deg"], spec["noise"], args.frames or None, width, height)
-            out = runs_dir / f"{name}_{variant}"
+            source = simulated(spec["scene"], spec["deg"], spec["noise"], frames, width, height)
+            out = runs_dir / (f"{name}_{variant}" + (f"_{frames}" if frames else ""))
             shutil.rmtree(out, ignore_errors=True)
             started = time.perf_counter()
             metrics = run_sequence(source, Path(out), config, progress=True)

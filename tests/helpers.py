@@ -1,6 +1,8 @@
 """Small synthetic rig sequences for tests that must not depend on the simulator."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from gs_core.frames import CameraImage, RigFrameData
@@ -25,3 +27,39 @@ def synthetic_frames(rig: Rig, count: int = 4, seed: int = 0, with_truth: bool =
 
 def small_rig() -> Rig:
     return default_rig(64, 48)
+
+
+# A SLAM configuration cheap enough for runs through the node suite in tests.
+FAST_SLAM = {"threads": 1, "mapping": {"iterations": 2, "iterations_keyframe": 4},
+             "tracking": {"iterations": [10, 6], "scales": [0.5, 1.0]}}
+
+
+def assert_same_map(replica_ply: Path, owner_ply: Path, min_gaussians: int = 1000) -> None:
+    """A replica holds the owner's Gaussians: same count, parameters and anchors."""
+    from gs_core.gaussian_map import GaussianMap
+    replica, owner = GaussianMap.load_ply(replica_ply), GaussianMap.load_ply(owner_ply)
+    assert len(replica) == len(owner) > min_gaussians, (len(replica), len(owner))
+    for name in ("means", "log_scales", "colors", "opacity_logits"):
+        np.testing.assert_allclose(getattr(replica, name).detach().numpy(), getattr(owner, name).detach().numpy(),
+                                   atol=1e-6)
+    np.testing.assert_array_equal(replica.anchor_frame.numpy(), owner.anchor_frame.numpy())
+
+
+def room_with_mapper(frames: int, width: int, height: int, cameras: tuple[str, ...] | None = None):
+    """The simulated room's first frames, each frame's views, and an empty map with a bound
+    Mapper under the default configuration: (source, frames, views, config, gmap, mapper)."""
+    import torch
+    from gs_core.config import SlamConfig
+    from gs_core.gaussian_map import GaussianMap
+    from gs_core.mapping import Mapper
+    from gs_core.sources import simulated
+    from gs_core.views import view_of
+    source = simulated("room", 3.0, None, frames, width, height, 0)
+    recorded = list(source.frames())
+    config = SlamConfig()
+    gmap = GaussianMap()
+    mapper = Mapper(source.rig, config.mapping, config.densify, "cpu")
+    mapper.bind(gmap)
+    names = cameras or tuple(c.name for c in source.rig.cameras)
+    views = [{n: view_of(source.rig.camera(n), f.images[n], torch.device("cpu")) for n in names} for f in recorded]
+    return source, recorded, views, config, gmap, mapper

@@ -13,7 +13,7 @@ from gs_core.rig import default_rig
 from gs_core.slam import RigSlam
 from gs_core.tracking import PosePredictor
 from gs_core.views import View, downsample, view_of
-from tests.helpers import synthetic_frames
+from tests.helpers import room_with_mapper, synthetic_frames
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -170,16 +170,29 @@ def test_bad_frames_are_skipped_with_a_counted_reason():
 
 def test_mapping_lowers_the_mapping_loss():
     from gs_core.mapping import frame_target
-    from gs_core.sources import simulated
-    source = simulated("room", 3.0, None, 1, 64, 48, 0)
-    frame = next(source.frames())
-    config = SlamConfig()
-    gmap = GaussianMap()
-    mapper = Mapper(source.rig, config.mapping, config.densify, "cpu")
-    mapper.bind(gmap)
-    views = {c.name: view_of(c, frame.images[c.name], torch.device("cpu")) for c in source.rig.cameras}
+    _, (frame,), (views,), config, gmap, mapper = room_with_mapper(1, 64, 48)
     mapper.densify(gmap, views, frame.T_world_rig_gt, 0, frame.timestamp)
     with torch.no_grad():       # colours off by up to +-0.1: something for mapping to fix
         gmap.colors.add_(0.2 * torch.rand(gmap.colors.shape, generator=torch.Generator().manual_seed(0)) - 0.1)
     losses = mapper.optimise(gmap, [frame_target(views, frame.T_world_rig_gt, config.mapping.lambda_side)], 15)
     assert losses[-1] < 0.8 * losses[0], losses
+
+
+def test_a_target_with_trainable_gaussians_renders_all_and_changes_only_those():
+    """The anti-forgetting rule with forgetting_render 'all': history Gaussians occlude and
+    blend as usual but keep their parameters; only the trainable (novel) ones move."""
+    from gs_core.mapping import MappingTarget
+    _, (frame,), (views,), _, gmap, mapper = room_with_mapper(1, 64, 48, cameras=("mid",))
+    view = views["mid"]
+    mapper.densify(gmap, views, frame.T_world_rig_gt, 0, frame.timestamp)
+    with torch.no_grad():
+        gmap.colors.add_(0.2 * torch.rand(gmap.colors.shape, generator=torch.Generator().manual_seed(0)) - 0.1)
+        gmap.colors.clamp_(0.0, 1.0)          # as mapping keeps them
+    trainable = torch.zeros(len(gmap), dtype=torch.bool)
+    trainable[::2] = True
+    before = {name: p.detach().clone() for name, p in gmap.parameters().items()}
+    losses = mapper.optimise(gmap, [MappingTarget([view], frame.T_world_rig_gt, [1.0], trainable=trainable)], 10)
+    assert losses[-1] < losses[0]
+    for name, p in gmap.parameters().items():
+        assert torch.equal(p.detach()[~trainable], before[name][~trainable]), name
+    assert not torch.equal(gmap.colors.detach()[trainable], before["colors"][trainable])

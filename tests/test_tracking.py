@@ -5,25 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from gs_core.config import SlamConfig
-from gs_core.gaussian_map import GaussianMap
-from gs_core.mapping import Mapper
 from gs_core.raster import se3_exp
-from gs_core.sources import simulated
 from gs_core.tracking import RigTracker
-from gs_core.views import view_of
+from tests.helpers import room_with_mapper
 
 
 @pytest.fixture(scope="module")
 def two_frames():
-    source = simulated("room", 3.0, None, 2, 320, 240, 0)
-    frames = list(source.frames())
-    config = SlamConfig()
-    gmap = GaussianMap()
-    mapper = Mapper(source.rig, config.mapping, config.densify, "cpu")
-    mapper.bind(gmap)
-    device = torch.device("cpu")
-    views = [{c.name: view_of(c, f.images[c.name], device) for c in source.rig.cameras} for f in frames]
+    source, frames, views, config, gmap, mapper = room_with_mapper(2, 320, 240)
     mapper.densify(gmap, views[0], frames[0].T_world_rig_gt, 0, frames[0].timestamp)
     return source.rig, frames, gmap, views, mapper.observation_splats(views[1]), config
 

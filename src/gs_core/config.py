@@ -71,14 +71,24 @@ class MappingConfig:
     lambda_side: float = 0.5              # paper: lambda, weight of the up/down cameras (0.4 real)
     ssim_weight: float = 0.2              # L_m = 0.8 L1(colour) + 0.2 D-SSIM + 2 L1(depth)
     depth_weight: float = 2.0
-    lr_means: float = 1e-4
-    lr_colors: float = 2.5e-3
+    # Measured on room3, 320x240, 40 frames, forgetting_render "all", keyframe PSNR / depth L1:
+    # (means 1e-4, colours 2.5e-3) 31.9 dB / 0.29 cm; (2e-4, 5e-3) 33.0 / 0.25;
+    # (2e-4, 1e-2) 32.6 / 0.26; (5e-4, 5e-3) 32.2 / 0.26; log-scale step 1e-3 instead: 32.0 / 0.31.
+    lr_means: float = 2e-4
+    lr_colors: float = 5e-3
     lr_opacity: float = 5e-2
     # Log-scale step. Splats start two pixels wide (densify.subsample) and must shrink where
-    # the texture is finer; measured on room3, first 30 frames, keyframe PSNR: 1e-3 -> 32.0 dB,
-    # 1e-2 -> 33.4 dB, 2e-2 (with lr_colors 5e-3) -> 33.4 dB.
+    # the texture is finer; measured on room3, first 30 frames (forgetting_render "novel"),
+    # keyframe PSNR: 1e-3 -> 32.0 dB, 1e-2 -> 33.4 dB, 2e-2 (with lr_colors 5e-3) -> 33.4 dB.
     lr_scales: float = 1e-2
     anti_forgetting: bool = True          # one keyframe and one rand-list frame not overlapping
+    # Where an anti-forgetting view holds history and novel Gaussians, only the novel ones are
+    # used: "novel" renders only them (the paper's wording), "all" renders the whole map and
+    # updates only them. Rendered alone, novel Gaussians are trained to stand in for the history
+    # ones behind and around them and turn into floaters over old views. Measured on room3,
+    # 320x240, 70 frames, no loop: keyframe PSNR 27.9 -> 32.0 dB, depth L1 3.90 -> 0.35 cm
+    # (frames 0-25: 17-26 dB -> 29-34 dB), same ATE (0.170 cm).
+    forgetting_render: str = "all"
     overlap_threshold: float = 0.2        # fraction of pixels of one view that reproject into another
     prune_every: int = 5
     min_opacity: float = 0.005

@@ -10,8 +10,9 @@ Map: with poses fixed, minimise over the map
     L_m   = 0.8 L1(colour) + 0.2 D-SSIM + 2 L1(depth)
 
 plus, against forgetting, the middle camera of one keyframe and one rand-list frame that
-do not overlap the current frame; in those only novel Gaussians are rendered when the view
-holds both history and novel ones.
+do not overlap the current frame; where such a view holds both history and novel
+Gaussians, only the novel ones are used (`mapping.forgetting_render`: "novel" renders only
+them, as the paper; "all" renders the whole map and updates only the novel ones).
 """
 from __future__ import annotations
 
@@ -37,6 +38,7 @@ class MappingTarget:
     T_world_rig: np.ndarray
     weights: list[float]
     mask: torch.Tensor | None = None     # which Gaussians to render (None: all)
+    trainable: torch.Tensor | None = None  # which rendered Gaussians this target may change (None: all)
 
 
 def camera_weight(name: str, lambda_side: float) -> float:
@@ -117,8 +119,8 @@ class Mapper:
             self.optimizer.zero_grad(set_to_none=True)
             total = 0.0
             for target in targets:
-                outputs = render(gmap, [v.camera for v in target.views], target.T_world_rig, mask=target.mask,
-                                 backend=self.backend)
+                outputs = render(_frozen_outside(gmap, target.trainable), [v.camera for v in target.views],
+                                 target.T_world_rig, mask=target.mask, backend=self.backend)
                 for out, view, weight in zip(outputs, target.views, target.weights):
                     total = total + weight * view_loss(out, view, self.config)
             total.backward()
@@ -130,6 +132,14 @@ class Mapper:
 
     def prune(self, gmap: GaussianMap) -> int:
         return gmap.prune(self.config.min_opacity, self.config.max_scale, optimizer=self.optimizer)
+
+
+def _frozen_outside(gmap: GaussianMap, trainable: torch.Tensor | None):
+    """The map's Gaussians with gradients only where `trainable` is true."""
+    if trainable is None:
+        return gmap
+    return Gaussians(*(torch.where(trainable.view(-1, *([1] * (t.dim() - 1))), t, t.detach())
+                       for t in gmap.activated()))
 
 
 def observation_splats(views: dict[str, View], densify: DensifyConfig, device: torch.device) -> Gaussians:

@@ -132,6 +132,9 @@ class MapBuilder:
     every frame's pose; maps each tracked frame and applies loop closures."""
 
     def __init__(self, rig: Rig, config: SlamConfig, device: torch.device):
+        if config.mapping.forgetting_render not in ("novel", "all"):
+            raise ValueError(f"mapping.forgetting_render must be novel or all, got "
+                             f"{config.mapping.forgetting_render!r}")
         self.rig = rig
         self.config = config
         self.device = device
@@ -213,14 +216,17 @@ class MapBuilder:
 
     def _forgetting_target(self, stored, current_index: int) -> MappingTarget:
         """The middle camera of a non-overlapping frame; if it sees history and novel Gaussians
-        alike, only the novel ones are optimised against it (the paper)."""
+        alike, only the novel ones are optimised against it (the paper; see
+        MappingConfig.forgetting_render for what is rendered)."""
         middle = self.keyframes.middle
         view = view_of(self.rig.camera(middle), stored.frame.images[middle], self.device,
                        self.config.densify.max_depth)
         novel = novel_set(self.map, current_index, self.config)
-        mask = novel if novel is not None and novel.any() and (~novel).any() else None
-        return MappingTarget([view], stored.T_world_rig, [camera_weight(middle, self.config.mapping.lambda_side)],
-                             mask)
+        mixed = novel if novel is not None and novel.any() and (~novel).any() else None
+        weights = [camera_weight(middle, self.config.mapping.lambda_side)]
+        if self.config.mapping.forgetting_render == "all":
+            return MappingTarget([view], stored.T_world_rig, weights, trainable=mixed)
+        return MappingTarget([view], stored.T_world_rig, weights, mask=mixed)
 
 
 class LoopServer:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .config import SlamConfig
-from .dataset import write_trajectory
+from .dataset import read_trajectory, write_trajectory
 from .frames import RigFrameData
 from .report import ViewImages, plot_color_views, plot_depth_errors, plot_trajectory_xy, plot_translation_errors, \
     write_metrics_json
@@ -171,3 +171,16 @@ def _view_images(slam: RigSlam, source: FrameSource, frame: RigFrameData, backen
                                  out.color.clamp(0, 1).cpu().numpy(), image.depth, out.depth.cpu().numpy(),
                                  out.silhouette.cpu().numpy()))
     return images
+
+
+def camera_ate_cm(source: FrameSource, trajectory: Path, camera: str) -> float | None:
+    """ATE of one camera's positions, frames matched by stamp, without alignment (the rig
+    base turns in place, so its own positions say little)."""
+    stamps, poses = read_trajectory(trajectory)
+    truth = {round(f.timestamp, 6): f.T_world_rig_gt for f in source.frames() if f.T_world_rig_gt is not None}
+    pairs = [(truth[round(t, 6)], T) for t, T in zip(stamps, poses) if round(t, 6) in truth]
+    if not pairs:
+        return None
+    T_base_cam = source.rig.camera(camera).T_base_cam
+    gt, est = (np.stack([pair[k] @ T_base_cam for pair in pairs]) for k in (0, 1))
+    return 100.0 * ate(gt, est, align=False).summary()["rmse_m"]

@@ -5,10 +5,14 @@ In:  /slam/tracked_frame gs_interfaces/TrackedFrame; /map/updates gs_interfaces/
 Out: /loop/closure gs_interfaces/LoopClosure: the loop edge (measured against the history
      Gaussians) and the pose graph's corrected poses, or a refusal with its reason;
      /map/resync std_msgs/String when its replica missed an update.
+Action ~/optimise gs_interfaces/GlobalOptimise: finish detection now (the candidates a
+window still holds, as at the end of a sequence) and propose what it closes, with feedback.
 Detection, the loop edge and the GTSAM pose graph are gs_core's LoopServer; the mapper
 applies the Gaussian update and the bundle adjustment.
 """
 from __future__ import annotations
+
+from rclpy.action import ActionServer
 
 from gs_core import rosmsg, rosmsg_map
 from gs_core.loop import LoopCloser
@@ -20,6 +24,7 @@ from rigsplat.node_base import SlamNode
 from rigsplat.rosutil import MAP_QOS, message_type, run_node
 
 PARAMETERS = {"map_frame": rosmsg.WORLD_FRAME}
+GLOBAL_OPTIMISE = "gs_interfaces/action/GlobalOptimise"
 
 
 class GsLoop(SlamNode):
@@ -30,10 +35,10 @@ class GsLoop(SlamNode):
         self.server: LoopServer | None = None
         self._proposals = self.create_publisher(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_PROPOSAL,
                                                 MAP_QOS)
-        self.create_subscription(message_type(rosmsg_map.TRACKED_FRAME), topics.TRACKED_FRAME, self._on_frame,
-                                 MAP_QOS, raw=True)
-        self.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_applied,
-                                 MAP_QOS, raw=True)
+        self.subscribe_with_rig(rosmsg_map.TRACKED_FRAME, topics.TRACKED_FRAME, self._on_frame, MAP_QOS)
+        self.subscribe_with_rig(rosmsg_map.LOOP_CLOSURE, topics.LOOP_APPLIED, self._on_applied, MAP_QOS)
+        self._stamp = 0
+        self._optimise = ActionServer(self, message_type(GLOBAL_OPTIMISE), "~/optimise", self._run_optimise)
 
     def on_rig(self, rig: Rig) -> None:
         if self.server is None:
@@ -44,7 +49,7 @@ class GsLoop(SlamNode):
 
     def _on_frame(self, data: bytes) -> None:
         parsed = self.parse_tracked_frame(data)
-        if parsed is None or self.server is None:
+        if parsed is None:
             return
         msg, frame, T = parsed
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth)
@@ -55,15 +60,46 @@ class GsLoop(SlamNode):
             self.get_logger().error(f"loop detection on frame {frame.index} failed: {exc!r}")
             return
         self.counts["frames_observed"] += 1
+        self._stamp = rosmsg.header_ns(msg.header)
         if proposal is not None:
-            self.counts["loops_accepted" if proposal.accepted else "loops_refused"] += 1
-            self._proposals.publish(rosmsg.serialize(
-                rosmsg_map.loop_closure(proposal, rosmsg.header_ns(msg.header), self.params["map_frame"]),
-                rosmsg_map.LOOP_CLOSURE))
+            self._publish_proposal(proposal)
+
+    def _publish_proposal(self, proposal) -> None:
+        self.counts["loops_accepted" if proposal.accepted else "loops_refused"] += 1
+        self._proposals.publish(rosmsg.serialize(
+            rosmsg_map.loop_closure(proposal, self._stamp, self.params["map_frame"]), rosmsg_map.LOOP_CLOSURE))
+
+    def _run_optimise(self, goal):
+        result = message_type(GLOBAL_OPTIMISE).Result()
+        feedback = message_type(GLOBAL_OPTIMISE).Feedback(stage="detection: flushing the candidate window",
+                                                          progress=0.0)
+        goal.publish_feedback(feedback)
+        if self.server is None:
+            goal.abort()
+            result.success, result.message = False, "no rig calibration yet"
+            return result
+        try:
+            proposal = self.server.finish(self.replica.map)
+        except Exception as exc:          # the server must stay up for the next request
+            goal.abort()
+            self.counts["optimise_failed"] += 1
+            result.success, result.message = False, f"failed: {exc!r}"
+            return result
+        feedback.stage, feedback.progress = "loop edge and pose graph done", 1.0
+        goal.publish_feedback(feedback)
+        if proposal is not None:
+            self._publish_proposal(proposal)
+        goal.succeed()
+        result.success = True
+        result.loops_proposed = int(proposal is not None)
+        result.loops_accepted = int(proposal is not None and proposal.accepted)
+        result.message = ("no loop candidate pending" if proposal is None else
+                          f"loop {proposal.partner}-{proposal.frame}: "
+                          + ("proposed to the mapper" if proposal.accepted else f"refused ({proposal.reason})"))
+        self.get_logger().info(f"global optimisation: {result.message}")
+        return result
 
     def _on_applied(self, data: bytes) -> None:
-        if self.server is None:
-            return
         try:
             self.server.applied(rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE)))
         except rosmsg.MessageError as exc:

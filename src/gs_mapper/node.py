@@ -7,28 +7,43 @@ Out: /map/updates gs_interfaces/MapUpdate (reliable; after every frame and loop 
      every cloud_period_s), /loop/applied gs_interfaces/LoopClosure (the final poses after
      Gaussian updating and bundle adjustment), /rig/frame_ack gs_interfaces/FrameAck (a frame
      is acknowledged once mapped: lockstep replay waits for it).
+Services: ~/save and ~/load gs_interfaces/MapFile (the state a restarted mapper resumes
+from, in a folder), ~/reset std_srvs/Trigger (an empty map; replicas follow), ~/render
+gs_interfaces/RenderView (the map seen by one rig camera at a rig pose).
+State: with `state_dir` set (default <out_dir>/state) the state is saved every
+`autosave_every` mapped frames; `resume:=true` starts from it (replicas get a snapshot).
 On shutdown, with `out_dir` set: trajectory.txt (TUM, map <- rig base), trajectory_<camera>.txt,
-keyframes.txt, map.ply and tracking_map.ply (the map replicas follow).
+keyframes.txt, map.ply and tracking_map.ply (the map replicas follow), and the state.
 """
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
+import numpy as np
+
 from gs_core import rosmsg, rosmsg_map
 from gs_core.dataset import write_trajectory
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.pipeline import MapBuilder, pick_device
 from gs_core.rig import Rig
+from gs_core.state import StateError, load_state, save_state
+from gs_core.view_eval import render_views
 from rigsplat import slam_topics as topics
 from rigsplat.node_base import SlamNode
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type, run_node
+from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, to_rclpy
 
 PARAMETERS = {
     "map_frame": rosmsg.WORLD_FRAME,
     "cloud_period_s": 2.0,          # the PointCloud2 of the map at most this often (0: never)
     "out_dir": "",                  # where to write the trajectory and map on shutdown
+    "state_dir": "",                # saved state (default <out_dir>/state; empty and no out_dir: none)
+    "autosave_every": 10,           # mapped frames between saves of the state (0: only on request)
+    "resume": False,                # start from the state in state_dir
 }
+MAP_FILE = "gs_interfaces/srv/MapFile"
+RENDER_VIEW = "gs_interfaces/srv/RenderView"
+TRIGGER = "std_srvs/srv/Trigger"
 
 
 class GsMapper(SlamNode):
@@ -44,12 +59,25 @@ class GsMapper(SlamNode):
             "applied": self.create_publisher(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, MAP_QOS),
             "ack": self.create_publisher(message_type(rosmsg.FRAME_ACK), topics.FRAME_ACK, RELIABLE_QOS),
         }
-        self.create_subscription(message_type(rosmsg_map.TRACKED_FRAME), topics.TRACKED_FRAME, self._on_frame,
-                                 MAP_QOS, raw=True)
-        self.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_PROPOSAL, self._on_proposal,
-                                 MAP_QOS, raw=True)
-        self.create_subscription(message_type(rosmsg.STRING), topics.MAP_RESYNC, self._on_resync, RELIABLE_QOS,
-                                 raw=True)
+        self.subscribe_with_rig(rosmsg_map.TRACKED_FRAME, topics.TRACKED_FRAME, self._on_frame, MAP_QOS)
+        self.subscribe_with_rig(rosmsg_map.LOOP_CLOSURE, topics.LOOP_PROPOSAL, self._on_proposal, MAP_QOS)
+        self.subscribe_with_rig(rosmsg.STRING, topics.MAP_RESYNC, self._on_resync, RELIABLE_QOS)
+        self.create_service(message_type(MAP_FILE), "~/save", self._save_service)
+        self.create_service(message_type(MAP_FILE), "~/load", self._load_service)
+        self.create_service(message_type(TRIGGER), "~/reset", self._reset_service)
+        self.create_service(message_type(RENDER_VIEW), "~/render", self._render_service)
+        self.state_dir = self.params["state_dir"] or (str(Path(self.params["out_dir"]) / "state")
+                                                      if self.params["out_dir"] else "")
+        self._frames_since_save = 0
+        self._reacks_left = 0
+        self.create_timer(2.0, self._reacknowledge)
+        if self.params["resume"]:
+            if not self.state_dir:
+                raise SystemExit("resume:=true needs state_dir (or out_dir)")
+            try:
+                self._load(self.state_dir)
+            except StateError as exc:
+                raise SystemExit(f"cannot resume: {exc}") from exc
 
     def on_rig(self, rig: Rig) -> None:
         if self.builder is None:
@@ -57,7 +85,7 @@ class GsMapper(SlamNode):
 
     def _on_frame(self, data: bytes) -> None:
         parsed = self.parse_tracked_frame(data)
-        if parsed is None or self.builder is None:
+        if parsed is None:
             return
         msg, frame, T = parsed
         if self.builder.poses and frame.index <= max(self.builder.poses):
@@ -69,19 +97,40 @@ class GsMapper(SlamNode):
         except Exception as exc:          # one bad frame must not lose the map
             self.counts["frames_failed"] += 1
             self.get_logger().error(f"mapping frame {frame.index} failed: {exc!r}")
+            # Still answered, so a lockstep replay goes on without it instead of timing out.
+            stamp = rosmsg.header_ns(msg.header)
+            self._publish_update(stamp)
+            self._acknowledge(frame.index, stamp)
             return
         self.counts["frames_mapped"] += 1
+        self._reacks_left = 0
+        # Saved before anyone hears the frame is mapped: a mapper killed after its ack then
+        # resumes with the frame, and nothing upstream waits for a frame it lost.
+        self._frames_since_save += 1
+        every = int(self.params["autosave_every"])
+        if self.state_dir and every > 0 and self._frames_since_save >= every:
+            self._save(self.state_dir)
         stamp = rosmsg.header_ns(msg.header)
         self._publish_update(stamp)
-        self._pubs["ack"].publish(rosmsg.serialize(rosmsg.frame_ack(frame.index, stamp, self.get_name()),
-                                                   rosmsg.FRAME_ACK))
+        self._acknowledge(frame.index, stamp)
         self.get_logger().debug(f"frame {frame.index} ({kind or 'plain'}): {added} Gaussians added, "
                                 f"{time.perf_counter() - clock:.2f} s")
         self._maybe_publish_cloud(stamp)
 
-    def _on_proposal(self, data: bytes) -> None:
-        if self.builder is None:
+    def _acknowledge(self, index: int, stamp: int) -> None:
+        self._pubs["ack"].publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, self.get_name()), rosmsg.FRAME_ACK))
+
+    def _reacknowledge(self) -> None:
+        """After a resume: the dead mapper may have saved its last frame but not acknowledged
+        it, and a lockstep driver waits for that. Repeated (acks are idempotent) until the
+        next frame is mapped, since the driver may not have discovered this process yet."""
+        if self._reacks_left <= 0 or not self.builder.poses:
             return
+        self._reacks_left -= 1
+        last = max(self.builder.poses)
+        self._acknowledge(last, rosmsg.stamp_to_ns(self.builder.timestamps[last]))
+
+    def _on_proposal(self, data: bytes) -> None:
         try:
             proposal = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE))
         except rosmsg.MessageError as exc:
@@ -95,6 +144,7 @@ class GsMapper(SlamNode):
             return
         result = self.builder.apply_loop(proposal)
         self.counts["loops_applied"] += 1
+        self.counts["gaussians_moved"] += result.gaussians_moved
         stamp = time.time_ns()
         self._publish_update(stamp)
         self._pubs["applied"].publish(rosmsg.serialize(rosmsg_map.loop_closure(result, stamp, self.params["map_frame"]),
@@ -106,12 +156,90 @@ class GsMapper(SlamNode):
     def _on_resync(self, data: bytes) -> None:
         if self.builder is None:
             return
+        self._publish_snapshot()
+        self.counts["resyncs"] += 1
+
+    # --- state and services ---------------------------------------------------------------------
+    def _save(self, folder: str) -> Path:
+        path = save_state(folder, builder=self.builder, publisher=self.publisher)
+        self._frames_since_save = 0
+        self.counts["states_saved"] += 1
+        return path
+
+    def _load(self, folder: str) -> None:
+        """Take over a saved state and send every replica a snapshot of it."""
+        state = load_state(folder, self.device)
+        self.builder, self.publisher = state["builder"], state["publisher"]
+        self.rig = self.builder.rig
+        self.counts["states_loaded"] += 1
+        self._reacks_left = 10
+        self._publish_snapshot()
+        last = max(self.builder.poses) if self.builder.poses else None
+        self.get_logger().info(f"state loaded from {folder}: {len(self.builder.poses)} frames (last {last}), "
+                               f"{len(self.builder.map)} Gaussians, map version {self.publisher.version}")
+
+    def _save_service(self, request, response):
+        folder = request.path or self.state_dir
+        if self.builder is None or not folder:
+            response.success, response.message = False, "nothing to save yet" if folder else "no path and no state_dir"
+            return response
+        try:
+            response.path = str(self._save(folder))
+            response.success, response.message = True, f"{len(self.builder.poses)} frames saved"
+        except OSError as exc:
+            response.success, response.message = False, f"cannot save to {folder}: {exc}"
+        return response
+
+    def _load_service(self, request, response):
+        folder = request.path or self.state_dir
+        try:
+            self._load(folder)
+            response.success, response.path = True, folder
+            response.message = f"{len(self.builder.poses)} frames, {len(self.builder.map)} Gaussians"
+        except StateError as exc:
+            response.success, response.message = False, str(exc)
+        return response
+
+    def _reset_service(self, _request, response):
+        if self.rig is None:
+            response.success, response.message = False, "no rig calibration yet"
+            return response
+        self.builder = MapBuilder(self.rig, self.config, self.device)
+        self._publish_snapshot()
+        self.counts["resets"] += 1
+        response.success, response.message = True, "map, keyframes and poses cleared"
+        self.get_logger().info("reset: the map is empty")
+        return response
+
+    def _render_service(self, request, response):
+        if self.builder is None:
+            response.success, response.message = False, "no map yet"
+            return response
+        name = request.camera or self.builder.keyframes.middle
+        if name not in self.rig.camera_names:
+            response.success, response.message = False, f"no camera {name!r}; the rig has {self.rig.camera_names}"
+            return response
+        try:
+            T = rosmsg.pose_from_msg(from_rclpy(request.pose, "geometry_msgs/msg/Pose"))
+        except rosmsg.MessageError as exc:
+            response.success, response.message = False, f"pose: {exc}"
+            return response
+        out = render_views(self.builder.map, self.rig, T, [name], self.config.backend)[name]
+        silhouette = out.silhouette.cpu().numpy()
+        depth = np.where(silhouette >= 0.5, out.depth.cpu().numpy() / np.maximum(silhouette, 1e-6), 0.0)
+        rgb = (out.color.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+        stamp, frame_id = time.time_ns(), rosmsg.camera_frame(name)
+        response.color = to_rclpy(rosmsg.color_image(rgb, stamp, frame_id), rosmsg.IMAGE)
+        response.depth = to_rclpy(rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id), rosmsg.IMAGE)
+        response.success, response.message = True, f"{name}, {len(self.builder.map)} Gaussians"
+        return response
+
+    def _publish_snapshot(self) -> None:
         self._publish_update(time.time_ns())          # bring the version up to date first
         snapshot = self.publisher.snapshot(self.builder.tracked_map)
         self._pubs["updates"].publish(rosmsg.serialize(rosmsg_map.map_update(snapshot, time.time_ns(),
                                                                              self.params["map_frame"]),
                                                        rosmsg_map.MAP_UPDATE))
-        self.counts["resyncs"] += 1
 
     def _publish_update(self, stamp: int) -> None:
         delta = self.publisher.delta(self.builder.tracked_map)
@@ -130,9 +258,12 @@ class GsMapper(SlamNode):
         self._pubs["cloud"].publish(rosmsg.serialize(cloud, rosmsg_map.POINT_CLOUD2))
 
     def close(self) -> None:
+        super().close()
         out = self.params["out_dir"]
         if not out or self.builder is None or not self.builder.poses:
             return
+        if self.state_dir:
+            self._save(self.state_dir)
         save_outputs(self.builder, Path(out))
         self.get_logger().info(f"trajectory and map of {len(self.builder.poses)} frames written to {out}")
 

@@ -36,6 +36,7 @@ PARAMETERS = {
     "odom_frame": "odom",
     "base_frame": rosmsg.RIG_FRAME,
     "replica_out": "",              # on shutdown, write the map replica here (PLY), for checks
+    "lockstep_timeout_s": 30.0,     # lockstep: resend the frame and ask for a resync after this
 }
 ODOMETRY = "nav_msgs/msg/Odometry"
 PATH = "nav_msgs/msg/Path"
@@ -51,6 +52,9 @@ class GsTracker(SlamNode):
         self.schedule: KeyframeDatabase | None = None
         self.pending: deque = deque()
         self.awaiting_stamp: int | None = None        # lockstep: the map update we wait for
+        self._awaiting_since = 0.0
+        self._snapshot_releases: int | None = None    # the awaited stamp a requested snapshot releases
+        self._last_tracked: bytes | None = None
         self.T_map_odom = np.eye(4)
         self.path: dict[int, tuple[int, np.ndarray]] = {}     # index -> (stamp, T_map_rig)
         self.angles: dict[int, float] = {}
@@ -63,10 +67,12 @@ class GsTracker(SlamNode):
             "tracked": self.create_publisher(message_type(rosmsg_map.TRACKED_FRAME), topics.TRACKED_FRAME, MAP_QOS),
         }
         frame_qos = RELIABLE_QOS if (p["reliable_frames"] or p["lockstep"]) else SENSOR_QOS
-        self.create_subscription(message_type(rosmsg.RIG_FRAME_MSG), p["frame_topic"], self._on_frame, frame_qos,
-                                 raw=True)
+        self.subscribe_with_rig(rosmsg.RIG_FRAME_MSG, p["frame_topic"], self._on_frame, frame_qos,
+                                hold=p["reliable_frames"] or p["lockstep"])
         self.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_loop,
                                  RELIABLE_QOS, raw=True)
+        if p["lockstep"]:
+            self.create_timer(1.0, self._lockstep_watchdog)
 
     def on_rig(self, rig: Rig) -> None:
         if self.frontend is None:
@@ -75,9 +81,6 @@ class GsTracker(SlamNode):
 
     # --- frames ------------------------------------------------------------------------------
     def _on_frame(self, data: bytes) -> None:
-        if self.frontend is None:
-            self.drop("no_calibration", "rig frame before the rig calibration arrived")
-            return
         try:
             msg = rosmsg.deserialize(data, rosmsg.RIG_FRAME_MSG)
             frame, _ = rosmsg.rig_frame_from_msg(msg, self.rig)
@@ -116,11 +119,13 @@ class GsTracker(SlamNode):
         self.angles[frame.index] = frame.motor_angle
         kind = "keyframe" if self.schedule.is_keyframe(frame.index) else \
             "rand" if self.schedule.is_rand_frame(frame.index) else ""
-        self._pubs["tracked"].publish(rosmsg.serialize(
+        self._last_tracked = rosmsg.serialize(
             rosmsg_map.tracked_frame(msg, tracked.T_world_rig, kind, stamp, self.params["map_frame"]),
-            rosmsg_map.TRACKED_FRAME))
+            rosmsg_map.TRACKED_FRAME)
+        self._pubs["tracked"].publish(self._last_tracked)
         if self.params["lockstep"]:
             self.awaiting_stamp = stamp
+            self._awaiting_since = time.monotonic()
         self._publish_pose(stamp, tracked.T_world_rig)
         self.get_logger().debug(f"frame {frame.index} tracked in {time.perf_counter() - clock:.2f} s")
 
@@ -147,10 +152,29 @@ class GsTracker(SlamNode):
     def _on_update(self, msg) -> None:
         """Lockstep: the update of the last tracked frame releases the next frame."""
         stamp = rosmsg.header_ns(msg.header)
-        if self.awaiting_stamp is not None and stamp >= self.awaiting_stamp:
+        # The snapshot the watchdog asked for is the whole map as the mapper has it: nothing
+        # more will come for the awaited frame (a restarted mapper may never have seen it).
+        # Other updates (loop closures, snapshots, a resumed mapper's catch-up) are stamped
+        # with the mapper's clock and say nothing about the awaited frame.
+        answered = msg.full and self._snapshot_releases == self.awaiting_stamp
+        if self.awaiting_stamp is not None and (answered or stamp == self.awaiting_stamp):
             self.awaiting_stamp = None
             if self.pending:
                 self._track(*self.pending.popleft())
+
+    def _lockstep_watchdog(self) -> None:
+        """A reliable message can still be lost while DDS discovery is not complete (the mapper
+        not yet matched to this node when the frame went out, or the update back to it):
+        resend the frame (the mapper drops it as out of order if it has it) and ask for a
+        snapshot, whose arrival releases the next frame either way."""
+        if self.awaiting_stamp is None or time.monotonic() - self._awaiting_since < self.params["lockstep_timeout_s"]:
+            return
+        self.counts["lockstep_timeouts"] += 1
+        self._snapshot_releases = self.awaiting_stamp
+        self._pubs["tracked"].publish(self._last_tracked)
+        self.request_resync(f"no map update for frame {self.last_index} in "
+                            f"{self.params['lockstep_timeout_s']:.0f} s; frame resent")
+        self._awaiting_since = time.monotonic()
 
     def _on_loop(self, data: bytes) -> None:
         try:
@@ -170,11 +194,13 @@ class GsTracker(SlamNode):
         # Loop corrections go into map -> odom, so odom -> rig_base does not jump (REP-105).
         self.T_map_odom = T_last @ invert(odom_rig_before)
         self.frontend.rebase(T_last, self.angles[self.last_index])
+        self._publish_pose(self.path[self.last_index][0], T_last)      # the corrected path and map -> odom
         self.counts["loops_applied"] += 1
         self.get_logger().info(f"loop closure applied: frame {self.last_index} re-based "
                                f"({1000 * np.linalg.norm(correction[:3, 3]):.1f} mm)")
 
     def close(self) -> None:
+        super().close()
         if self.params["replica_out"]:
             self.replica.map.save_ply(self.params["replica_out"])
 

@@ -46,6 +46,7 @@ PARAMETERS = {
     "stats_period_s": 5.0,          # period of the counts on /diagnostics and in the log
     "wait_for_subscribers": 0,      # replay: hold the first frame until `wait_for_topic` has this many
     "wait_for_topic": "",           # ... subscribers (default: the frame topic)
+    "wait_for_calibration_subscribers": 0,   # replay: and until this many have matched the calibration
     "wait_timeout_s": 30.0,
     "sim_scene": "room",
     "sim_deg": 3.0,
@@ -117,13 +118,24 @@ class RigDriver(Node):
                                                        rosmsg.DIAGNOSTIC_ARRAY))
 
     def _wait_for_subscribers(self) -> None:
+        """Discovery runs per pair of processes: a node the launcher sees may not have matched
+        this new process yet, and a short replay can end (taking the latched calibration
+        with it) before it does."""
         wanted = int(self.params["wait_for_subscribers"])
         topic = self.params["wait_for_topic"] or self._frame_pub.topic_name
+        calibrated = int(self.params["wait_for_calibration_subscribers"])
+
+        def missing() -> str:
+            if wanted and self.count_subscribers(topic) < wanted:
+                return f"only {self.count_subscribers(topic)} of {wanted} subscribers on {topic}"
+            if calibrated and self._calibration_pub.get_subscription_count() < calibrated:
+                return (f"only {self._calibration_pub.get_subscription_count()} of {calibrated} subscribers "
+                        f"matched on {self._calibration_pub.topic_name}")
+            return ""
         deadline = time.monotonic() + float(self.params["wait_timeout_s"])
-        while wanted and self.count_subscribers(topic) < wanted and not self._stop.is_set():
+        while missing() and not self._stop.is_set():
             if time.monotonic() > deadline:
-                self.get_logger().warning(f"only {self.count_subscribers(topic)} of {wanted} subscribers on "
-                                          f"{topic} after {self.params['wait_timeout_s']} s; starting")
+                self.get_logger().warning(f"{missing()} after {self.params['wait_timeout_s']} s; starting")
                 return
             time.sleep(0.05)
 

@@ -139,6 +139,7 @@ def cmd_launch(args) -> int:
     import json
     from gs_core.dataset import DatasetWriter
     from gs_core.report import evaluate_run
+    from gs_core.runner import camera_ate_cm
     from gs_core.sources import from_path
     from rigsplat.launch import launch
     if args.bag is None:
@@ -160,7 +161,7 @@ def cmd_launch(args) -> int:
             writer.write(frame)
     keyframes = [int(v) for v in (args.out / "keyframes.txt").read_text().split()]
     metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes)
-    result["ate_cm_mid_first_pose_known"] = _camera_ate_cm(source, trajectory, "mid")
+    result["ate_cm_mid_first_pose_known"] = camera_ate_cm(source, trajectory, "mid")
     (args.out / "launch.json").write_text(json.dumps(result, indent=2))
     summary = metrics["views"]["summary"]
     if result["ate_cm_mid_first_pose_known"] is not None:
@@ -168,22 +169,6 @@ def cmd_launch(args) -> int:
     print(f"PSNR keyframes {summary['keyframe']['psnr_db']}, others {summary['non_keyframe']['psnr_db']} dB; "
           f"outputs in {args.out}")
     return 0 if all(code == 0 for code in result["exit_codes"].values()) else 1
-
-
-def _camera_ate_cm(source, trajectory: Path, camera: str) -> float | None:
-    """ATE of one camera's positions, frames matched by stamp, without alignment (the rig
-    base turns in place, so its own positions say little)."""
-    import numpy as np
-    from gs_core.dataset import read_trajectory
-    from gs_core.trajectory import ate
-    stamps, poses = read_trajectory(trajectory)
-    truth = {round(f.timestamp, 6): f.T_world_rig_gt for f in source.frames() if f.T_world_rig_gt is not None}
-    pairs = [(truth[round(t, 6)], T) for t, T in zip(stamps, poses) if round(t, 6) in truth]
-    if not pairs:
-        return None
-    T_base_cam = source.rig.camera(camera).T_base_cam
-    gt, est = (np.stack([pair[k] @ T_base_cam for pair in pairs]) for k in (0, 1))
-    return 100.0 * ate(gt, est, align=False).summary()["rmse_m"]
 
 
 def build_parser() -> argparse.ArgumentParser:

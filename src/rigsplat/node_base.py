@@ -2,8 +2,10 @@
 nodes a SLAM config file parameter and the rig from rig_driver's latched calibration."""
 from __future__ import annotations
 
+import json
 import time
-from collections import Counter
+from collections import Counter, deque
+from pathlib import Path
 
 from rclpy.node import Node
 
@@ -16,12 +18,13 @@ from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
 
 
 class CountingNode(Node):
-    """Declares `parameters` (plus stats_period_s) into self.params; counts dropped inputs by
-    reason and reports the counts in the log and on /diagnostics every stats_period_s."""
+    """Declares `parameters` (plus stats_period_s, counts_out) into self.params; counts dropped
+    inputs by reason and reports the counts in the log and on /diagnostics every stats_period_s
+    (and on shutdown to the file counts_out, if set)."""
 
     def __init__(self, name: str, parameters: dict):
         super().__init__(name)
-        defaults = {"stats_period_s": 5.0, **parameters}
+        defaults = {"stats_period_s": 5.0, "counts_out": "", **parameters}
         for key, default in defaults.items():
             self.declare_parameter(key, default)
         self.params = {key: self.get_parameter(key).value for key in defaults}
@@ -31,6 +34,11 @@ class CountingNode(Node):
         self._diagnostics = self.create_publisher(message_type(rosmsg.DIAGNOSTIC_ARRAY), "/diagnostics",
                                                   RELIABLE_QOS)
         self.create_timer(float(self.params["stats_period_s"]), self.log_counts)
+
+    def close(self) -> None:
+        """On shutdown: the counts to `counts_out` (JSON), for supervisors and tests."""
+        if self.params["counts_out"]:
+            Path(self.params["counts_out"]).write_text(json.dumps(dict(self.counts), indent=1, sort_keys=True))
 
     def drop(self, reason: str, detail: str) -> None:
         """Count a refused input and log the first, 10th, 100th... of each reason."""
@@ -51,15 +59,23 @@ class CountingNode(Node):
 
 
 class SlamNode(CountingNode):
-    """Adds `config` (a SLAM YAML file) and the rig from `calibration_topic`."""
+    """Adds `config` (a SLAM YAML file) and the rig from `calibration_topic`.
+
+    Inputs that need the rig are subscribed with `subscribe_with_rig`: what arrives before the
+    calibration is held (up to `max_held_before_calibration`) and handled once it is there.
+    The calibration is latched, but DDS discovery runs per pair of nodes: under load a node
+    can match the tracker (and get its first tracked frame) seconds before it matches
+    rig_driver, and a lockstep replay would wait for ever on a frame dropped for that."""
 
     def __init__(self, name: str, parameters: dict):
-        super().__init__(name, {"config": "", "calibration_topic": "/rig/calibration", **parameters})
+        super().__init__(name, {"config": "", "calibration_topic": "/rig/calibration",
+                                "max_held_before_calibration": 200, **parameters})
         try:
             self.config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
         except ConfigError as exc:
             raise SystemExit(str(exc)) from exc
         self.rig: Rig | None = None
+        self._held: deque = deque()
         self.create_subscription(message_type(rosmsg.STRING), self.params["calibration_topic"],
                                  self._on_calibration, LATCHED_QOS, raw=True)
 
@@ -70,16 +86,31 @@ class SlamNode(CountingNode):
             self.drop("bad_calibration", str(exc))
             return
         self.on_rig(self.rig)
+        if self._held:
+            self.get_logger().info(f"calibration arrived: handling {len(self._held)} inputs held for it")
+        while self._held:
+            callback, data = self._held.popleft()
+            callback(data)
 
     def on_rig(self, rig: Rig) -> None:
         """Called once the rig's calibration arrives (override to build what needs it)."""
 
+    def subscribe_with_rig(self, msg_type: str, topic: str, callback, qos, hold: bool = True) -> None:
+        """A raw subscription whose callback runs only once the rig is known (see the class);
+        hold=False drops what comes before (live sensor data is stale by then)."""
+        def hold_or_handle(data: bytes) -> None:
+            if self.rig is not None:
+                callback(data)
+            elif hold and len(self._held) < int(self.params["max_held_before_calibration"]):
+                self._held.append((callback, data))
+                self.counts["held_for_calibration"] += 1
+            else:
+                self.drop("no_calibration", f"{topic}: no rig calibration yet"
+                          + (f" and {len(self._held)} inputs already held" if hold else ""))
+        self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True)
 
     def parse_tracked_frame(self, data: bytes):
         """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable."""
-        if self.rig is None:
-            self.drop("no_calibration", "tracked frame before the rig calibration arrived")
-            return None
         try:
             msg = rosmsg.deserialize(data, rosmsg_map.TRACKED_FRAME)
             frame, _ = rosmsg.rig_frame_from_msg(msg.frame, self.rig)
@@ -101,6 +132,13 @@ class SlamNode(CountingNode):
                                  MAP_QOS, raw=True)
         return self.replica
 
+    def request_resync(self, why: str) -> None:
+        """Ask the mapper for a full snapshot of the map."""
+        self.get_logger().warning(f"{why}; asking the mapper for a resync")
+        self._resync.publish(rosmsg.serialize(rosmsg.string_msg(self.get_name()), rosmsg.STRING))
+        self._resync_requested = True
+        self.counts["resyncs_requested"] += 1
+
     def _on_map_update(self, data: bytes) -> None:
         try:
             msg = rosmsg.deserialize(data, rosmsg_map.MAP_UPDATE)
@@ -108,9 +146,7 @@ class SlamNode(CountingNode):
         except MapGap as exc:
             self.counts["map_gaps"] += 1
             if not self._resync_requested:
-                self.get_logger().warning(f"map replica out of step ({exc}); asking the mapper for a resync")
-                self._resync.publish(rosmsg.serialize(rosmsg.string_msg(self.get_name()), rosmsg.STRING))
-                self._resync_requested = True
+                self.request_resync(f"map replica out of step ({exc})")
             return
         except rosmsg.MessageError as exc:
             self.drop(exc.reason, f"map update: {exc}")

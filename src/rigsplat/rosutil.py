@@ -33,6 +33,20 @@ def message_type(typename: str):
     return getattr(module, name)
 
 
+def to_rclpy(message, typename: str):
+    """A gs_core.rosmsg (rosbags) message as the rclpy object services and actions need."""
+    from rclpy.serialization import deserialize_message
+    from gs_core import rosmsg
+    return deserialize_message(rosmsg.serialize(message, typename), message_type(typename))
+
+
+def from_rclpy(message, typename: str):
+    """An rclpy message as a gs_core.rosmsg (rosbags) message, for the parsers there."""
+    from rclpy.serialization import serialize_message
+    from gs_core import rosmsg
+    return rosmsg.deserialize(serialize_message(message), typename)
+
+
 def run_node(make_node: Callable[[], Node], args=None, on_ready: Callable[[Node], None] | None = None) -> int:
     """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive."""
     rclpy.init(args=args)

@@ -7,6 +7,7 @@ find_package(std_msgs REQUIRED)
 find_package(sensor_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
+find_package(action_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RigCamera.msg"
@@ -16,7 +17,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/MapUpdate.msg"
   "msg/TrackedFrame.msg"
   "msg/LoopClosure.msg"
-  DEPENDENCIES std_msgs sensor_msgs geometry_msgs builtin_interfaces
+  "srv/MapFile.srv"
+  "srv/RenderView.srv"
+  "action/GlobalOptimise.action"
+  DEPENDENCIES std_msgs sensor_msgs geometry_msgs builtin_interfaces action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

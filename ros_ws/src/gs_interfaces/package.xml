@@ -3,7 +3,7 @@
 <package format="3">
   <name>gs_interfaces</name>
   <version>0.1.0</version>
-  <description>Messages of rigsplat: bundled rig frames, frame acknowledgements (lockstep replay), and, as the SLAM grows, map updates and loop closures.</description>
+  <description>Messages, services and actions of rigsplat: bundled rig frames, frame acknowledgements (lockstep replay), map updates, tracked frames, loop closures; the mapper's save / load / render services and the loop server's global optimisation action.</description>
   <maintainer email="rigsplat@example.com">rigsplat maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -14,6 +14,7 @@
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
   <member_of_group>rosidl_interface_packages</member_of_group>

@@ -1,0 +1,119 @@
+"""The node suite over DDS when things go wrong: nodes killed mid-run, replay faster than
+the machine can track, malformed messages; and a loop closed through the nodes."""
+import json
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from gs_core.config import SlamConfig
+from gs_core.dataset import read_trajectory
+from gs_core.gaussian_map import GaussianMap
+from gs_core.runner import camera_ate_cm, run_sequence
+from gs_core.sources import from_path
+from rigsplat.launch import launch
+from tests.helpers import FAST_SLAM, assert_same_map
+from tests.test_cli_run import BAG
+
+FRAMES = 40
+
+
+def _config(root: Path, settings: dict) -> str:
+    path = root / "slam.yaml"
+    path.write_text(json.dumps(settings))        # JSON is YAML
+    return str(path)
+
+
+# --- nodes killed mid-run ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def killed_run(tmp_path_factory, ros_domain_id):
+    """gs_mapper killed (SIGKILL) after 12 mapped frames, gs_loop after 24; the launcher
+    restarts both, the mapper from the state it saves after every frame."""
+    root = tmp_path_factory.mktemp("killed")
+    kills = {"gs_mapper": 12, "gs_loop": 24}
+    killed = []
+
+    def kill_on_schedule(acked: int, processes: dict) -> None:
+        for name, after in kills.items():
+            if acked >= after and name not in killed:
+                os.kill(processes[name].pid, signal.SIGKILL)
+                killed.append(name)
+
+    result = launch({"source": "bag", "path": str(BAG)}, root / "dds", lockstep=True,
+                    config=_config(root, FAST_SLAM), expected_frames=FRAMES, progress=False, timeout_s=900,
+                    domain_id=ros_domain_id, on_progress=kill_on_schedule,
+                    node_parameters={"gs_mapper": {"autosave_every": 1}, "gs_tracker": {"lockstep_timeout_s": 5.0}})
+    return root, result, killed
+
+
+def test_a_killed_mapper_is_restarted_and_resumes_its_map(killed_run):
+    root, result, killed = killed_run
+    assert killed == ["gs_mapper", "gs_loop"]
+    assert result["restarts"]["gs_mapper"] == 1
+    assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    mapper = result["counts"]["gs_mapper"]          # of the restarted process
+    assert mapper["states_loaded"] == 1
+    stamps, _ = read_trajectory(root / "dds" / "trajectory.txt")
+    assert len(stamps) == FRAMES                      # no frame lost from the trajectory
+    # The restarted mapper went on with the saved map, not from an empty one (a fresh mapper
+    # would anchor all its Gaussians at frame 12 or later), and tracks as well as without the kill.
+    final = GaussianMap.load_ply(root / "dds" / "map.ply")
+    assert int(final.anchor_frame.min()) == 0 and mapper["frames_mapped"] <= FRAMES - 12
+    offline = run_sequence(from_path(BAG), root / "offline", SlamConfig.from_dict(FAST_SLAM), progress=False)
+    over_dds = camera_ate_cm(from_path(BAG), root / "dds" / "trajectory.txt", "mid")
+    assert over_dds <= 1.5 * 100 * offline["trajectory"]["mid_unaligned"]["rmse_m"] + 1e-3
+
+
+def test_a_restarted_loop_server_finds_its_replica_out_of_step_and_resyncs(killed_run):
+    root, result, _ = killed_run
+    assert result["restarts"]["gs_loop"] == 1
+    loop, mapper = result["counts"]["gs_loop"], result["counts"]["gs_mapper"]
+    assert loop["map_gaps"] >= 1 and loop["resyncs_requested"] >= 1, loop
+    assert mapper["resyncs"] >= 1, mapper
+    assert loop["frames_observed"] > 0
+    # Through both restarts the tracker's replica stayed equal to the mapper's map.
+    assert_same_map(root / "dds" / "tracker_replica.ply", root / "dds" / "tracking_map.ply")
+
+
+# --- real-time replay -----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def realtime_run(tmp_path_factory, ros_domain_id):
+    root = tmp_path_factory.mktemp("realtime")
+    result = launch({"source": "bag", "path": str(BAG), "rate": 1.0}, root / "dds", lockstep=False,
+                    config=_config(root, FAST_SLAM), progress=False, timeout_s=600, domain_id=ros_domain_id)
+    return root, result
+
+
+def test_real_time_replay_drops_frames_it_cannot_take_counts_them_and_goes_on(realtime_run):
+    _, result = realtime_run
+    tracker = result["counts"]["gs_tracker"]
+    assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    assert tracker["frames_missed_upstream"] > 0, tracker             # the machine cannot keep up at rate 1
+    assert tracker["frames_tracked"] >= 3, tracker                    # ... and it kept tracking
+    assert tracker["frames_tracked"] + tracker["frames_missed_upstream"] <= FRAMES
+    assert result["counts"]["gs_mapper"]["frames_mapped"] >= 3
+
+
+# --- a loop closed through the nodes ----------------------------------------------------------
+@pytest.fixture(scope="module")
+def loop_run(tmp_path_factory, ros_domain_id):
+    """A simulated 375-degree turn at 15 degrees a frame (80x60), tau_t half a turn."""
+    root = tmp_path_factory.mktemp("loop")
+    config = _config(root, {"loop": {"tau_t": 12, "min_history_hits": 200},
+                            "mapping": {"iterations": 3, "iterations_keyframe": 5}})
+    source = {"source": "sim", "sim_deg": 15.0, "sim_frames": 26, "sim_width": 80, "sim_height": 60}
+    result = launch(source, root / "dds", lockstep=True, config=config, expected_frames=26, progress=False,
+                    timeout_s=900, domain_id=ros_domain_id)
+    return root, result
+
+
+def test_a_full_turn_closes_a_loop_over_dds_and_the_mappers_gaussians_move(loop_run):
+    root, result = loop_run
+    assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    assert result["loops_applied"], (result["final_optimisation"], result["counts"]["gs_loop"])
+    loop = result["loops_applied"][0]
+    assert loop["frame_j"] >= 20 and loop["frame_i"] <= 3, loop        # 300+ degrees back to the start
+    assert result["counts"]["gs_mapper"]["gaussians_moved"] > 0
+    assert result["counts"]["gs_tracker"]["loops_applied"] >= 1        # re-based its pose
+    assert_same_map(root / "dds" / "tracker_replica.ply", root / "dds" / "tracking_map.ply", min_gaussians=100)
