@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 
 from rigsplat.cli import main
+from tests.helpers import FAST_SLAM
 
 BAG = Path(__file__).resolve().parents[1] / "bags" / "sample_room3_160x120"
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -22,3 +23,23 @@ def test_run_on_a_bag_with_a_config_file_over_the_baseline(tmp_path, capsys):
     assert metrics["config"]["mapping"]["iterations"] == 2               # ... and the file applies
     assert metrics["trajectory"]["mid_unaligned"]["poses"] == 6          # the bag carries ground truth
     assert "frames 6" in capsys.readouterr().out
+
+
+def test_launch_takes_exactly_one_source_and_live_needs_a_calibration(tmp_path):
+    with pytest.raises(SystemExit, match="exactly one source"):
+        main(["launch", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="exactly one source"):
+        main(["launch", "--bag", str(BAG), "--sim", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="needs --calibration"):
+        main(["launch", "--live", "--out", str(tmp_path)])
+
+
+def test_launch_on_a_simulated_sequence_runs_the_suite_and_evaluates_it(tmp_path, ros_domain_id):
+    out = tmp_path / "sim"
+    config = tmp_path / "fast.yaml"
+    config.write_text(json.dumps(FAST_SLAM))
+    assert main(["launch", "--sim", "--frames", "6", "--size", "80x60", "--lockstep", "--config", str(config),
+                 "--domain-id", str(ros_domain_id), "--out", str(out)]) == 0
+    result = json.loads((out / "launch.json").read_text())
+    assert result["frames_acknowledged"] == 6 and result["ate_cm_mid_first_pose_known"] < 1.0, result
+    assert (out / "metrics.json").exists() and (out / "map.ply").exists()

@@ -65,15 +65,15 @@ def test_a_killed_mapper_is_restarted_and_resumes_its_map(killed_run):
     assert over_dds <= 1.5 * 100 * offline["trajectory"]["mid_unaligned"]["rmse_m"] + 1e-3
 
 
-def test_a_restarted_loop_server_finds_its_replica_out_of_step_and_resyncs(killed_run):
+def test_a_restarted_loop_server_catches_up_with_a_snapshot_and_its_replica_ends_equal(killed_run):
     root, result, _ = killed_run
     assert result["restarts"]["gs_loop"] == 1
-    loop, mapper = result["counts"]["gs_loop"], result["counts"]["gs_mapper"]
-    assert loop["map_gaps"] >= 1 and loop["resyncs_requested"] >= 1, loop
-    assert mapper["resyncs"] >= 1, mapper
-    assert loop["frames_observed"] > 0
-    # Through both restarts the tracker's replica stayed equal to the mapper's map.
-    assert_same_map(root / "dds" / "tracker_replica.ply", root / "dds" / "tracking_map.ply")
+    loop = result["counts"]["gs_loop"]             # of the restarted process
+    # A new replica takes only a snapshot or a delta from version 0: it asks for one at its
+    # first update (or gets the one another replica asked for).
+    assert loop["map_snapshots"] >= 1 and loop["frames_observed"] > 0, loop
+    for replica in ("loop_replica.ply", "tracker_replica.ply"):
+        assert_same_map(root / "dds" / replica, root / "dds" / "tracking_map.ply")
 
 
 # --- real-time replay -----------------------------------------------------------------------

@@ -35,7 +35,6 @@ PARAMETERS = {
     "map_frame": rosmsg.WORLD_FRAME,
     "odom_frame": "odom",
     "base_frame": rosmsg.RIG_FRAME,
-    "replica_out": "",              # on shutdown, write the map replica here (PLY), for checks
     "lockstep_timeout_s": 30.0,     # lockstep: resend the frame and ask for a resync after this
 }
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -198,11 +197,6 @@ class GsTracker(SlamNode):
         self.counts["loops_applied"] += 1
         self.get_logger().info(f"loop closure applied: frame {self.last_index} re-based "
                                f"({1000 * np.linalg.norm(correction[:3, 3]):.1f} mm)")
-
-    def close(self) -> None:
-        super().close()
-        if self.params["replica_out"]:
-            self.replica.map.save_ply(self.params["replica_out"])
 
 
 def main(args=None) -> int:

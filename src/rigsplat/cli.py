@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -140,34 +141,54 @@ def cmd_launch(args) -> int:
     from gs_core.dataset import DatasetWriter
     from gs_core.report import evaluate_run
     from gs_core.runner import camera_ate_cm
-    from gs_core.sources import from_path
+    from gs_core.sources import from_path, simulated
     from rigsplat.launch import launch
-    if args.bag is None:
-        raise SystemExit("rigsplat launch: --bag is the source (the simulator runs through `rigsplat sim` "
-                         "and `bag convert` first)")
-    source = from_path(args.bag)
-    result = launch({"source": "bag", "path": str(args.bag)}, args.out, lockstep=args.lockstep,
+    chosen = [flag for flag, given in (("--bag", args.bag is not None), ("--sim", args.sim), ("--live", args.live))
+              if given]
+    if len(chosen) != 1:
+        raise SystemExit("rigsplat launch: give exactly one source: --bag B, --sim or --live")
+    source = None
+    if args.bag is not None:
+        source = from_path(args.bag)
+        parameters = {"source": "bag", "path": str(args.bag)}
+    elif args.sim:
+        width, height = (int(v) for v in args.size.split("x"))
+        source = simulated(args.scene, args.deg, args.noise or None, args.frames or None, width, height)
+        parameters = {"source": "sim", "sim_scene": args.scene, "sim_deg": args.deg, "sim_noise": args.noise,
+                      "sim_frames": args.frames, "sim_width": width, "sim_height": height}
+    else:
+        if args.calibration is None:
+            raise SystemExit("rigsplat launch --live needs --calibration rig.yaml (extrinsics and motor axis)")
+        parameters = {"source": "live", "calibration": str(args.calibration)}
+        print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C")
+    domain_id = args.domain_id
+    if domain_id is None and args.live:          # the robot's domain, where the camera drivers are
+        domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    result = launch(parameters, args.out, lockstep=args.lockstep and not args.live,
                     params_file=str(args.params) if args.params else None,
-                    config=str(args.config) if args.config else None, expected_frames=source.length)
+                    config=str(args.config) if args.config else None,
+                    expected_frames=source.length if source is not None else None,
+                    domain_id=domain_id, localhost_only=not args.live)
     print(f"launch: {result['frames_acknowledged']} frames mapped in {result['wall_s']:.1f} s; "
-          f"exit codes {result['exit_codes']}")
+          f"exit codes {result['exit_codes']}; restarts {result['restarts']}")
     trajectory = args.out / "trajectory.txt"
     if not trajectory.exists():
         print(f"launch: the mapper wrote no trajectory; see the logs in {args.out}")
         return 1
-    dataset = args.out / "source_dataset"
-    with DatasetWriter(dataset, source.rig) as writer:   # ground truth and images to score against
-        for frame in source.frames():
-            writer.write(frame)
-    keyframes = [int(v) for v in (args.out / "keyframes.txt").read_text().split()]
-    metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes)
-    result["ate_cm_mid_first_pose_known"] = camera_ate_cm(source, trajectory, "mid")
+    if source is not None:          # ground truth and images to score against
+        dataset = args.out / "source_dataset"
+        with DatasetWriter(dataset, source.rig) as writer:
+            for frame in source.frames():
+                writer.write(frame)
+        keyframes = [int(v) for v in (args.out / "keyframes.txt").read_text().split()]
+        metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes)
+        result["ate_cm_mid_first_pose_known"] = camera_ate_cm(source, trajectory, "mid")
+        summary = metrics["views"]["summary"]
+        if result["ate_cm_mid_first_pose_known"] is not None:
+            print(f"ATE (mid camera, first pose known): {result['ate_cm_mid_first_pose_known']:.3f} cm")
+        print(f"PSNR keyframes {summary['keyframe']['psnr_db']}, others {summary['non_keyframe']['psnr_db']} dB")
     (args.out / "launch.json").write_text(json.dumps(result, indent=2))
-    summary = metrics["views"]["summary"]
-    if result["ate_cm_mid_first_pose_known"] is not None:
-        print(f"ATE (mid camera, first pose known): {result['ate_cm_mid_first_pose_known']:.3f} cm")
-    print(f"PSNR keyframes {summary['keyframe']['psnr_db']}, others {summary['non_keyframe']['psnr_db']} dB; "
-          f"outputs in {args.out}")
+    print(f"outputs in {args.out}")
     return 0 if all(code == 0 for code in result["exit_codes"].values()) else 1
 
 
@@ -222,6 +243,18 @@ def build_parser() -> argparse.ArgumentParser:
     launch = sub.add_parser("launch", help="the node suite (rig_driver, gs_tracker, gs_mapper, gs_loop) "
                                            "as separate processes over DDS")
     launch.add_argument("--bag", type=Path, help="replay this bag through rig_driver")
+    launch.add_argument("--sim", action="store_true", help="rig_driver renders a simulated sequence "
+                        "(--scene, --deg, --noise, --frames, --size)")
+    launch.add_argument("--live", action="store_true", help="rig_driver synchronises the rig's camera topics "
+                        "(needs --calibration); runs until Ctrl-C")
+    launch.add_argument("--scene", choices=("room", "office"), default="room")
+    launch.add_argument("--deg", type=float, default=3.0, help="--sim: motor turn per frame (degrees)")
+    launch.add_argument("--noise", default="", help="--sim: noise model (n1) or none")
+    launch.add_argument("--frames", type=int, default=0, help="--sim: frame count (0: a little over a turn)")
+    launch.add_argument("--size", default="320x240", help="--sim: WIDTHxHEIGHT")
+    launch.add_argument("--calibration", type=Path, help="--live: rig.yaml")
+    launch.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a private one; --live: "
+                        "$ROS_DOMAIN_ID, and discovery beyond localhost)")
     launch.add_argument("--lockstep", action="store_true", help="each frame waits until the previous is mapped")
     launch.add_argument("--params", type=Path, help="ROS 2 parameter file for the nodes")
     launch.add_argument("--config", type=Path, help="SLAM configuration (YAML) for the SLAM nodes")

@@ -40,7 +40,7 @@ def node_command(module: str, parameters: dict[str, Any], params_file: str | Non
         command += ["--params-file", params_file]
     for key, value in parameters.items():
         text = str(value).lower() if isinstance(value, bool) else str(value)
-        command += ["-p", f"{key}:={text}"]
+        command += ["-p", f"{key}:={text or repr('')}"]      # rcl refuses a bare "key:="
     return command
 
 
@@ -51,15 +51,19 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            config: str | None = None, expected_frames: int | None = None, progress: bool = True,
            timeout_s: float = 3600.0, domain_id: int | None = None,
            node_parameters: dict[str, dict[str, Any]] | None = None, max_restarts: int = 3,
-           on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True) -> dict[str, Any]:
+           on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
+           localhost_only: bool = True) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
-    while the source plays (tests use it to kill nodes)."""
+    while the source plays (tests use it to kill nodes). localhost_only False lets a live
+    rig's camera drivers on other hosts be seen."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id, localhost_only=True,
+    env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id, localhost_only=localhost_only,
                           ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"))
+    # Node logs go to files: unbuffered, so a stalled run's log says where it stands.
+    env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
     common = {"config": config} if config else {}
     overrides = node_parameters or {}
     logs = {name: open(out / f"{name}.log", "w") for name in (*SLAM_NODES, "rig_driver")}
@@ -69,7 +73,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     own = {
         "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply")},
         "gs_mapper": {"out_dir": str(out)},
-        "gs_loop": {},
+        "gs_loop": {"replica_out": str(out / "loop_replica.ply")},
     }
 
     def start(name: str, parameters: dict) -> None:
@@ -109,7 +113,10 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         start("rig_driver", {**source_parameters, "lockstep": lockstep, "reliable_frames": True,
                              "publish_camera_topics": False, "ack_timeout_s": 120.0, "wait_for_subscribers": 1,
                              "wait_for_calibration_subscribers": len(SLAM_NODES), "wait_timeout_s": 60.0})
-        acked = watcher.follow(processes, expected_frames, progress, started + timeout_s, restart, on_progress)
+        try:
+            acked = watcher.follow(processes, expected_frames, progress, started + timeout_s, restart, on_progress)
+        except KeyboardInterrupt:     # Ctrl-C: stop (the nodes save what they have), no optimisation
+            acked, optimise_at_end = watcher.acked, False
         if optimise_at_end:
             loops = watcher.optimise(processes, restart, deadline=started + timeout_s)
     finally:
@@ -155,6 +162,9 @@ class _Watcher:
                                       raw=True)
         self.node.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_applied,
                                       MAP_QOS, raw=True)
+        from rclpy.action import ActionClient
+        self.GlobalOptimise = message_type("gs_interfaces/action/GlobalOptimise")
+        self.optimise_client = ActionClient(self.node, self.GlobalOptimise, "/gs_loop/optimise")
 
     def _on_ack(self, _data: bytes) -> None:
         self.acked += 1
@@ -204,28 +214,35 @@ class _Watcher:
                 restart(name)
 
     def optimise(self, processes: dict, restart: Callable[[str], None], deadline: float) -> dict:
-        """gs_loop's global optimisation, then (if it proposed a loop) the mapper applying it."""
-        from rclpy.action import ActionClient
-        from rigsplat.rosutil import message_type
-        client = ActionClient(self.node, message_type("gs_interfaces/action/GlobalOptimise"), "/gs_loop/optimise")
-        if not client.wait_for_server(timeout_sec=30.0):
+        """gs_loop's global optimisation, then (if it proposed a loop) the mapper applying it.
+
+        The client exists since the start of the run: a client made just now is not yet
+        known to the server, and its goal or the answer can be lost. A goal still not
+        answered after a while (a loop server restarted late) is sent again."""
+        if not self.optimise_client.wait_for_server(timeout_sec=30.0):
             return {"success": False, "message": "gs_loop's optimise action did not answer"}
         applied_before = self.applied
-        goal = client.send_goal_async(message_type("gs_interfaces/action/GlobalOptimise").Goal())
         result_future = None
-        while time.monotonic() < deadline:
+        for attempt in range(1, 4):
+            goal = self.optimise_client.send_goal_async(self.GlobalOptimise.Goal())
+            give_up = min(deadline, time.monotonic() + 15.0)
+            while time.monotonic() < give_up and not goal.done():
+                self._restart_dead(processes, restart)
+                self.rclpy.spin_once(self.node, timeout_sec=0.2)
+            if goal.done():
+                break
+        else:
+            return {"success": False, "message": "no answer to three goals"}
+        if not goal.result().accepted:
+            return {"success": False, "message": "goal refused"}
+        result_future = goal.result().get_result_async()
+        while time.monotonic() < deadline and not result_future.done():
             self._restart_dead(processes, restart)
             self.rclpy.spin_once(self.node, timeout_sec=0.2)
-            if result_future is None and goal.done():
-                if not goal.result().accepted:
-                    return {"success": False, "message": "goal refused"}
-                result_future = goal.result().get_result_async()
-            if result_future is not None and result_future.done():
-                break
-        if result_future is None or not result_future.done():
+        if not result_future.done():
             return {"success": False, "message": "no result before the deadline"}
         result = result_future.result().result
-        summary = {"success": result.success, "message": result.message,
+        summary = {"success": result.success, "message": result.message, "goals_sent": attempt,
                    "loops_proposed": result.loops_proposed, "loops_accepted": result.loops_accepted}
         # The mapper's Gaussian update and bundle adjustment take a while; its /loop/applied ends it.
         while result.loops_accepted and self.applied == applied_before and time.monotonic() < deadline:

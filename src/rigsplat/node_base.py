@@ -36,9 +36,12 @@ class CountingNode(Node):
         self.create_timer(float(self.params["stats_period_s"]), self.log_counts)
 
     def close(self) -> None:
-        """On shutdown: the counts to `counts_out` (JSON), for supervisors and tests."""
+        """On shutdown: the counts to `counts_out` (JSON), for supervisors and tests; the map
+        replica (if this node keeps one) to `replica_out`."""
         if self.params["counts_out"]:
             Path(self.params["counts_out"]).write_text(json.dumps(dict(self.counts), indent=1, sort_keys=True))
+        if self.params.get("replica_out") and getattr(self, "replica", None) is not None:
+            self.replica.map.save_ply(self.params["replica_out"])
 
     def drop(self, reason: str, detail: str) -> None:
         """Count a refused input and log the first, 10th, 100th... of each reason."""
@@ -123,7 +126,10 @@ class SlamNode(CountingNode):
 
     def keep_replica(self, device, on_update=None) -> MapReplica:
         """Follow the mapper's /map/updates into a replica; a missed update asks for a resync.
-        on_update(message) runs after each applied update."""
+        on_update(message) runs after each applied update. Parameter replica_out: on
+        shutdown, the replica is written there (PLY), for checks."""
+        self.declare_parameter("replica_out", "")
+        self.params["replica_out"] = self.get_parameter("replica_out").value
         self.replica = MapReplica(device)
         self._resync_requested = False
         self._resync = self.create_publisher(message_type(rosmsg.STRING), topics.MAP_RESYNC, RELIABLE_QOS)
@@ -153,6 +159,7 @@ class SlamNode(CountingNode):
             return
         if msg.full:
             self._resync_requested = False
+            self.counts["map_snapshots"] += 1
         self.counts["map_updates"] += 1
         if self._on_replica_update is not None:
             self._on_replica_update(msg)
