@@ -52,6 +52,9 @@ class GsLoop(SlamNode):
         if parsed is None:
             return
         msg, frame, T = parsed
+        if self.server.poses and frame.index <= max(self.server.poses):
+            self.drop("out_of_order", f"frame {frame.index} after frame {max(self.server.poses)} (a resend?)")
+            return
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth)
         try:
             proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)

@@ -36,6 +36,7 @@ PARAMETERS = {
     "odom_frame": "odom",
     "base_frame": rosmsg.RIG_FRAME,
     "lockstep_timeout_s": 30.0,     # lockstep: resend the frame and ask for a resync after this
+    "min_consumers": 0,             # lockstep: hold the first frame until this many match /slam/tracked_frame
 }
 ODOMETRY = "nav_msgs/msg/Odometry"
 PATH = "nav_msgs/msg/Path"
@@ -53,6 +54,8 @@ class GsTracker(SlamNode):
         self.awaiting_stamp: int | None = None        # lockstep: the map update we wait for
         self._awaiting_since = 0.0
         self._snapshot_releases: int | None = None    # the awaited stamp a requested snapshot releases
+        self._consumers_ok = False
+        self._started = time.monotonic()
         self._last_tracked: bytes | None = None
         self.T_map_odom = np.eye(4)
         self.path: dict[int, tuple[int, np.ndarray]] = {}     # index -> (stamp, T_map_rig)
@@ -93,10 +96,25 @@ class GsTracker(SlamNode):
         except Exception as exc:          # a message rosbags cannot decode at all
             self.drop("undecodable", str(exc))
             return
-        if self.params["lockstep"] and self.awaiting_stamp is not None:
+        if self.params["lockstep"] and (self.awaiting_stamp is not None or not self._consumers_matched()):
             self.pending.append((msg, frame))
             return
         self._track(msg, frame)
+
+    def _consumers_matched(self) -> bool:
+        """Lockstep: a tracked frame goes out only once `min_consumers` subscribers have matched
+        this node's publisher (a reliable volatile message sent before that is lost to them,
+        and lockstep would wait for its watchdog); after `lockstep_timeout_s`, regardless."""
+        if self._consumers_ok:
+            return True
+        wanted = int(self.params["min_consumers"])
+        if self._pubs["tracked"].get_subscription_count() >= wanted:
+            self._consumers_ok = True
+        elif time.monotonic() - self._started > self.params["lockstep_timeout_s"]:
+            self.get_logger().warning(f"only {self._pubs['tracked'].get_subscription_count()} of {wanted} "
+                                      f"consumers matched {topics.TRACKED_FRAME}; tracking anyway")
+            self._consumers_ok = True
+        return self._consumers_ok
 
     def _track(self, msg, frame) -> None:
         try:
@@ -166,6 +184,9 @@ class GsTracker(SlamNode):
         not yet matched to this node when the frame went out, or the update back to it):
         resend the frame (the mapper drops it as out of order if it has it) and ask for a
         snapshot, whose arrival releases the next frame either way."""
+        if self.awaiting_stamp is None and self.pending and self._consumers_matched():
+            self._track(*self.pending.popleft())          # held for the consumers to match
+            return
         if self.awaiting_stamp is None or time.monotonic() - self._awaiting_since < self.params["lockstep_timeout_s"]:
             return
         self.counts["lockstep_timeouts"] += 1

@@ -71,7 +71,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     restarts: dict[str, int] = {name: 0 for name in SLAM_NODES}
     started = time.monotonic()
     own = {
-        "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply")},
+        "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2},
         "gs_mapper": {"out_dir": str(out)},
         "gs_loop": {"replica_out": str(out / "loop_replica.ply")},
     }
