@@ -63,6 +63,8 @@ def main() -> int:
     parser.add_argument("--size", default="320x240")
     parser.add_argument("--frames", type=int, default=0, help="0: the whole turn")
     parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument("--baseline-only", action="store_true",
+                        help="only the baseline comparison (rigsplat and the baseline on --baseline-frames)")
     parser.add_argument("--baseline-frames", type=int, default=40,
                         help="the baseline (and rigsplat beside it) on the first N frames of the clean sequences: "
                              "it loses track on this rig after about 30 frames and its map then grows without "
@@ -74,7 +76,7 @@ def main() -> int:
     rows = []
     # (variant, config, sequences, frames): every whole-turn rigsplat row first, results
     # written after each run, so a run cut short still holds the main figures.
-    runs = [("rigsplat", SlamConfig, args.sequences, args.frames or None)]
+    runs = [] if args.baseline_only else [("rigsplat", SlamConfig, args.sequences, args.frames or None)]
     if not args.no_baseline:
         clean = [name for name in args.sequences if not parse_sequence(name)["noise"]]
         runs += [("rigsplat", SlamConfig, clean, args.baseline_frames),
