@@ -48,13 +48,10 @@ class GsLoop(SlamNode):
             self.server = LoopServer(rig, self.config, closer)
 
     def _on_frame(self, data: bytes) -> None:
-        parsed = self.parse_tracked_frame(data)
+        parsed = self.parse_tracked_frame(data, self.server.poses)
         if parsed is None:
             return
         msg, frame, T = parsed
-        if self.server.poses and frame.index <= max(self.server.poses):
-            self.drop("out_of_order", f"frame {frame.index} after frame {max(self.server.poses)} (a resend?)")
-            return
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth)
         try:
             proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)

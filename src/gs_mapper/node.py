@@ -84,13 +84,10 @@ class GsMapper(SlamNode):
             self.builder = MapBuilder(rig, self.config, self.device)
 
     def _on_frame(self, data: bytes) -> None:
-        parsed = self.parse_tracked_frame(data)
+        parsed = self.parse_tracked_frame(data, self.builder.poses)
         if parsed is None:
             return
         msg, frame, T = parsed
-        if self.builder.poses and frame.index <= max(self.builder.poses):
-            self.drop("out_of_order", f"frame {frame.index} after frame {max(self.builder.poses)}")
-            return
         clock = time.perf_counter()
         try:
             added, kind, _ = self.builder.add(frame, T)

@@ -112,12 +112,17 @@ class SlamNode(CountingNode):
                           + (f" and {len(self._held)} inputs already held" if hold else ""))
         self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True)
 
-    def parse_tracked_frame(self, data: bytes):
-        """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable."""
+    def parse_tracked_frame(self, data: bytes, handled: dict):
+        """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable
+        or not newer than every frame in `handled` (by index: a resend, or out of order)."""
         try:
             msg = rosmsg.deserialize(data, rosmsg_map.TRACKED_FRAME)
             frame, _ = rosmsg.rig_frame_from_msg(msg.frame, self.rig)
-            return msg, frame, rosmsg.pose_from_msg(msg.pose)
+            T = rosmsg.pose_from_msg(msg.pose)
+            if handled and frame.index <= max(handled):
+                self.drop("out_of_order", f"frame {frame.index} after frame {max(handled)}")
+                return None
+            return msg, frame, T
         except rosmsg.MessageError as exc:
             self.drop(exc.reason, str(exc))
         except Exception as exc:          # a message rosbags cannot decode at all
