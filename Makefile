@@ -5,21 +5,25 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test bench bench-sim bench-transport bench-raster bench-slam bench-ablation bags clean
+.PHONY: setup demo test bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
 
 demo: setup
-	@$(PY) -m rigsplat.cli launch --bag bags/sample_room3_160x120 --lockstep --out $(OUT)/demo
+	@$(PY) -m rigsplat.cli launch --bag bags/sample_room3_160x120 --lockstep --out $(OUT)/demo --overwrite
 
 test: setup
 	@$(PY) -m pytest -q
 
-bench: bench-sim bench-transport bench-raster bench-slam bench-ablation
+bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
+
+# What the save before each acknowledged frame costs at the end of a 320x240 turn.
+bench-state: setup
+	$(PY) -m bench.bench_state
 
 bench-transport: setup
 	$(PY) -m bench.bench_transport

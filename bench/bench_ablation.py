@@ -3,6 +3,9 @@
     python -m bench.bench_ablation [--sequences room3n1 office3n1] [--size 320x240]
                                    [--refine-iterations 300]
 
+Sequence names as in bench_slam (room3n2, workshop3n1-kinect-wide, ...); each row carries
+ATE and rotation error (RMSE and last frame), and the encoder-alone poses' errors.
+
 Rows (the paper's Tables on room3n1 / office3n1), plus the run without loop closure that
 the targets compare against:
     no_timestamp_no_pose_graph      tracking renders the whole map, no loop closure
@@ -23,11 +26,10 @@ import copy
 import shutil
 import time
 
-from bench.bench_slam import parse_sequence, summarise
+from bench.bench_slam import parse_sequence, source_for, summarise
 from bench.common import RESULTS_DIR, write_results
 from gs_core.config import SlamConfig
 from gs_core.runner import SequenceRun
-from gs_core.sources import simulated
 
 FULL = "timestamp_pose_graph_update"
 
@@ -48,7 +50,7 @@ def configure(row: str, config: SlamConfig, refine_iterations: int) -> None:
 def run_sequence_rows(name: str, width: int, height: int, refine_iterations: int, frames: int | None,
                       tau_t: int | None = None, threads: int = 0) -> list[dict]:
     spec = parse_sequence(name)
-    source = simulated(spec["scene"], spec["deg"], spec["noise"], frames, width, height)
+    source = source_for(spec, frames, width, height)
     config = SlamConfig()
     config.threads = threads
     if tau_t:

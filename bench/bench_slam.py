@@ -1,12 +1,17 @@
 """The SLAM on simulated sequences, side by side: rigsplat and the SplaTAM-like baseline.
 
     python -m bench.bench_slam [--sequences room3 room3n1 office3 office3n1] [--size 320x240]
-                               [--frames N] [--no-baseline] [--baseline-frames 40]
+                               [--frames N] [--no-baseline] [--baseline-frames 40] [--encoder-only]
 
-For each sequence (the whole 370-degree turn unless --frames) it runs `run_sequence`
-without loop closure and records ATE (mid camera, first pose known, and aligned), PSNR /
-SSIM / depth L1 on keyframe and other views, seconds per frame (median, and the median of
-each quarter of the run, to show that time per frame stays flat). The SplaTAM-like
+A sequence name is <scene><degrees per frame>[n1|n2][-kinect][-wide|-compact]: room3n2,
+office3n1, workshop3n1-kinect-wide (`kinect`: the Kinect-style disparity depth model;
+`wide` / `compact`: other rig geometries, RIG_PRESETS). For each sequence (the whole
+370-degree turn unless --frames) it runs `run_sequence` without loop closure and records
+ATE (mid camera, first pose known, and aligned), rotation error (first poses aligned; RMSE
+and last frame), the same for the encoder-alone poses, PSNR / SSIM / depth L1 on keyframe
+and other views, seconds per frame (median, and the median of each quarter of the run, to
+show that time per frame stays flat). --encoder-only skips the SLAM and records the
+encoder-alone rows only (bench/results/encoder_alone.json). The SplaTAM-like
 baseline runs on the first --baseline-frames frames of the clean sequences, with rigsplat
 on the same frames beside it. Results go to bench/results/slam.json; each run's outputs to
 bench/results/slam_runs/<name>_<variant>[_<frames>]/.
@@ -20,19 +25,52 @@ import time
 from pathlib import Path
 
 from bench.common import RESULTS_DIR, write_results
+import numpy as np
+
 from gs_core.config import SlamConfig, baseline_splatam_like
-from gs_core.runner import run_sequence
+from gs_core.runner import encoder_alone_metrics, run_sequence
 from gs_core.sources import simulated
 
-SEQUENCE = re.compile(r"^(room|office)(\d+)(n1)?$")
+SEQUENCE = re.compile(r"^(room|office|workshop)(\d+)(n1|n2)?((?:-[a-z]+)*)$")
+# Rig geometries unlike the default (10 cm spacing, 35 degree pitch, 8 cm arm).
+RIG_PRESETS = {
+    "wide": {"rig_spacing": 0.15, "rig_pitch_deg": 42.0, "rig_arm": 0.12},
+    "compact": {"rig_spacing": 0.06, "rig_pitch_deg": 28.0, "rig_arm": 0.04},
+}
+SUFFIXES = {"kinect": {"depth_noise": "kinect-disparity"}, **RIG_PRESETS}
 
 
 def parse_sequence(name: str) -> dict:
+    """{scene, deg, noise, options}: `options` are the other SimConfig fields the name sets."""
     match = SEQUENCE.match(name)
-    if not match:
-        raise SystemExit(f"sequence names look like room3, office3n1; got {name!r}")
-    scene, deg, noise = match.groups()
-    return {"scene": scene, "deg": float(deg), "noise": noise}
+    suffixes = match.group(4).split("-")[1:] if match else []
+    if not match or any(suffix not in SUFFIXES for suffix in suffixes):
+        raise SystemExit(f"sequence names look like room3, office3n2, workshop3n1-kinect-wide (suffixes: "
+                         f"{', '.join(SUFFIXES)}); got {name!r}")
+    scene, deg, noise, _ = match.groups()
+    options = {}
+    for suffix in suffixes:
+        options.update(SUFFIXES[suffix])
+    return {"scene": scene, "deg": float(deg), "noise": noise, "options": options}
+
+
+def source_for(spec: dict, frames: int | None, width: int, height: int):
+    return simulated(spec["scene"], spec["deg"], spec["noise"], frames, width, height, **spec["options"])
+
+
+def encoder_alone_row(name: str, frames: int | None, width: int, height: int) -> dict:
+    """The poses the encoder and calibration alone give (first pose known), against ground truth."""
+    source = source_for(parse_sequence(name), frames, width, height)
+    angles, truth = [], []
+    for frame in source.frames():
+        angles.append(frame.motor_angle)
+        truth.append(frame.T_world_rig_gt)
+    metrics = encoder_alone_metrics(source.rig, np.stack(truth), angles, "mid")
+    return {"sequence": name, "variant": "encoder_alone", "frames": len(angles),
+            "ate_cm_mid_first_pose_known": _cm(metrics["mid_unaligned"]),
+            "ate_cm_rig_first_pose_known": _cm(metrics["rig_unaligned"]),
+            "rot_err_deg": round(metrics["rotation"]["rmse_deg"], 4),
+            "rot_err_deg_last_frame": round(metrics["last_frame_rotation_error_deg"], 4)}
 
 
 def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
@@ -44,6 +82,10 @@ def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
         "gaussians": metrics["gaussians"], "wall_s": round(wall_s, 1),
         "ate_cm_mid_first_pose_known": _cm(trajectory.get("mid_unaligned")),
         "ate_cm_mid_aligned": _cm(trajectory.get("mid_aligned")),
+        "rot_err_deg": _round((trajectory.get("rotation") or {}).get("rmse_deg")),
+        "rot_err_deg_last_frame": _round(trajectory.get("last_frame_rotation_error_deg")),
+        "encoder_ate_cm_mid": _cm((trajectory.get("encoder_alone") or {}).get("mid_unaligned")),
+        "encoder_rot_err_deg": _round(((trajectory.get("encoder_alone") or {}).get("rotation") or {}).get("rmse_deg")),
         "psnr_db_keyframes": views["keyframe"]["psnr_db"], "psnr_db_other": views["non_keyframe"]["psnr_db"],
         "psnr_db_keyframes_mid": (views.get("keyframe_mid") or {}).get("psnr_db"),
         "ssim_keyframes": views["keyframe"]["ssim"],
@@ -55,6 +97,10 @@ def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
 
 def _cm(entry: dict | None) -> float | None:
     return None if not entry else round(entry["rmse_m"] * 100, 4)
+
+
+def _round(value: float | None) -> float | None:
+    return None if value is None else round(value, 4)
 
 
 def main() -> int:
@@ -70,8 +116,17 @@ def main() -> int:
                              "it loses track on this rig after about 30 frames and its map then grows without "
                              "bound (457k Gaussians and 44 s a frame by frame 62 of room3)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--encoder-only", action="store_true",
+                        help="no SLAM: the encoder-alone poses' errors only, into bench/results/encoder_alone.json")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
+    if args.encoder_only:
+        rows = []
+        for name in args.sequences:
+            rows.append(encoder_alone_row(name, args.frames or None, width, height))
+            print(rows[-1], flush=True)
+            write_results("encoder_alone", {"size": [width, height], "runs": rows})
+        return 0
     runs_dir = RESULTS_DIR / "slam_runs"
     rows = []
     # (variant, config, sequences, frames): every whole-turn rigsplat row first, results
@@ -87,7 +142,7 @@ def main() -> int:
             config = make_config()
             config.threads = args.threads
             config.loop.enabled = False          # before loop closure, as the issue asks
-            source = simulated(spec["scene"], spec["deg"], spec["noise"], frames, width, height)
+            source = source_for(spec, frames, width, height)
             out = runs_dir / (f"{name}_{variant}" + (f"_{frames}" if frames else ""))
             shutil.rmtree(out, ignore_errors=True)
             started = time.perf_counter()

@@ -5,8 +5,8 @@
 Once the tracker, the mapper and the loop server have subscribed and rig_driver has
 published the calibration: rig frames with a mono8
 colour image and with a depth image one pixel wider than its camera; tracked frames and
-loop closures with NaN poses; map updates whose arrays disagree with their ids. Writes
-how many of each it sent.
+loop closures with NaN poses; map updates whose arrays disagree with their ids. Writes how many of each it sent
+(fuzz_slam_inputs.py sends malformed CDR).
 """
 from __future__ import annotations
 

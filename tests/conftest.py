@@ -28,3 +28,16 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture
+def ros():
+    """rclpy in this test's process; `ros(args)` initialises it with global ROS arguments
+    (`-p name:=value` for the nodes the test then constructs), and it is shut down after."""
+    import rclpy
+
+    def start(args=()):
+        rclpy.init(args=["node", "--ros-args", *args])
+    yield start
+    if rclpy.ok():
+        rclpy.shutdown()

@@ -116,3 +116,63 @@ def test_refuses_to_overwrite(tmp_path):
     (tmp_path / "exists").mkdir()
     with pytest.raises(BagError, match="already exists"):
         write_bag(tmp_path / "exists", rig, synthetic_frames(rig, 1))
+
+
+def _bag_with_a_cut_image(tmp_path, rig, frames=3):
+    """A bag whose mid colour image of the second frame is cut to half its CDR bytes."""
+    from rosbags.rosbag2 import Reader, Writer
+    from gs_core.rosmsg import typestore
+    full = tmp_path / "full"
+    write_bag(full, rig, synthetic_frames(rig, frames))
+    damaged = tmp_path / "damaged"
+    topic = RigTopics().color("mid")
+    cut_stamp = None
+    with Reader(full) as reader, Writer(damaged, version=9) as writer:
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=typestore())
+                       for c in reader.connections}
+        seen = 0
+        for connection, stamp, data in reader.messages():
+            if connection.topic == topic:
+                seen += 1
+                if seen == 2:
+                    data, cut_stamp = data[: len(data) // 2], stamp
+            writer.write(connections[connection.id], stamp, data)
+    return damaged, topic, cut_stamp
+
+
+def test_a_truncated_image_cdr_gets_an_error_naming_the_bag_topic_and_time(tmp_path):
+    damaged, topic, stamp = _bag_with_a_cut_image(tmp_path, small_rig())
+    with pytest.raises(BagError) as error:
+        with RigBag(damaged) as reader:
+            list(reader.frames())
+    message = str(error.value)
+    assert str(damaged) in message and topic in message and f"{stamp * 1e-9:.6f}" in message, message
+    assert "sensor_msgs/msg/Image" in message
+
+
+def test_the_cli_reports_a_truncated_image_in_one_line(tmp_path, capsys):
+    from rigsplat.cli import main
+    damaged, topic, _ = _bag_with_a_cut_image(tmp_path, small_rig())
+    assert main(["bag", "info", str(damaged), "--check"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rigsplat: error: ") and str(damaged) in err and topic in err and "\n" not in err, err
+    assert main(["run", str(damaged), "--out", str(tmp_path / "run"), "--frames", "3"]) == 2
+    err = capsys.readouterr().err
+    errors = [line.split("rigsplat: error: ", 1)[1] for line in err.replace("\r", "\n").splitlines()
+              if "rigsplat: error: " in line]        # after the progress bar, on its line
+    assert len(errors) == 1 and str(damaged) in errors[0] and topic in errors[0], err
+    assert "Traceback" not in err
+
+
+def test_rig_driver_replaying_a_truncated_image_names_the_bag_in_its_log(tmp_path):
+    from tests.ros_processes import start_node
+    damaged, topic, _ = _bag_with_a_cut_image(tmp_path, small_rig())
+    driver = start_node("rig_driver.node", tmp_path, {"source": "bag", "path": str(damaged), "rate": 0.0})
+    try:
+        code = driver.wait(60)
+    finally:
+        driver.stop()
+    log = driver.log()
+    assert code == 1, log
+    stopped = next(line for line in log.splitlines() if "replay stopped" in line)
+    assert str(damaged) in stopped and topic in stopped and "does not decode" in stopped, log

@@ -48,7 +48,7 @@ def test_pose_graph_removes_an_injected_yaw_drift_once_a_loop_edge_is_added():
     assert before.max() > np.radians(1.9)
     assert after.max() < 0.1 * before.max()
     assert not result.rejected and result.error_after < result.error_before
-    np.testing.assert_allclose(result.poses[0], drifted[0], atol=1e-6)   # the first pose is held
+    np.testing.assert_array_equal(result.poses[0], drifted[0])   # the first pose is the gauge: held exactly
 
 
 def test_a_loop_edge_that_contradicts_the_odometry_is_rejected_and_logged(caplog):
@@ -140,3 +140,101 @@ def test_a_full_turn_closes_a_loop_and_half_a_turn_does_not():
     assert slam.poses[loop.frame] is not None and len(loop.graph) == 2     # pose graph, BA, pose graph
     half = _run_turn(180.0)
     assert half.loops == [] and half.loop_detector.pending == []
+
+
+# --- closing a drifted loop -------------------------------------------------------------------
+class _Caught(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def at_the_loop():
+    """An n2 full turn at 80x60 run up to its loop candidate (the state just before closing).
+    The simulated n2 drift is all absorbed by geometric tracking at 15 degrees a frame (its
+    last frame is 0.02 degrees off), so the tests inject a drift of their own."""
+    from gs_core.config import SlamConfig
+    from gs_core.runner import SequenceRun
+    from gs_core.sources import simulated
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    source = simulated("room", 15.0, "n2", 26, 80, 60)
+    config = SlamConfig.from_dict({"loop": {"tau_t": 12, "min_history_hits": 200},
+                                   "mapping": {"iterations": 3, "iterations_keyframe": 5}})
+    run = SequenceRun(source.rig, config)
+    server = run.slam.loop_server
+
+    def catch(candidate, gmap):
+        server.caught = candidate
+        raise _Caught
+
+    server._propose = catch
+    with pytest.raises(_Caught):
+        for frame in source.frames():
+            run.step(frame)
+        run.slam.finish()
+    del server._propose
+    torch.set_num_threads(previous)
+    return run, server.caught
+
+
+def _drifted(at_the_loop, deg_per_frame: float = 0.05, **loop):
+    """A copy of the state with a yaw drift about the first frame's position injected into
+    every pose and, with its anchor frame, every Gaussian (as a drifting tracker leaves them)."""
+    import copy
+    run, candidate = copy.deepcopy(at_the_loop)
+    for key, value in loop.items():
+        setattr(run.config.loop, key, value)
+    builder, server = run.slam.builder, run.slam.loop_server
+    old = dict(builder.poses)
+    p0 = old[min(old)][:3, 3]
+
+    def drift(k):
+        R = rotation_about_axis(Z, np.radians(deg_per_frame * k))
+        return make_transform(R, p0 - R @ p0)
+
+    new = {k: drift(k) @ T for k, T in old.items()}
+    builder.closer.update_gaussians([builder.map, builder.tracking_map], old, new)
+    builder.poses.update(new)
+    builder.keyframes.update_poses(new)
+    server.poses.update(new)
+    candidate.T_world_rig = new[candidate.frame_index]
+    return run, candidate
+
+
+def _close(run, candidate):
+    builder, server = run.slam.builder, run.slam.loop_server
+    before = dict(builder.poses)
+    proposal = server.closer.propose(candidate, server.poses, builder.tracking_map)
+    assert proposal.accepted, proposal.reason
+    return before, builder.apply_loop(proposal)
+
+
+def _yaw_deg(a: np.ndarray, b: np.ndarray) -> float:
+    R = (invert(a) @ b)[:3, :3]
+    return abs(float(np.degrees(np.arctan2(R[1, 0], R[0, 0]))))
+
+
+def test_a_loop_closure_removes_most_of_an_injected_drift_and_keeps_the_first_pose(at_the_loop):
+    run, candidate = _drifted(at_the_loop)
+    before, result = _close(run, candidate)
+    truth, after, j = run.truth, run.slam.builder.poses, candidate.frame_index
+    drift_before = _yaw_deg(truth[j], before[j])
+    assert drift_before > 1.0
+    # Measured 1.12 -> 0.26 degrees; BA pulled to the (0.5 % scaled) encoder poses left 0.45.
+    assert _yaw_deg(truth[j], after[j]) < 0.35 * drift_before
+    assert [g.error_before for g in result.graph][1] < 1e4      # the last pass starts where BA left off
+    assert np.abs(after[0] - before[0]).max() <= 1e-9            # the gauge: through PG, BA and the last PG
+    for key in ("relative_pose", "pose_graph", "bundle_adjustment", "pose_graph_2"):
+        assert key in result.summary()["seconds"]
+
+
+def test_the_bin_size_changes_the_bundle_adjustment(at_the_loop):
+    adjusted = []
+    for size in (1, 5):
+        run, candidate = _drifted(at_the_loop, bin_size=size)
+        builder = run.slam.builder
+        adjusted.append(builder.closer.bundle_adjust(builder.tracking_map, builder.keyframes, builder.poses,
+                                                     builder.device))
+    assert adjusted[0].keys() == adjusted[1].keys()
+    moved = max(np.linalg.norm(adjusted[0][k][:3, 3] - adjusted[1][k][:3, 3]) for k in adjusted[0])
+    assert moved > 1e-5      # one bin of five couples its neighbours; bins of one are each alone

@@ -137,3 +137,17 @@ def test_refuses_anisotropic_scales(tmp_path):
 
 def test_missing_file_names_the_path(tmp_path):
     _expect_refusal(tmp_path / "nowhere.ply", "cannot read")
+
+
+@pytest.mark.parametrize("field,value", [("x", np.nan), ("opacity", np.inf), ("anchor_time", -np.inf),
+                                         ("scale_0", np.nan)])
+def test_refuses_nan_and_infinite_values(tmp_path, field, value):
+    arrays = _arrays(4)
+    path = _write(tmp_path / "nan.ply", arrays)
+    data = bytearray(path.read_bytes())
+    header_len = data.index(b"end_header\n") + len(b"end_header\n")
+    vertices = np.frombuffer(bytes(data[header_len:]), dtype=VERTEX_DTYPE).copy()
+    for name in (("scale_0", "scale_1", "scale_2") if field == "scale_0" else (field,)):
+        vertices[name][2] = value
+    path.write_bytes(bytes(data[:header_len]) + vertices.tobytes())
+    _expect_refusal(path, "NaN or infinite")

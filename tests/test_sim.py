@@ -1,17 +1,22 @@
-"""The rig simulator: projection and depth exactness, multi-view consistency, noise, determinism."""
+"""The rig simulator: projection and depth exactness, multi-view consistency, noise, drift,
+rig geometries, determinism, and that the default sequences stay what they were."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gs_core.geometry import invert, make_transform, rotation_about_axis
 from gs_core.rig import CameraModel, default_rig
-from gs_core.sim import RigSimulator, SimConfig
-from gs_core.sim import noise
+from gs_core.sim import NOISE_MODELS, SCENES, RigSimulator, SimConfig
+from gs_core.sim import disparity, noise
+from gs_core.sim.simulator import DEPTH_NOISE_MODELS
+from gs_core.trajectory import rotation_angle_deg
 from gs_core.sim import textures as tex
 from gs_core.sim.renderer import SceneRenderer
 from gs_core.sim.scenes import Material, SceneBuilder
@@ -19,7 +24,7 @@ from gs_core.sim.scenes import Material, SceneBuilder
 W, H = 160, 120
 
 
-@pytest.fixture(scope="module", params=["room", "office"])
+@pytest.fixture(scope="module", params=["room", "office", "workshop"])
 def clean(request):
     with RigSimulator(SimConfig(scene=request.param, width=W, height=H, frames=3)) as sim:
         yield sim, [sim.frame(i) for i in range(3)]
@@ -211,7 +216,7 @@ def test_pictures_hang_upright_and_unmirrored():
     assert np.argmax(rgb[3 * H // 4, 3 * W // 4]) == 2
 
 
-@pytest.mark.parametrize("scene", ["room", "office"])
+@pytest.mark.parametrize("scene", ["room", "office", "workshop"])
 def test_every_view_of_a_turn_sees_the_closed_room_from_afar(scene):
     with RigSimulator(SimConfig(scene=scene, width=80, height=60, deg_per_frame=30.0, frames=12)) as sim:
         frames = list(sim.frames())
@@ -230,13 +235,21 @@ def test_default_sequence_turns_past_a_full_circle():
     assert SimConfig(frames=5).num_frames == 5
 
 
-def test_config_rejects_unknown_names():
+def test_config_rejects_unknown_names_and_bad_values():
     with pytest.raises(ValueError, match="scene"):
         SimConfig(scene="kitchen")
     with pytest.raises(ValueError, match="noise"):
-        SimConfig(noise="n2")
+        SimConfig(noise="n3")
+    with pytest.raises(ValueError, match="depth noise"):
+        SimConfig(depth_noise="tof")
     with pytest.raises(ValueError, match="deg_per_frame"):
         SimConfig(deg_per_frame=0.0)
+    with pytest.raises(ValueError, match="encoder_scale"):
+        SimConfig(encoder_scale=0.0)
+    with pytest.raises(ValueError, match="encoder_slip"):
+        SimConfig(encoder_slip=(-1, 0.5))
+    with pytest.raises(ValueError, match="base_creep"):
+        SimConfig(base_creep=(5.0, float("nan")))
 
 
 def test_n1_true_poses_wobble_about_the_nominal_ones(noisy):
@@ -314,3 +327,297 @@ def test_same_seed_same_data_other_seed_other_noise(noisy):
         assert np.array_equal(repeat.images[name].depth, image.depth)
         assert not np.array_equal(different.images[name].depth, image.depth)
     assert not np.array_equal(different.T_world_rig_gt, frames[1].T_world_rig_gt)
+
+
+# --- the default sequences are what they were -----------------------------------------------
+def _frame_digest(frame) -> str:
+    digest = hashlib.sha256()
+    digest.update(np.float64(frame.motor_angle).tobytes())
+    digest.update(np.float64(frame.timestamp).tobytes())
+    digest.update(np.ascontiguousarray(frame.T_world_rig_gt, np.float64).tobytes())
+    for name in sorted(frame.images):
+        digest.update(frame.images[name].rgb.tobytes())
+        digest.update(frame.images[name].depth.tobytes())
+    return digest.hexdigest()
+
+
+# Computed before drift, the disparity model, rig geometries and the workshop were added:
+# with none of them asked for, a sequence must stay bit for bit what it was (encoder
+# angles, ground truth, every image), since the committed bags and the benchmarks' history
+# rest on it. They depend on the GL driver too (Mesa llvmpipe here), as the bags do.
+DEFAULT_DIGESTS = [
+    (dict(scene="room", width=80, height=60, deg_per_frame=15.0), {
+        0: "fb77c32e246732194aca9f87ff7bf9467b6efdb94f1f18cf8a1e7d5cd91b6357",
+        7: "91b43b3a163cfb358e12a5934e4d29ee3c78fce6931442aabbc594204eb83a69",
+        25: "caf2b0b819afb526dc00939e21c19604b9f63f7e354a88be3a35873d50a2d394"}),
+    (dict(scene="office", width=80, height=60, deg_per_frame=15.0), {
+        0: "eb07bfcee45b96ef3c97dc492d228e577957467d91db4e12fc8c52e8a5769533",
+        25: "8cd16040f2e82d05b9fac6e277d2861b96fe9631f3b8c2381f2e617317c61c76"}),
+    (dict(scene="room", noise="n1", width=80, height=60, deg_per_frame=15.0, seed=0), {
+        0: "f2f2de8ae216ee6cc6747975f5cd98126e7c6b605f71d4ed4ed6ba58be745bfe",
+        7: "3236f725ff1e56445d52021ad97c9e5e17b1eb97b56b7af121820dba7e129744",
+        25: "24244a038d49487c6fc0224299f3a2580445181d8189c53e13c54b28e3833800"}),
+    (dict(scene="office", noise="n1", width=80, height=60, deg_per_frame=15.0, seed=3), {
+        7: "0df8735761a01635eafbf641a9533e3f8290dcd2e648b47fa419cfbc89ec8ea7",
+        25: "fdd21d6cacc57c8b9fb1f4612883b64e1e8c46a7890663776593dd69f62d91f9"}),
+]
+
+
+@pytest.mark.parametrize("config,digests", DEFAULT_DIGESTS, ids=lambda v: str(v) if isinstance(v, dict) else "")
+def test_default_sequences_are_unchanged_bit_for_bit(config, digests):
+    with RigSimulator(SimConfig(**config)) as sim:
+        assert sim.num_frames == 26
+        for index, expected in digests.items():
+            assert _frame_digest(sim.frame(index)) == expected, f"frame {index} of {config} changed"
+
+
+def test_the_committed_bag_is_still_what_the_simulator_makes():
+    from gs_core.bagio import RigBag
+    bag_path = Path(__file__).resolve().parents[1] / "bags" / "sample_room3_160x120"
+    with RigBag(bag_path) as bag, RigSimulator(SimConfig(width=160, height=120, frames=40)) as sim:
+        count = 0
+        for frame in bag.frames():
+            if frame.index % 13:
+                continue
+            fresh = sim.frame(frame.index)
+            assert frame.motor_angle == pytest.approx(fresh.motor_angle, abs=1e-12)
+            np.testing.assert_allclose(frame.T_world_rig_gt, fresh.T_world_rig_gt, atol=1e-9)
+            for name, image in frame.images.items():
+                assert np.array_equal(image.rgb, fresh.images[name].rgb)
+                # The bag stores millimetres.
+                assert np.abs(image.depth - fresh.images[name].depth).max() <= 0.0005 + 1e-6
+            count += 1
+        assert count == 4
+
+
+# --- drift: the encoder, its slip, the base ---------------------------------------------------
+DRIFT_W, DRIFT_H = 64, 48
+
+
+def _frames(**config) -> list:
+    config = {"width": DRIFT_W, "height": DRIFT_H, "deg_per_frame": 30.0, "frames": 13, **config}
+    with RigSimulator(SimConfig(**config)) as sim:
+        return [sim.frame(i) for i in (0, 3, 6, 12)]
+
+
+@pytest.fixture(scope="module")
+def reference_frames():
+    return {noise_name: _frames(noise=noise_name, seed=4) for noise_name in (None, "n1")}
+
+
+def _same_images(a, b) -> bool:
+    return all(np.array_equal(a.images[n].rgb, b.images[n].rgb) and np.array_equal(a.images[n].depth,
+                                                                                   b.images[n].depth)
+               for n in a.images)
+
+
+@pytest.mark.parametrize("noise_name", [None, "n1"])
+def test_encoder_scale_scales_the_reading_and_nothing_else(reference_frames, noise_name):
+    scaled = _frames(noise=noise_name, seed=4, encoder_scale=1.007)
+    for before, after in zip(reference_frames[noise_name], scaled):
+        assert after.motor_angle == pytest.approx(1.007 * math.radians(30.0 * after.index), abs=1e-12)
+        assert before.motor_angle == pytest.approx(math.radians(30.0 * before.index), abs=1e-12)
+        np.testing.assert_array_equal(after.T_world_rig_gt, before.T_world_rig_gt)
+        assert _same_images(before, after)
+    assert scaled[-1].motor_angle != reference_frames[noise_name][-1].motor_angle
+
+
+def test_encoder_slip_offsets_the_reading_from_its_frame_on(reference_frames):
+    slipped = _frames(seed=4, encoder_slip=(6, -0.8))
+    for before, after in zip(reference_frames[None], slipped):
+        offset = math.radians(-0.8) if after.index >= 6 else 0.0
+        assert after.motor_angle == pytest.approx(before.motor_angle + offset, abs=1e-12)
+        np.testing.assert_array_equal(after.T_world_rig_gt, before.T_world_rig_gt)
+        assert _same_images(before, after)
+    assert [f.motor_angle == b.motor_angle for f, b in zip(slipped, reference_frames[None])] == \
+        [True, True, False, False]
+
+
+def test_base_creep_moves_the_ground_truth_but_not_the_encoder():
+    config = dict(width=DRIFT_W, height=DRIFT_H, deg_per_frame=30.0, frames=13, seed=4)
+    with RigSimulator(SimConfig(**config)) as plain, \
+            RigSimulator(SimConfig(**config, base_creep=(6.0, 0.3))) as creeping:
+        axis = creeping.rig.axis_direction
+        for index, share in ((0, 0.0), (6, 0.5), (12, 1.0)):
+            still, moved = plain.frame(index), creeping.frame(index)
+            assert moved.motor_angle == still.motor_angle
+            # Ground truth = the calibrated base moved by the creep, then the same turn.
+            base = moved.T_world_rig_gt @ invert(creeping.rig.motor_transform(moved.motor_angle))
+            creep = invert(creeping.T_world_base) @ base
+            assert np.linalg.norm(creep[:3, 3]) == pytest.approx(share * 0.006, abs=1e-12)
+            assert rotation_angle_deg(creep[None, :3, :3])[0] == pytest.approx(share * 0.3, abs=1e-9)
+            if share:
+                assert abs(creep[:3, 3] @ axis) < 1e-12, "the base slides, it does not sink"
+                tilt_axis = np.array([creep[2, 1] - creep[1, 2], creep[0, 2] - creep[2, 0], creep[1, 0] - creep[0, 1]])
+                assert abs(tilt_axis @ axis) < 1e-9 * np.linalg.norm(tilt_axis), "it leans, it does not spin"
+            # The images are renders of the moved pose, and so differ from the still ones once it moved.
+            for cam in creeping.rig.cameras:
+                truth = creeping.render(cam, moved.T_world_rig_gt @ cam.T_base_cam)
+                assert np.array_equal(truth.rgb, moved.images[cam.name].rgb)
+            assert _same_images(still, moved) == (share == 0.0)
+        # The calibration knows nothing of it.
+        assert all(np.array_equal(a.T_base_cam, b.T_base_cam) for a, b in zip(creeping.rig.cameras, plain.rig.cameras))
+        np.testing.assert_array_equal(creeping.rig.axis_point, plain.rig.axis_point)
+        np.testing.assert_array_equal(creeping.rig.axis_direction, plain.rig.axis_direction)
+        np.testing.assert_array_equal(creeping.T_world_base, plain.T_world_base)
+
+
+def test_creep_direction_depends_on_the_seed_only():
+    poses = {}
+    for seed in (1, 2):
+        with RigSimulator(SimConfig(width=DRIFT_W, height=DRIFT_H, deg_per_frame=30.0, frames=13, seed=seed,
+                                    base_creep=(6.0, 0.3))) as sim:
+            poses[seed] = sim.base_pose(12)
+    assert np.linalg.norm(poses[1][:3, 3] - poses[2][:3, 3]) > 1e-4
+
+
+def test_n2_is_n1_with_encoder_scale_and_base_creep(reference_frames):
+    n2 = _frames(noise="n2", seed=4)
+    spelled_out = _frames(noise="n1", seed=4, encoder_scale=1.005, base_creep=(5.0, 0.2))
+    without_drift = _frames(noise="n2", seed=4, encoder_scale=1.0, base_creep=(0.0, 0.0))
+    for a, b, c, n1 in zip(n2, spelled_out, without_drift, reference_frames["n1"]):
+        assert a.motor_angle == b.motor_angle
+        np.testing.assert_array_equal(a.T_world_rig_gt, b.T_world_rig_gt)
+        assert _same_images(a, b)
+        assert c.motor_angle == n1.motor_angle
+        np.testing.assert_array_equal(c.T_world_rig_gt, n1.T_world_rig_gt)
+        assert _same_images(c, n1)
+    assert n2[-1].motor_angle == pytest.approx(1.005 * 2 * math.pi, abs=1e-12)
+    assert not np.array_equal(n2[-1].T_world_rig_gt, reference_frames["n1"][-1].T_world_rig_gt)
+
+
+# --- the Kinect-style disparity model ----------------------------------------------------------
+def test_kinect_disparity_changes_depth_only_and_keeps_n1_draws(reference_frames):
+    kinect = _frames(noise="n1", seed=4, depth_noise="kinect-disparity")
+    for n1, other in zip(reference_frames["n1"], kinect):
+        assert other.motor_angle == n1.motor_angle
+        np.testing.assert_array_equal(other.T_world_rig_gt, n1.T_world_rig_gt)
+        for name in n1.images:
+            assert np.array_equal(other.images[name].rgb, n1.images[name].rgb)
+            assert not np.array_equal(other.images[name].depth, n1.images[name].depth)
+    clean_kinect = _frames(seed=4, depth_noise="kinect-disparity")
+    for clean_frame, other in zip(reference_frames[None], clean_kinect):
+        for name in clean_frame.images:
+            assert np.array_equal(other.images[name].rgb, clean_frame.images[name].rgb)
+
+
+@pytest.fixture(scope="module")
+def kinect_views():
+    """Clean and Kinect-disparity depth of the same views, at 320 x 240 (the model scales with size)."""
+    config = dict(scene="workshop", width=320, height=240, deg_per_frame=60.0, frames=6, seed=2)
+    with RigSimulator(SimConfig(**config)) as clean_sim, \
+            RigSimulator(SimConfig(**config, depth_noise="kinect-disparity")) as noisy_sim:
+        return [(clean_sim.frame(i).images[n].depth, noisy_sim.frame(i).images[n].depth)
+                for i in range(6) for n in ("up", "mid", "down")]
+
+
+def test_kinect_disparity_is_quantised_in_disparity_and_noisier_far_away(kinect_views):
+    near, far, missing = [], [], []
+    for truth, depth in kinect_views:
+        valid = depth > 0
+        missing.append(1.0 - valid.mean())
+        steps = disparity.BASELINE_FOCAL_M_PX / (depth[valid].astype(np.float64) * noise.DISPARITY_STEP_PX)
+        assert np.abs(steps - np.round(steps)).max() < 1e-3, "depth comes in disparity steps"
+        error = np.abs(depth - truth)[valid]
+        near.append(error[truth[valid] < 1.8])
+        far.append(error[truth[valid] > 3.5])
+    near, far = np.concatenate(near), np.concatenate(far)
+    assert 0.002 < np.median(near) < 0.02
+    assert np.median(far) > 3 * np.median(near)
+    assert 0.01 < np.mean(missing) < 0.15
+
+
+def test_kinect_disparity_loses_depth_where_its_parts_say():
+    rng = np.random.default_rng(0)
+    # A wall at 3 m with a box at 1.5 m in the middle: shadow left of the box, none right of it.
+    depth = np.full((240, 320), 3.0, np.float32)
+    depth[80:160, 140:200] = 1.5
+    shadow = disparity.projector_shadow(disparity.BASELINE_FOCAL_M_PX / depth * 0.5)
+    expected_width = disparity.BASELINE_FOCAL_M_PX * 0.5 * (1 / 1.5 - 1 / 3.0)
+    widths = shadow[80:160].sum(axis=1)
+    assert np.all(np.abs(widths - expected_width) <= 1.0)
+    assert shadow[80:160, 140 - int(expected_width):140].all() and not shadow[:, 200:].any()
+    assert not shadow[:80].any() and not shadow[160:].any()
+    # A floor 5 cm below a level camera: row v (from the centre) sees it at atan(fy / v) from its
+    # normal, so rows near the horizon return nothing and rows far below it do.
+    fx = fy = 240.6
+    v = np.arange(240, dtype=np.float32)[:, None] - 119.5
+    floor = np.broadcast_to(np.where(v > 0, 0.05 * fy / np.maximum(v, 1e-3), 8.0), (240, 320)).astype(np.float32)
+    lost = disparity.grazing(floor, fx, fy)[:, 2:-2]
+    edge_on = (v[:, 0] > 2) & (v[:, 0] < fy / np.tan(np.deg2rad(80.0)))
+    face_on = v[:, 0] > fy / np.tan(np.deg2rad(76.0))
+    assert lost[edge_on].all() and not lost[face_on].any()
+    assert not disparity.grazing(np.full((240, 320), 2.0, np.float32), fx, fy).any()
+    # Blotches and speckle: a plain wall at 4 m loses about one pixel in a hundred, in patches.
+    flat = np.full((240, 320), 4.0, np.float32)
+    holes = np.mean([(disparity.kinect_disparity_depth(flat, rng, fx, fy) == 0).mean() for _ in range(20)])
+    assert 0.005 < holes < 0.04
+
+
+def test_rounded_normal_has_the_rounded_gaussians_probabilities():
+    rng = np.random.default_rng(1)
+    samples = disparity.rounded_normal(rng, (400000,), 0.6)
+    reference = np.round(0.6 * rng.standard_normal(400000))
+    for k in range(-2, 3):
+        assert (samples == k).mean() == pytest.approx((reference == k).mean(), abs=0.003)
+
+
+# --- rig geometry, scenes, names ---------------------------------------------------------------
+def test_rig_geometry_options_place_the_cameras():
+    config = SimConfig(width=DRIFT_W, height=DRIFT_H, frames=2, rig_spacing=0.15, rig_pitch_deg=42.0, rig_arm=0.12)
+    with RigSimulator(config) as sim:
+        up, mid, down = (sim.rig.camera(n).T_base_cam for n in ("up", "mid", "down"))
+        np.testing.assert_allclose(up[:3, 3], [0.12, 0.0, 0.15])
+        np.testing.assert_allclose(mid[:3, 3], [0.12, 0.0, 0.0])
+        np.testing.assert_allclose(down[:3, 3], [0.12, 0.0, -0.15])
+        # The optical axis (z) of up points 42 degrees above the horizon.
+        assert math.degrees(math.asin(up[2, 2])) == pytest.approx(42.0)
+        assert math.degrees(math.asin(down[2, 2])) == pytest.approx(-42.0)
+        frame = sim.frame(1)
+        for cam in sim.rig.cameras:
+            assert np.array_equal(sim.render(cam, frame.T_world_rig_gt @ cam.T_base_cam).rgb, frame.images[cam.name].rgb)
+    with RigSimulator(SimConfig(width=DRIFT_W, height=DRIFT_H, frames=1)) as default:
+        for a, b in zip(default.rig.cameras, default_rig(DRIFT_W, DRIFT_H).cameras):
+            np.testing.assert_array_equal(a.T_base_cam, b.T_base_cam)
+
+
+def test_the_workshop_is_another_room():
+    extents = {name: np.ptp(SCENES[name]().vertices[:, :3], axis=0) for name in SCENES}
+    assert extents["workshop"][0] > 6.5 and extents["workshop"][2] > 3.0
+    assert all(extents[name][0] < 5.5 for name in ("room", "office"))
+    workshop = SCENES["workshop"]()
+    assert workshop.ambient < min(SCENES[n]().ambient for n in ("room", "office"))
+
+
+def test_cli_names_match_the_simulators():
+    from rigsplat.cli import SIM_DEPTH_NOISE, SIM_NOISE, SIM_SCENES, build_parser
+    assert SIM_SCENES == tuple(SCENES)
+    assert (None,) + SIM_NOISE == NOISE_MODELS
+    assert SIM_DEPTH_NOISE == DEPTH_NOISE_MODELS
+    args = build_parser().parse_args(["sim", "--out", "x", "--encoder-slip", "40:-0.5", "--base-creep", "5:0.2",
+                                      "--encoder-scale", "1.004", "--rig-pitch", "30"])
+    assert args.encoder_slip == (40, -0.5) and args.base_creep == (5.0, 0.2)
+    assert args.encoder_scale == 1.004 and args.rig_pitch == 30.0 and args.rig_spacing is None
+
+
+def test_dataset_and_bag_carry_the_encoder_reading_and_the_ground_truth(tmp_path):
+    from gs_core.bagio import RigBag, write_bag
+    from gs_core.dataset import Dataset
+    from rigsplat.cli import main
+    out = tmp_path / "seq"
+    assert main(["sim", "--scene", "workshop", "--deg", "30", "--frames", "6", "--size", f"{DRIFT_W}x{DRIFT_H}",
+                 "--noise", "n2", "--encoder-slip", "3:1.5", "--out", str(out)]) == 0
+    with RigSimulator(SimConfig(scene="workshop", deg_per_frame=30.0, frames=6, width=DRIFT_W, height=DRIFT_H,
+                                noise="n2", encoder_slip=(3, 1.5))) as sim:
+        expected = [sim.frame(i) for i in range(6)]
+    dataset = Dataset(out)
+    np.testing.assert_allclose(dataset.motor_angles, [f.motor_angle for f in expected], atol=1e-9)
+    np.testing.assert_allclose(dataset.motor_angles[4], 1.005 * math.radians(120.0) + math.radians(1.5), atol=1e-9)
+    np.testing.assert_allclose(dataset.ground_truth, [f.T_world_rig_gt for f in expected], atol=1e-8)
+    write_bag(tmp_path / "bag", dataset.rig, iter(dataset))
+    with RigBag(tmp_path / "bag") as bag:
+        frames = list(bag.frames())
+    assert len(frames) == 6
+    for frame, truth in zip(frames, expected):
+        assert frame.motor_angle == pytest.approx(truth.motor_angle, abs=1e-8)
+        np.testing.assert_allclose(frame.T_world_rig_gt, truth.T_world_rig_gt, atol=1e-6)

@@ -32,8 +32,21 @@ def suite_run(tmp_path_factory, ros_domain_id):
     bad = subprocess.Popen([sys.executable, str(Path(__file__).with_name("bad_slam_inputs.py")), str(BAG),
                             str(root / "bad_sent.json")])
     try:
+        small = {"max_message_mb": 8.0}            # the fuzzer's oversized copies are 12 MB
+        nodes = {"gs_tracker": small, "gs_loop": small, "rig_driver": small,
+                 "gs_mapper": {**small, "allow_reset": False, "allow_load": False}}
+        fuzzed = []
+
+        def fuzz_once_tracking_runs(acked: int, _processes) -> None:
+            # Blocks the launcher (not the nodes, which go on in lockstep), so every node is
+            # still up while the fuzzer sends and calls.
+            if acked >= 3 and not fuzzed:
+                fuzzed.append(subprocess.run([sys.executable, str(Path(__file__).with_name("fuzz_slam_inputs.py")),
+                                              str(BAG), str(root / "fuzz.json")], timeout=600).returncode)
         result = launch({"source": "bag", "path": str(BAG)}, root / "dds", lockstep=True, config=str(config),
-                        expected_frames=40, progress=False, timeout_s=900, domain_id=ros_domain_id)
+                        expected_frames=40, progress=False, timeout_s=900, domain_id=ros_domain_id,
+                        node_parameters=nodes, on_progress=fuzz_once_tracking_runs)
+        assert fuzzed == [0], fuzzed
     finally:
         time.sleep(1.0)
         listener.send_signal(signal.SIGINT)
@@ -43,14 +56,22 @@ def suite_run(tmp_path_factory, ros_domain_id):
     return root, result, offline
 
 
-def test_a_lockstep_replay_through_the_suite_tracks_like_the_offline_run(suite_run):
+def _poses(path: Path) -> np.ndarray:
+    return np.loadtxt(path, comments="#")[:, 1:]
+
+
+def test_a_lockstep_replay_through_the_suite_is_the_offline_run(suite_run):
+    """The same frames, the same poses: malformed input and fuzzing during the run changed nothing."""
     root, result, offline = suite_run
     assert result["frames_acknowledged"] == 40
     assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    assert sum(result["restarts"].values()) == 0, result["restarts"]
+    over_dds, alone = _poses(root / "dds" / "trajectory.txt"), _poses(root / "offline" / "trajectory.txt")
+    assert over_dds.shape == alone.shape == (40, 7)
+    np.testing.assert_allclose(over_dds, alone, rtol=0, atol=1e-6)
     source = from_path(BAG)
-    over_dds = camera_ate_cm(source, root / "dds" / "trajectory.txt", "mid")
     offline_cm = 100 * offline["trajectory"]["mid_unaligned"]["rmse_m"]
-    assert over_dds <= 1.2 * offline_cm + 1e-3, (over_dds, offline_cm)
+    assert abs(camera_ate_cm(source, root / "dds" / "trajectory.txt", "mid") - offline_cm) < 1e-4
 
 
 def test_the_trackers_replica_equals_the_mappers_map(suite_run):
@@ -94,6 +115,7 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
     from tests.ros_processes import start_node
     root, _, _ = suite_run
     mapper = start_node("gs_mapper.node", tmp_path, {"resume": True, "state_dir": str(root / "dds" / "state"),
+                                                     "state_root": str(tmp_path / "states"),
                                                      "config": str(root / "fast.yaml")})
     assert mapper.wait_for_log("state loaded", 60), mapper.log()
     source = from_path(BAG)
@@ -120,16 +142,20 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
         assert 10 * np.log10(255 ** 2 / mse) > 20.0          # the map seen from frame 0 looks like frame 0
         valid = (observed.depth > 0) & (depth > 0)
         assert valid.mean() > 0.8 and np.median(np.abs(depth[valid] - observed.depth[valid])) < 0.05
-        saved = _call(node, save, message_type("gs_interfaces/srv/MapFile").Request(path=str(tmp_path / "copy")))
-        assert saved.success and Path(saved.path).exists(), saved.message
+        request = message_type("gs_interfaces/srv/MapFile").Request
+        for outside in (str(tmp_path / "copy"), "../copy", "a/../../copy"):
+            refused = _call(node, save, request(path=outside))
+            assert not refused.success and not (tmp_path / "copy").exists(), (outside, refused.message)
+        saved = _call(node, save, request(path="copy"))
+        assert saved.success and Path(saved.path) == tmp_path / "states" / "copy" / "mapper_state.pt", saved.message
         assert _call(node, reset, message_type("std_srvs/srv/Trigger").Request()).success
         _, empty = rendered()
         assert not empty.any()                               # nothing left to render
-        loaded = _call(node, load, message_type("gs_interfaces/srv/MapFile").Request(path=str(tmp_path / "copy")))
+        loaded = _call(node, load, request(path="copy"))
         assert loaded.success, loaded.message
         again, _ = rendered()
         np.testing.assert_array_equal(again, color)
-        missing = _call(node, load, message_type("gs_interfaces/srv/MapFile").Request(path=str(tmp_path / "none")))
+        missing = _call(node, load, request(path="none"))
         assert not missing.success and "no saved mapper state" in missing.message
     finally:
         node.destroy_node()
@@ -139,11 +165,51 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
 
 def test_malformed_messages_are_counted_by_reason_and_no_node_dies(suite_run):
     root, result, _ = suite_run
-    sent = json.loads((root / "bad_sent.json").read_text())
     assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
-    assert all(count == 3 for count in sent.values()), sent
     tracker, mapper, loop = (result["counts"][n] for n in ("gs_tracker", "gs_mapper", "gs_loop"))
-    assert tracker["dropped_bad_encoding"] == 3 and tracker["dropped_size_mismatch"] == 3, tracker
-    assert tracker["dropped_bad_size"] == 3 and loop["dropped_bad_size"] == 3          # map updates
-    assert mapper["dropped_bad_pose"] == 3 + 3 and loop["dropped_bad_pose"] == 3      # frames, loop closures
+    # bad_slam_inputs sent 3 of each; the fuzzer's mutations can land under the same reasons.
+    assert tracker["dropped_bad_encoding"] >= 3 and tracker["dropped_size_mismatch"] >= 3, tracker
+    assert tracker["dropped_bad_size"] >= 3 and loop["dropped_bad_size"] >= 3          # map updates
+    assert mapper["dropped_bad_pose"] >= 3 + 3 and loop["dropped_bad_pose"] >= 3      # frames, loop closures
     assert tracker.get("map_gaps", 0) == 0            # a refused update does not touch the replica
+
+
+def _dropped(counts: dict) -> int:
+    return sum(v for k, v in counts.items() if k.startswith("dropped_"))
+
+
+def test_fuzzed_cdr_on_every_topic_is_dropped_and_counted_and_no_node_dies(suite_run):
+    root, result, _ = suite_run
+    fuzzed = json.loads((root / "fuzz.json").read_text())["fuzzed"]
+    topics_fuzzed = {key.split("/")[0] for key in fuzzed}
+    assert topics_fuzzed == {"rig_frame", "tracked_frame", "map_update", "loop_proposal", "loop_applied",
+                             "frame_ack", "map_resync", "calibration"}, fuzzed
+    assert {key.split("/")[1] for key in fuzzed} == {"truncated", "bit_flipped", "oversized"}, fuzzed
+    assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    counts = result["counts"]
+    # Each node subscribes to some of the fuzzed topics: at least those messages were dropped.
+    # Not the calibration's: it is latched with a history of one, so a burst of them reaches a
+    # busy node as its last one only (test_node_boundary.py feeds the callback directly).
+    per_node = {"gs_tracker": ("rig_frame", "map_update", "loop_applied"),
+                "gs_mapper": ("tracked_frame", "loop_proposal", "map_resync"),
+                "gs_loop": ("tracked_frame", "map_update", "loop_applied")}
+    for node, names in per_node.items():
+        expected = sum(n for key, n in fuzzed.items() if key.split("/")[0] in names)
+        assert _dropped(counts[node]) >= expected, (node, expected, counts[node])
+        assert counts[node].get("dropped_oversized", 0) >= len(names), (node, counts[node])
+    assert counts["gs_mapper"].get("dropped_calibration_changed", 0) == 0      # no valid rival got through
+    assert counts["gs_tracker"].get("map_gaps", 0) == 0
+
+
+def test_the_mappers_services_refuse_paths_outside_its_root_a_switched_off_reset_and_bad_poses(suite_run):
+    root, _, _ = suite_run
+    answers = json.loads((root / "fuzz.json").read_text())["services"]
+    assert len(answers) == 8
+    for label, (success, message) in answers.items():
+        assert success is False, (label, message)
+    assert "outside" in answers["save_parent"][1] or "relative" in answers["save_parent"][1]
+    assert "relative" in answers["save_absolute"][1] and "switched off" in answers["load_absolute"][1]
+    assert "switched off" in answers["reset_switched_off"][1]
+    assert "no camera" in answers["render_unknown_camera"][1]
+    assert "bad_pose" in answers["render_nan_pose"][1] and "bad_pose" in answers["render_tiny_quaternion"][1]
+    assert not Path("/tmp/rigsplat-fuzz-escaped").exists() and not (root / "dds" / "escaped").exists()

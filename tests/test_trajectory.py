@@ -1,5 +1,10 @@
-"""Trajectory evaluation: association, Umeyama alignment, ATE and RPE, against evo."""
+"""Trajectory evaluation: association, Umeyama alignment, ATE, rotation error and RPE, against evo."""
 from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,8 +14,10 @@ from evo.tools import file_interface
 
 from gs_core.dataset import write_trajectory
 from gs_core.geometry import invert, make_transform, rotation_about_axis
-from gs_core.trajectory import (apply_alignment, associate, ate, ate_tum, rotation_angle_deg, rpe,
-                                umeyama)
+from gs_core.rig import default_rig
+from gs_core.runner import encoder_alone_metrics, encoder_alone_poses
+from gs_core.trajectory import (apply_alignment, associate, ate, ate_tum, rotation_angle_deg, rotation_error,
+                                rotation_error_tum, rpe, umeyama)
 
 
 def random_trajectory(count: int, seed: int) -> np.ndarray:
@@ -206,3 +213,139 @@ def test_rotation_angle_is_accurate_near_zero_and_pi():
     angles = np.array([0.0, 1e-9, 0.5, np.pi - 1e-6, np.pi])
     rotations = np.stack([rotation_about_axis([1.0, 2.0, -0.5], a) for a in angles])
     np.testing.assert_allclose(rotation_angle_deg(rotations), np.rad2deg(angles), rtol=1e-6, atol=1e-12)
+
+
+# --- rotation error ---------------------------------------------------------------------------
+EVO_APE = Path(sys.executable).with_name("evo_ape")
+
+
+def _evo_ape_angle_deg(gt_path: Path, est_path: Path, tmp_path: Path) -> dict:
+    """What `evo_ape tum GT EST -r angle_deg --align_origin` reports, at full precision."""
+    results = tmp_path / f"{est_path.stem}_angle.zip"
+    subprocess.run([str(EVO_APE), "tum", str(gt_path), str(est_path), "-r", "angle_deg", "--align_origin",
+                    "--save_results", str(results), "--no_warnings", "--silent"], check=True, cwd=tmp_path)
+    result = file_interface.load_res_file(str(results))
+    return {"rmse": result.stats["rmse"], "max": result.stats["max"], "errors": result.np_arrays["error_array"]}
+
+
+def turning_rig_trajectory(count: int = 60, tilt_per_frame_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The mid camera of the simulated rig turning 6 degrees a frame (its positions: a circle
+    8 cm across), and an estimate with the same positions whose orientation tilts a little
+    more every frame about the camera's own x axis."""
+    rig = default_rig(64, 48)
+    base = make_transform(np.eye(3), [1.0, 2.0, 1.2])
+    gt = np.stack([rig.rig_pose(base, math.radians(6.0 * i)) @ rig.camera("mid").T_base_cam for i in range(count)])
+    est = np.stack([pose @ make_transform(rotation_about_axis([1.0, 0.0, 0.0],
+                                                              math.radians(tilt_per_frame_deg * i)), [0, 0, 0])
+                    for i, pose in enumerate(gt)])
+    return gt, est
+
+
+def test_rotation_error_of_a_tilting_estimate_that_aligned_ate_cannot_see():
+    gt, est = turning_rig_trajectory(tilt_per_frame_deg=0.05)
+    assert ate(gt, est, align=True).rmse < 1e-9, "the positions are exact"
+    result = rotation_error(gt, est)
+    np.testing.assert_allclose(result.errors_deg, 0.05 * np.arange(60), atol=1e-9)
+    assert result.last == pytest.approx(0.05 * 59)
+    assert result.rmse == pytest.approx(np.sqrt(np.mean((0.05 * np.arange(60)) ** 2)))
+    assert result.summary()["last_deg"] == result.last and result.summary()["poses"] == 60
+    # A loop closure that pulls the end back: the last frame's error, not the worst one.
+    closed = est.copy()
+    closed[-1] = gt[-1] @ make_transform(rotation_about_axis([0.0, 1.0, 0.0], math.radians(0.3)), [0, 0, 0])
+    assert rotation_error(gt, closed).last == pytest.approx(0.3)
+    assert rotation_error(gt, closed).max == pytest.approx(0.05 * 58)
+
+
+def test_rotation_error_aligns_the_first_poses_only_when_asked():
+    gt = random_trajectory(30, seed=12)
+    turned = make_transform(rotation_about_axis([0.0, 0.0, 1.0], math.radians(10.0)), [0.5, 0.0, 0.0]) @ gt
+    assert rotation_error(gt, turned).rmse < 1e-6
+    np.testing.assert_allclose(rotation_error(gt, turned).alignment @ turned[0], gt[0], atol=1e-12)
+    np.testing.assert_allclose(rotation_error(gt, turned, align_origin=False).errors_deg, 10.0, atol=1e-9)
+    # The same figure for every camera on the body.
+    T_body_cam = default_rig().camera("up").T_base_cam
+    noisy = perturbed(gt, seed=13)
+    assert rotation_error(gt @ T_body_cam, noisy @ T_body_cam).rmse == pytest.approx(rotation_error(gt, noisy).rmse,
+                                                                                    rel=1e-9)
+
+
+@pytest.mark.parametrize("case", ["random_walk_elsewhere", "tilting_rig", "unmatched_stamps"])
+def test_rotation_error_equals_evo_ape_angle_deg_align_origin(tmp_path, case):
+    if case == "unmatched_stamps":
+        gt_path, est_path = _noisy_tum_pair(tmp_path)
+    else:
+        if case == "random_walk_elsewhere":
+            gt = random_trajectory(50, seed=14)
+            est = SOME_TRANSFORM @ perturbed(gt, seed=15)
+        else:
+            gt, est = turning_rig_trajectory(tilt_per_frame_deg=0.04)
+            # A little position noise too, so evo's alignment has something to do.
+            est = perturbed(est, seed=16, sigma_m=0.002, sigma_rad=0.002)
+        stamps = 1_700_000_000.0 + np.arange(len(gt)) / 30.0
+        gt_path, est_path = tmp_path / "gt.txt", tmp_path / "est.txt"
+        write_trajectory(gt_path, stamps, gt)
+        write_trajectory(est_path, stamps, est)
+    _, ours = rotation_error_tum(gt_path, est_path)
+    expected = _evo_ape_angle_deg(gt_path, est_path, tmp_path)
+    assert ours.rmse == pytest.approx(expected["rmse"], rel=1e-6)
+    assert ours.max == pytest.approx(expected["max"], rel=1e-6)
+    np.testing.assert_allclose(ours.errors_deg, expected["errors"], rtol=1e-6, atol=1e-6)
+    if case == "tilting_rig":
+        _, aligned_ate = ate_tum(gt_path, est_path)
+        assert aligned_ate.rmse < 0.005 and ours.rmse > 1.0, "small ATE after SE(3) alignment, large rotation error"
+
+
+# --- the encoder-alone poses ------------------------------------------------------------------
+def test_encoder_alone_poses_carry_the_encoders_scale_error():
+    rig = default_rig(64, 48)
+    base = make_transform(rotation_about_axis([0.0, 0.0, 1.0], 0.4), [2.0, 1.0, 1.2])
+    # Starting 30 degrees into the turn: the first reading fixes T_world_base, whatever it is.
+    true_angles = np.radians(30.0 + 3.0 * np.arange(121))
+    gt = np.stack([rig.rig_pose(base, a) for a in true_angles])
+    exact = encoder_alone_poses(rig, gt[0], true_angles)
+    np.testing.assert_allclose(exact, gt, atol=1e-12)
+    metrics = encoder_alone_metrics(rig, gt, 1.005 * true_angles, "mid")
+    # 0.5 % of the 360 degrees turned since the first frame, about the vertical axis: a yaw
+    # of 1.8 degrees by the last frame.
+    turned_deg = np.degrees(true_angles - true_angles[0])
+    assert metrics["last_frame_rotation_error_deg"] == pytest.approx(1.8, rel=1e-9)
+    assert metrics["rotation"]["rmse_deg"] == pytest.approx(np.sqrt(np.mean((0.005 * turned_deg) ** 2)), rel=1e-9)
+    # The cameras, 8 cm from the axis, are off by the chord of that yaw; the base origin, on the axis, is not.
+    assert metrics["rig_unaligned"]["max_m"] < 1e-12
+    assert metrics["mid_unaligned"]["max_m"] == pytest.approx(2 * 0.08 * math.sin(math.radians(1.8) / 2), rel=1e-6)
+
+
+# --- where the rotation error is reported ---------------------------------------------------------
+def test_runner_metrics_carry_rotation_last_frame_and_encoder_alone_errors(tmp_path):
+    from types import SimpleNamespace
+
+    from gs_core.runner import trajectory_metrics
+    rig = default_rig(64, 48)
+    base = make_transform(np.eye(3), [1.0, 2.0, 1.2])
+    angles = np.radians(3.0 * np.arange(40))
+    truth = {i: rig.rig_pose(base, a) for i, a in enumerate(angles)}
+    tilted = {i: T @ make_transform(rotation_about_axis([1.0, 0.0, 0.0], math.radians(0.02 * i)), [0, 0, 0])
+              for i, T in truth.items()}
+    slam = SimpleNamespace(poses=tilted, keyframes=SimpleNamespace(middle="mid"))
+    source = SimpleNamespace(rig=rig)
+    result = trajectory_metrics(slam, source, list(range(40)), truth, tmp_path,
+                                motor_angles={i: 1.004 * a for i, a in enumerate(angles)})
+    assert result["rotation"]["rmse_deg"] == pytest.approx(np.sqrt(np.mean((0.02 * np.arange(40)) ** 2)))
+    assert result["last_frame_rotation_error_deg"] == pytest.approx(0.02 * 39)
+    encoder = result["encoder_alone"]
+    assert encoder["last_frame_rotation_error_deg"] == pytest.approx(0.004 * 3.0 * 39)
+    assert encoder["mid_unaligned"]["poses"] == 40
+    assert (tmp_path / "rotation_error.png").stat().st_size > 1000
+    without_encoder = trajectory_metrics(slam, source, list(range(40)), truth, tmp_path)
+    assert "encoder_alone" not in without_encoder
+
+
+def test_report_trajectory_metrics_carry_the_rotation_error(tmp_path):
+    from gs_core.report import REPORT_FILES, _trajectory_metrics
+    gt, est = turning_rig_trajectory(count=30, tilt_per_frame_deg=0.1)
+    metrics, files = _trajectory_metrics(gt, est, np.arange(30), tmp_path)
+    assert metrics["rotation"]["rmse_deg"] == pytest.approx(rotation_error(gt, est).rmse)
+    assert metrics["last_frame_rotation_error_deg"] == pytest.approx(2.9)
+    assert metrics["rotation"]["align_origin"] is True
+    assert files["rotation_errors"] == tmp_path / REPORT_FILES["rotation_errors"]
+    assert files["rotation_errors"].stat().st_size > 1000

@@ -74,22 +74,27 @@ def _latched_qos() -> list:
                 avoid_ros_namespace_conventions=False)]
 
 
-def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storage: str = "mcap",
-              topics: RigTopics = RigTopics()) -> int:
-    """Write a rig sequence as a bag; returns the number of frames written."""
+def new_writer(path: str | Path, storage: str = "mcap") -> Writer:
+    """An unopened rosbag2 writer for a new bag (what write_bag, the recorder and reindex share)."""
     path = Path(path)
     if path.exists():
         raise BagError(f"{path}: already exists")
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
     if plugin is None:
         raise BagError(f"{path}: unknown storage {storage!r} (mcap or sqlite3)")
-    store = rosmsg.typestore()
-    count = 0
     writer = Writer(path, version=9, storage_plugin=plugin)
     if plugin == StoragePlugin.MCAP:
         # zstd-compressed chunks inside the mcap: every mcap reader decompresses them.
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    with writer:
+    return writer
+
+
+def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storage: str = "mcap",
+              topics: RigTopics = RigTopics()) -> int:
+    """Write a rig sequence as a bag; returns the number of frames written."""
+    store = rosmsg.typestore()
+    count = 0
+    with new_writer(path, storage) as writer:
         def connect(topic, typename, latched=False):
             return writer.add_connection(topic, typename, typestore=store,
                                          offered_qos_profiles=_latched_qos() if latched else ())
@@ -124,6 +129,28 @@ def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storag
     return count
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def unfinished_recording(path: Path) -> str | None:
+    """Why `path` looks like what a killed recorder leaves (an mcap without metadata.yaml,
+    or one without its closing summary), or None."""
+    if not path.is_dir():
+        return None
+    mcaps = sorted(path.glob("*.mcap"))
+    if not mcaps:
+        return None
+    if not (path / "metadata.yaml").exists():
+        return "no metadata.yaml next to " + ", ".join(p.name for p in mcaps) + " (a recording that did not finish?)"
+    for mcap in mcaps:
+        with open(mcap, "rb") as stream:
+            size = stream.seek(0, 2)
+            stream.seek(max(0, size - len(MCAP_MAGIC)))
+            if size < 2 * len(MCAP_MAGIC) or stream.read() != MCAP_MAGIC:
+                return f"{mcap.name} has no closing summary (a recording that did not finish?)"
+    return None
+
+
 class RigBag:
     """A recorded rig sequence: its rig, its frames, and its raw messages for replay."""
 
@@ -133,6 +160,9 @@ class RigBag:
         self.tolerance_s = tolerance_s
         if not self.path.exists():
             raise BagError(f"{self.path}: no such bag")
+        unfinished = unfinished_recording(self.path)
+        if unfinished:
+            raise BagError(f"{self.path}: {unfinished}; run `rigsplat bag reindex {self.path}`")
         try:
             self._reader = Reader(self.path)
             self._reader.open()
@@ -177,9 +207,19 @@ class RigBag:
         except Exception as exc:
             raise BagError(f"{self.path}: damaged while reading ({type(exc).__name__}: {exc})") from exc
 
-    def _first(self, topic: str, typename: str):
-        for _, _, _, data in self.raw_messages([topic]):
+    def decode(self, topic: str, typename: str, log_ns: int, data: bytes | memoryview):
+        """One recorded message, deserialised; a message that does not decode raises a
+        BagError naming the bag, the topic and the message's log time."""
+        try:
             return rosmsg.deserialize(data, typename)
+        except Exception as exc:   # rosbags raises SerdeError, struct.error, IndexError... on bad CDR
+            raise BagError(f"{self.path}: the {topic} message logged at {log_ns * 1e-9:.6f} s "
+                           f"({len(data)} bytes) does not decode as {typename} "
+                           f"({type(exc).__name__}: {exc})") from exc
+
+    def _first(self, topic: str, typename: str):
+        for _, _, log_ns, data in self.raw_messages([topic]):
+            return self.decode(topic, typename, log_ns, data)
         return None
 
     def _read_rig(self) -> Rig:
@@ -228,8 +268,8 @@ class RigBag:
         pending: list = []
         index = 0
         wanted = list(image_topics) + [self.topics.motor, self.topics.ground_truth]
-        for topic, typename, _, data in self.raw_messages(wanted):
-            msg = rosmsg.deserialize(data, typename)
+        for topic, typename, log_ns, data in self.raw_messages(wanted):
+            msg = self.decode(topic, typename, log_ns, data)
             if topic == self.topics.motor:
                 if rosmsg.MOTOR_JOINT in msg.name:
                     assembler.add_motor(rosmsg.header_ns(msg.header), float(msg.position[list(msg.name).index(

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,85 @@ class TrackingConfig:
     prior_weight: float = 0.001
     prior_sigma_translation: float = 0.003   # metres: the axis wobble of a real motor
     prior_sigma_rotation: float = 0.005      # radians (0.3 degrees)
+    # "render": the paper's render-and-compare against the Gaussian map (the keys above);
+    # "geometric": point-to-plane Gauss-Newton of the three cameras' depth against earlier
+    # frames' depth (gs_core/geometric_tracking.py; the icp_* and encoder_* keys below).
+    # Measured, whole turn, 320x240, first pose known, ATE of the mid camera / rotation RMSE
+    # (tracking alone: bench/bench_tracking.py; render: bench/results/slam.json, whole SLAM;
+    # geometric with the photometric term below, its default):
+    #   room3    geometric 0.043 cm / 0.010 deg   render 0.18 cm   (the encoder alone: exact)
+    #   room3n1  geometric 0.055 cm / 0.017 deg   render 0.29 cm   (encoder 0.296 cm / 0.320 deg)
+    #   office3n1 geometric 0.084 cm / 0.052 deg  render 0.29 cm   (encoder 0.296 cm / 0.320 deg)
+    # Tracking 1.5-2 s a frame on the loaded 2-core CPU (one thread; 0.5-1 s without the
+    # photometric term). `rigsplat run --no-loop --frames 40` (photometric term off, same
+    # loaded machine, one thread): room3n1 geometric 0.029 cm, 11.0 s a frame, keyframe PSNR
+    # 33.1 dB; render 0.197 cm, 14.8 s a frame, 32.5 dB.
+    method: str = "geometric"
+    # Geometric method. Pyramid factors (1 = full resolution) and Gauss-Newton steps per level.
+    icp_factors: list[int] = field(default_factory=lambda: [4, 2, 1])
+    icp_iterations: list[int] = field(default_factory=lambda: [6, 4, 3])
+    icp_normal_window: int = 5            # pixels: the vertex map is box-smoothed for normals
+    icp_edge_jump: float = 0.04           # relative depth jump to a neighbour that marks an edge
+    icp_max_distance: float = 0.05        # m: a pair further apart is no correspondence
+    icp_max_normal_angle_deg: float = 30.0
+    icp_outlier_sigmas: float = 6.0       # gate on |r| / sigma
+    icp_huber: float = 2.0                # Huber kernel, in sigmas
+    icp_damping: float = 1e-6             # Levenberg-Marquardt damping, relative to trace(H) / 6
+    # Where a projected point meets the reference: the "nearest" pixel's point and normal, or
+    # their "bilinear" blend at the projection. Measured on office3 (clean), frame 3 against
+    # frame 0 from the true pose: nearest settles 1.37 mm off, bilinear 0.02 mm (a half-pixel
+    # offset along a slightly wrong normal pulls the same way for every point of a wall).
+    icp_association: str = "bilinear"
+    icp_symmetric: bool = False           # residual along the mean of both normals (no gain measured)
+    # Grey-level term on the same pairs (0 switches it off): sigma in [0, 1] grey units, and the
+    # least image gradient (per pixel) a pair needs to say anything. Depth alone leaves a slide
+    # along a wall loosely held, and on noisy depth that drifts. Measured, whole turn, ATE mid /
+    # rotation, 0.03 against 0 (off):
+    #   room3 (clean)    0.043 cm / 0.010 deg   against 0.017 / 0.008
+    #   room3n1          0.055 / 0.017          against 0.052 / 0.018
+    #   office3n1        0.084 / 0.052          against 0.136 / 0.028
+    #   workshop, kinect-disparity depth, other rig geometry (untuned; the encoder 0.300 cm / 0.304
+    #   deg)             0.100 / 0.036          against 0.309 / 0.055
+    #   office 4 deg n1 at 160x120 (encoder 0.302 / 0.320): 0.081 / 0.177 against 0.301 / 0.030
+    # at about twice the time (1.5-2 s a frame on the loaded 2-core CPU, 320x240). It is biased
+    # by itself: from the true pose of office3 (clean) frame 1 against frame 0 it settles 0.4 mm
+    # off, where depth alone settles 0.04 mm off (not yet understood; see the issue notes).
+    icp_photometric_sigma: float = 0.03
+    icp_photometric_min_gradient: float = 0.01
+    # Axial depth noise sigma(z) = a + b z^2 (m), for the weights: Kinect-like sensors
+    # (Nguyen et al. 2012, about 0.0012 + 0.0019 (z - 0.4)^2, plus disparity quantisation).
+    icp_sigma_depth: float = 0.001
+    icp_sigma_depth_quadratic: float = 0.0025
+    # The local reference: frames kept once they are this far (rotation or translation) from
+    # every kept one; the tracker aligns to up to `count` of them within `max_deg`, and to the
+    # last frame when `last` is set. Measured on office3n1 (whole turn): these 0.136 cm;
+    # spacing 5 deg, count 5: 0.122 cm at 1.4x the time; spacing 20, reach 45, count 4, no last
+    # frame: 0.265 cm; normal window 7: 0.144 cm.
+    icp_reference_spacing_deg: float = 10.0
+    icp_reference_spacing_m: float = 0.1
+    icp_reference_max_deg: float = 25.0
+    icp_reference_count: int = 3
+    icp_reference_last: bool = True
+    # The encoder in the geometric method: "absolute" is a prior on T_world_base Rot(axis, s a),
+    # "increment" on the last pose times the encoder's turn since the last frame (blind to a
+    # creeping base), "none" only starts from it. All start from the increment. Measured on
+    # room3n2 (n1 + 0.5 % encoder scale + base creep; the encoder alone 0.441 cm / 1.189 deg):
+    # increment 0.067 cm / 0.017 deg, increment without scale estimate 0.067 / 0.017, absolute
+    # 0.077 / 0.016, absolute without scale estimate 0.074 / 0.018: with the adaptive sigmas
+    # none of them holds tracking to the drifting encoder.
+    encoder_prior: str = "increment"
+    # Estimate the encoder's scale s online from the tracked angles (least squares of tracked
+    # against reported turn since the first frame, pulled to 1 by `encoder_scale_weight` rad^2).
+    encoder_scale_estimate: bool = True
+    encoder_scale_weight: float = 0.01
+    # The prior's sigmas follow the RMS of the last `window` frames' distance between tracked
+    # pose and prior, between these floors and prior_sigma_* (gs_core/encoder_model.py).
+    # Measured, whole turn: room3 (exact encoder) 0.051 -> 0.017 cm, 0.0117 -> 0.0078 deg with
+    # it; room3n1 0.052 cm either way, office3n1 0.136 cm either way.
+    encoder_sigma_adaptive: bool = True
+    encoder_sigma_window: int = 20
+    encoder_sigma_floor_translation: float = 0.0001   # m
+    encoder_sigma_floor_rotation: float = 0.00003     # rad
 
 
 @dataclass
@@ -134,8 +214,29 @@ class LoopConfig:
     gaussian_update: bool = True          # mu* = T_opt T_origin^-1 mu after the pose graph
     refine_iterations: int = 0            # ablation: map refinement after the pose graph (paper: 3000)
     bundle_adjustment: bool = True        # bin-wise pose refinement, then a last pose graph
-    bin_size: int = 5                     # N: frames per bin
-    bundle_iterations: list[int] = field(default_factory=lambda: [10, 10])   # finest pyramid levels
+    bin_size: int = 5                     # N: frames per bin, optimised as one batch
+    # Coarse to fine: per level the resolution and the most iterations of the bin's Adam.
+    # MEASURED (room n2 320x240, loop 108-0, 44 stored frames, 2 loaded cores): [10, 5] BA
+    # 16.6 s, ATE 0.49 -> 1.23 mm; [5, 3] 14.1 s, 1.23 mm; the per-frame BA before, at
+    # [0.5, 1.0] x [10, 10], 37 s, 2.88 mm. A render costs ~25 ms even at 80x60.
+    bundle_scales: list[float] = field(default_factory=lambda: [0.25, 0.5])
+    bundle_iterations: list[int] = field(default_factory=lambda: [5, 3])
+    # The bin's neighbours held to the pose graph's relative poses (odometry sigmas), weighted
+    # like tracking.prior_weight; 0 is the paper's bare sum of per-frame losses, which under a
+    # fixed map separates per frame (bin_size then only sets the shared stopping). MEASURED
+    # (80x60 n2 turn, 0.05 deg/frame yaw drift injected, F_j 1.12 deg off): 0 -> F_j
+    # 0.24 deg / 6.8 mm, last pose graph 42 -> 11; 0.001 -> 0.26 deg / 6.7 mm, 25 -> 6.
+    bundle_odometry_weight: float = 0.001
+    # What BA's poses are pulled to, weighted as tracking's encoder prior: "pose_graph" (the
+    # corrected pose BA starts from), "encoder" (the encoder pose, as tracking; the paper's
+    # BA names none) or "none". MEASURED, same turn: pose_graph 0.26 deg / 6.7 mm (last pose
+    # graph 25 -> 6); none 0.24 deg / 7.4 mm (139 -> 25); encoder 0.45 deg / 6.4 mm (218 ->
+    # 28: a 0.5 % encoder scale error puts its drift back). Pose graph alone: 0.29 deg / 6.9 mm.
+    bundle_prior: str = "pose_graph"
+    # The last pose graph holds the adjusted poses with these sigmas (the paper fixes them;
+    # 1e-6 gave the same F_j error as 2e-4 on the turn above, with bundle_prior none).
+    bundle_sigma_rotation: float = 2e-4        # rad
+    bundle_sigma_translation: float = 2e-4     # m
 
 
 @dataclass
@@ -202,13 +303,98 @@ def _build(cls, data: dict, source: str, prefix: str, defaults=None):
                 raise ConfigError(f"{source}: '{key}' must be true or false, got {value!r}")
             values[name] = value
         elif isinstance(default, (int, float)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{source}: '{key}' must be a number, got {value!r}")
-            values[name] = type(default)(value)
+            values[name] = _number(value, type(default), key, source)
         elif isinstance(default, list):
             if not isinstance(value, list):
                 raise ConfigError(f"{source}: '{key}' must be a list, got {value!r}")
-            values[name] = value
+            if len(value) > MAX_LIST:
+                raise ConfigError(f"{source}: '{key}' has {len(value)} entries (at most {MAX_LIST})")
+            values[name] = [_list_item(v, default, f"{key}[{k}]", source, key) for k, v in enumerate(value)]
         else:
-            values[name] = str(value)
+            if not isinstance(value, str):
+                raise ConfigError(f"{source}: '{key}' must be a string, got {value!r}")
+            if key in CHOICES and value not in CHOICES[key]:
+                raise ConfigError(f"{source}: '{key}' must be one of {', '.join(CHOICES[key])}, got {value!r}")
+            values[name] = value
     return dataclasses.replace(defaults, **values)
+
+
+# Ranges (inclusive) of the keys a wrong value would hurt: a negative thread count, a
+# trillion iterations, a threshold outside [0, 1]. Any other number must be finite and within
+# +-GENERIC_LIMIT, so no key takes an absurd value silently.
+GENERIC_LIMIT = 1e6
+MAX_LIST = 64
+_ITERATIONS = (0, 100_000)
+_POSITIVE_RATE = (1e-12, 1.0)
+_FRACTION = (0.0, 1.0)
+_SIGMA = (1e-9, 10.0)
+RANGES: dict[str, tuple[float, float]] = {
+    "threads": (0, 256), "max_frames": (0, 10_000_000),
+    "tracking.iterations": _ITERATIONS, "tracking.scales": (1e-3, 1.0),
+    "tracking.lr_translation": _POSITIVE_RATE, "tracking.lr_rotation": _POSITIVE_RATE,
+    "tracking.lr_decay_per_level": (1e-6, 1.0), "tracking.silhouette_threshold": _FRACTION,
+    "tracking.depth_weight": (0.0, 1e3), "tracking.color_weight": (0.0, 1e3),
+    "tracking.converged_translation": (0.0, 1.0), "tracking.converged_rotation": (0.0, 1.0),
+    "tracking.prior_gate": (0.0, 1e6), "tracking.prior_weight": (0.0, 1e6),
+    "tracking.prior_sigma_translation": _SIGMA, "tracking.prior_sigma_rotation": _SIGMA,
+    "mapping.iterations": _ITERATIONS, "mapping.iterations_keyframe": _ITERATIONS,
+    "mapping.lambda_side": (0.0, 100.0), "mapping.ssim_weight": (0.0, 100.0), "mapping.depth_weight": (0.0, 1e3),
+    "mapping.lr_means": _POSITIVE_RATE, "mapping.lr_colors": _POSITIVE_RATE, "mapping.lr_opacity": _POSITIVE_RATE,
+    "mapping.lr_scales": _POSITIVE_RATE, "mapping.overlap_threshold": _FRACTION, "mapping.prune_every": (1, 100_000),
+    "mapping.min_opacity": _FRACTION, "mapping.max_scale": (1e-6, 100.0),
+    "densify.silhouette_threshold": _FRACTION, "densify.depth_error_factor": (0.0, 1e6),
+    "densify.subsample": (1, 64), "densify.initial_opacity": (1e-6, 1.0 - 1e-6), "densify.max_depth": (1e-3, 1000.0),
+    "keyframes.every": (1, 100_000), "keyframes.rand_list_per_interval": (0, 1000),
+    "loop.tau_t": (1, 10_000_000), "loop.tau_r": (0.0, 1e6), "loop.tau_ssim": (0.0, 100.0),
+    "loop.visibility_tolerance": (0.0, 10.0), "loop.min_history_hits": (0, 100_000_000),
+    "loop.render_downsample": (1, 64), "loop.window": (1, 100_000), "loop.min_interval": (0, 10_000_000),
+    "loop.odometry_sigma_rotation": _SIGMA, "loop.odometry_sigma_translation": _SIGMA,
+    "loop.loop_sigma_rotation": _SIGMA, "loop.loop_sigma_translation": _SIGMA,
+    "loop.huber_scale": (1e-6, 1e6), "loop.reject_sigma": (1e-6, 1e6),
+    "loop.refine_iterations": _ITERATIONS, "loop.bin_size": (1, 100_000), "loop.bundle_iterations": _ITERATIONS,
+    "tracking.icp_factors": (1, 64), "tracking.icp_iterations": _ITERATIONS, "tracking.icp_normal_window": (1, 63),
+    "tracking.icp_edge_jump": (0.0, 10.0), "tracking.icp_max_distance": (1e-6, 10.0),
+    "tracking.icp_max_normal_angle_deg": (0.0, 180.0), "tracking.icp_outlier_sigmas": (1e-3, 1e6),
+    "tracking.icp_huber": (1e-6, 1e6), "tracking.icp_damping": (0.0, 1e6),
+    "tracking.icp_photometric_sigma": (0.0, 10.0), "tracking.icp_photometric_min_gradient": (0.0, 10.0),
+    "tracking.icp_sigma_depth": _SIGMA, "tracking.icp_sigma_depth_quadratic": (0.0, 10.0),
+    "tracking.icp_reference_spacing_deg": (0.0, 360.0), "tracking.icp_reference_spacing_m": (0.0, 100.0),
+    "tracking.icp_reference_max_deg": (0.0, 360.0), "tracking.icp_reference_count": (1, 1000),
+    "tracking.encoder_scale_weight": (0.0, 1e6), "tracking.encoder_sigma_window": (1, 100_000),
+    "tracking.encoder_sigma_floor_translation": _SIGMA, "tracking.encoder_sigma_floor_rotation": _SIGMA,
+    "loop.bundle_scales": (1e-3, 1.0), "loop.bundle_odometry_weight": (0.0, 1e6),
+    "loop.bundle_sigma_rotation": _SIGMA, "loop.bundle_sigma_translation": _SIGMA,
+}
+CHOICES: dict[str, tuple[str, ...]] = {
+    "device": ("auto", "cpu", "cuda"), "backend": ("auto", "cpu", "reference", "gsplat"),
+    "tracking.target": ("splatted", "raw"), "tracking.map": ("fresh", "optimised"),
+    "tracking.prior": ("none", "last", "velocity"), "mapping.forgetting_render": ("novel", "all"),
+    "loop.bundle_prior": ("pose_graph", "encoder", "none"),
+    "tracking.method": ("geometric", "render"), "tracking.encoder_prior": ("increment", "absolute", "none"),
+    "tracking.icp_association": ("bilinear", "nearest"),
+}
+
+
+def _list_item(value, default: list, key: str, source: str, range_key: str):
+    """An entry of a list key: a string where the list holds strings (camera names), else a number."""
+    if isinstance(value, str) and not (default and not isinstance(default[0], str)):
+        return value
+    return _number(value, type(default[0]) if default else float, key, source, range_key)
+
+
+def _number(value, kind: type, key: str, source: str, range_key: str | None = None):
+    """`value` as an int or float within the key's range, or a ConfigError naming the key."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{source}: '{key}' must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{source}: '{key}' must be finite, got {value!r}")
+    if kind is int:
+        if value != int(value):
+            raise ConfigError(f"{source}: '{key}' must be a whole number, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+    low, high = RANGES.get(range_key or key, (-GENERIC_LIMIT, GENERIC_LIMIT))
+    if not low <= value <= high:
+        raise ConfigError(f"{source}: '{key}' must be within [{low:g}, {high:g}], got {value!r}")
+    return value

@@ -21,6 +21,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from .durable import atomic_write_text
 from .frames import CameraImage, RigFrameData
 from .geometry import invert, pose_to_transform, transform_to_pose
 from .rig import CalibrationError, CameraModel, Rig
@@ -78,7 +79,7 @@ def write_trajectory(path: Path, timestamps, poses) -> None:
     for stamp, pose in zip(timestamps, poses):
         t, q = transform_to_pose(np.asarray(pose))
         lines.append(f"{format_timestamp(stamp)} " + " ".join(f"{v:.9f}" for v in (*t, *q)))
-    Path(path).write_text("\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 # --- images ------------------------------------------------------------------------------

@@ -18,6 +18,12 @@ import torch
 from .gaussian_map import GaussianMap
 
 FIELDS = ("ids", "means", "log_scales", "colors", "opacity_logits", "anchor_frame", "anchor_time")
+# What a map of a room can hold. A delta or snapshot beyond these (from a bug or from anyone
+# on the domain) is refused rather than let a replica allocate or render it.
+MAX_GAUSSIANS = 1_000_000
+MAX_ID = 2 ** 62                       # ids and versions: far below the int64 wrap at 2^63
+MAX_ABS_MEAN_M = 1e4
+LOG_SCALE_RANGE = (-30.0, 10.0)
 
 
 class MapGap(RuntimeError):
@@ -52,6 +58,14 @@ class GaussianBlock:
                                                                           "opacity_logits", "anchor_time"))
         if not finite:
             raise ValueError("non-finite Gaussian parameters")
+        if n > MAX_GAUSSIANS:
+            raise ValueError(f"{n} Gaussians (at most {MAX_GAUSSIANS})")
+        if n and (self.ids.min() < 0 or self.ids.max() >= MAX_ID or self.anchor_frame.min() < 0
+                  or self.anchor_frame.max() >= MAX_ID):
+            raise ValueError(f"ids and anchor frames must lie in [0, 2^62)")
+        if n and (np.abs(self.means).max() > MAX_ABS_MEAN_M or self.log_scales.min() < LOG_SCALE_RANGE[0]
+                  or self.log_scales.max() > LOG_SCALE_RANGE[1]):
+            raise ValueError(f"means beyond {MAX_ABS_MEAN_M:g} m or log scales outside {LOG_SCALE_RANGE}")
         if n > 1 and (np.diff(self.ids) <= 0).any():
             raise ValueError("ids must increase")
 
@@ -125,6 +139,16 @@ class MapReplica:
         self.gaps = 0
 
     def apply(self, delta: MapDelta) -> None:
+        """Raises MapGap for a delta that does not follow this replica's version, ValueError for
+        one that cannot be right (versions or sizes out of range); either leaves the replica as it was."""
+        if not (0 <= delta.base_version <= delta.version < MAX_ID) or \
+                (not delta.full and delta.version - delta.base_version > 1):
+            raise ValueError(f"map delta versions {delta.base_version} -> {delta.version}")
+        grows = len(delta.added) - (0 if delta.full else len(delta.removed))
+        if (0 if delta.full else len(self.map)) + grows > MAX_GAUSSIANS:
+            raise ValueError(f"the delta would grow the replica beyond {MAX_GAUSSIANS} Gaussians")
+        for block in (delta.added, delta.changed):
+            block.check()
         if delta.full:
             self.map = GaussianMap(self.map.device)
             self._append(delta.added)
@@ -134,8 +158,6 @@ class MapReplica:
             self.gaps += 1
             raise MapGap(f"map delta {delta.base_version} -> {delta.version} does not follow version "
                          f"{self.version}")
-        for block in (delta.added, delta.changed):
-            block.check()
         if len(delta.removed):
             keep = ~torch.as_tensor(np.isin(self.map.ids.cpu().numpy(), delta.removed))
             self.map.keep(keep.to(self.map.device))

@@ -12,6 +12,12 @@ import threading
 import time
 
 
+# Stamps pass through float seconds on their way to a consumer and back (a 1.7e9 s stamp
+# has a 240 ns float64 step), so an acknowledgement can be a little past the stamp it answers;
+# a frame period (33 ms at 30 Hz) is far larger than that.
+ACK_SLACK_NS = 1_000_000
+
+
 class Pacer:
     def __init__(self, rate: float = 1.0, lockstep: bool = False, ack_timeout_s: float = 30.0,
                  clock=time.monotonic, sleep=time.sleep):
@@ -25,6 +31,7 @@ class Pacer:
         self._first_stamp: float | None = None
         self._start_wall = 0.0
         self._acked: int | None = None
+        self._newest_sent: int | None = None
         self._ack_changed = threading.Condition()
 
     def wait_until_due(self, stamp_s: float) -> float:
@@ -40,11 +47,22 @@ class Pacer:
             return 0.0
         return -delay
 
-    def acknowledge(self, stamp_ns: int) -> None:
+    def sending(self, stamp_ns: int) -> None:
+        """The frame stamped `stamp_ns` is about to go out: from now on, acknowledgements up
+        to it count. Callers that say this get acknowledgements of frames not yet sent
+        (anyone on the domain can publish one) ignored, instead of releasing every frame."""
         with self._ack_changed:
+            self._newest_sent = stamp_ns if self._newest_sent is None else max(self._newest_sent, stamp_ns)
+
+    def acknowledge(self, stamp_ns: int) -> bool:
+        """Record an acknowledgement; False if it was for a frame not yet sent (ignored)."""
+        with self._ack_changed:
+            if self._newest_sent is not None and stamp_ns > self._newest_sent + ACK_SLACK_NS:
+                return False
             if self._acked is None or stamp_ns > self._acked:
                 self._acked = stamp_ns
                 self._ack_changed.notify_all()
+            return True
 
     def wait_for_ack(self, stamp_ns: int, stop: threading.Event | None = None) -> bool:
         """In lockstep, block until the frame stamped `stamp_ns` (or a later one) is

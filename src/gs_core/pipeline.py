@@ -19,8 +19,10 @@ import numpy as np
 import torch
 
 from .config import SlamConfig
+from .encoder_model import EncoderAgreement
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
+from .geometric_tracking import GeometricTracker, Prior, ReferenceSet, RigDepthFrame
 from .keyframes import KeyframeDatabase
 from .loop import LoopCandidate, LoopCloser, LoopClosureResult, LoopDetector
 from .mapping import Mapper, MappingTarget, camera_weight, frame_target, observation_splats
@@ -36,6 +38,14 @@ class FrameRejected(ValueError):
     def __init__(self, reason: str, detail: str):
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
+
+
+def apply_threads(config: SlamConfig) -> None:
+    """Torch's thread count for this process (`threads`; 0 keeps torch's default). Each
+    process of the node suite sets its own: two processes each starting one thread per core
+    oversubscribe the cores, and OpenMP then runs small ops many times slower."""
+    if config.threads > 0:
+        torch.set_num_threads(config.threads)
 
 
 def pick_device(name: str) -> torch.device:
@@ -81,8 +91,16 @@ class FrameTracker:
         self.config = config
         self.device = device
         self.mapped = mapping_cameras(rig, config)
-        self.tracker = RigTracker(rig, config.tracking, config.backend)
-        self.predictor = PosePredictor(rig, config.tracking)
+        c = config.tracking
+        if c.method not in ("geometric", "render"):
+            raise ValueError(f"tracking.method must be geometric or render, got {c.method!r}")
+        if c.encoder_prior not in ("absolute", "increment", "none"):
+            raise ValueError(f"tracking.encoder_prior must be absolute, increment or none, got {c.encoder_prior!r}")
+        self.tracker = RigTracker(rig, c, config.backend)
+        self.geometric = GeometricTracker(rig, c) if c.method == "geometric" else None
+        self.references = ReferenceSet(c)         # the geometric method's local reference
+        self.encoder_agreement = EncoderAgreement(c)
+        self.predictor = PosePredictor(rig, c, estimate_scale=self.geometric is not None and c.encoder_scale_estimate)
         self.last_index: int | None = None
         self.started = False
 
@@ -109,6 +127,11 @@ class FrameTracker:
             T = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, dtype=np.float64)
             self.predictor.start(T, frame.motor_angle)
             self.started = True
+            if self.geometric is not None:
+                self.references.add(RigDepthFrame(frame.index, T, views, self.config.tracking))
+        elif self.geometric is not None:
+            tracking = self._track_geometric(frame, views)
+            T = tracking.T_world_rig
         else:
             c = self.config.tracking
             T_init = self.predictor.predict(frame.motor_angle)
@@ -123,7 +146,26 @@ class FrameTracker:
         self.last_index = frame.index
         return Tracked(frame.index, T, views, tracking)
 
+    def _track_geometric(self, frame: RigFrameData, views: dict[str, View]) -> TrackingResult:
+        c = self.config.tracking
+        motor = c.use_motor_prior and np.isfinite(frame.motor_angle)
+        T_init = self.predictor.increment(frame.motor_angle) if motor else self.predictor.constant_velocity()
+        prior = None
+        if motor and c.encoder_prior != "none":
+            T_prior = T_init if c.encoder_prior == "increment" else self.predictor.prior(frame.motor_angle)
+            prior = Prior(T_prior, *self.encoder_agreement.sigmas())
+        current = RigDepthFrame(frame.index, T_init, views, c)
+        result = self.geometric.track(current, self.references.select(T_init), T_init, prior)
+        if prior is not None:
+            self.encoder_agreement.observe(prior.residual(result.T_world_rig))
+        current.T_world_rig = result.T_world_rig
+        self.references.add(current)
+        return result
+
     def rebase(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
+        last = self.predictor.last_pose
+        if last is not None:
+            self.references.move(np.asarray(T_world_rig, dtype=np.float64) @ np.linalg.inv(last))
         self.predictor.rebase(T_world_rig, motor_angle)
 
 

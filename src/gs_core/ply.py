@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .durable import atomic_write
+
 SH_C0 = 0.28209479177387814
 MAX_HEADER_BYTES = 64 * 1024
 
@@ -52,10 +54,8 @@ def write_gaussians(path: str | Path, means: np.ndarray, log_scales: np.ndarray,
               f"element vertex {n}"]
     header += [f"property {kind} {name}" for name, kind in _PROPERTIES]
     header.append("end_header")
-    path = Path(path)
-    with path.open("wb") as handle:
-        handle.write(("\n".join(header) + "\n").encode("ascii"))
-        handle.write(vertices.tobytes())
+    atomic_write(path, lambda handle: (handle.write(("\n".join(header) + "\n").encode("ascii")),
+                                       handle.write(vertices.tobytes())))
 
 
 def _parse_header(path: Path, head: bytes) -> tuple[int, int]:
@@ -109,6 +109,9 @@ def read_gaussians(path: str | Path) -> dict[str, np.ndarray]:
     except OSError as exc:
         raise PlyError(f"{path}: cannot read: {exc}") from exc
     log_scales = np.stack([vertices[f"scale_{i}"] for i in range(3)], axis=1)
+    numeric = [vertices[name] for name in _FLOAT_PROPERTIES] + [vertices["anchor_time"]]
+    if not all(np.isfinite(column).all() for column in numeric):
+        raise PlyError(f"{path}: NaN or infinite values in the vertex data")
     if count and not np.allclose(log_scales, log_scales[:, :1], rtol=0.0, atol=1e-5):
         raise PlyError(f"{path}: Gaussians with unequal scale_0..2: this map holds isotropic ones")
     return {

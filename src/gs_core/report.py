@@ -18,10 +18,11 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 
 from .dataset import Dataset, read_trajectory
+from .durable import atomic_write_text
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .rig import Rig
-from .trajectory import DEFAULT_MAX_DIFF, associate, ate, rpe
+from .trajectory import DEFAULT_MAX_DIFF, associate, ate, rotation_error, rpe
 from .view_eval import CM_PER_M, evaluate_views, render_views
 
 PANEL_INCHES = 2.6
@@ -30,6 +31,7 @@ MIN_SILHOUETTE = 0.5     # below this a rendered pixel counts as "not in the map
 REPORT_FILES = {
     "trajectory": "trajectory_xy.png",
     "errors": "translation_error.png",
+    "rotation_errors": "rotation_error.png",
     "color": "color_views.png",
     "depth": "depth_error.png",
     "metrics": "metrics.json",
@@ -80,15 +82,24 @@ def plot_trajectory_xy(path: str | Path, gt_positions: np.ndarray, est_positions
 
 def plot_translation_errors(path: str | Path, errors_m: np.ndarray, frame_indices=None) -> Path:
     """Per-frame translation error in cm over the frame index, with its RMSE as a line."""
-    errors_cm = np.asarray(errors_m, dtype=np.float64) * CM_PER_M
-    frames = np.arange(len(errors_cm)) if frame_indices is None else np.asarray(frame_indices)
+    return _plot_errors(path, np.asarray(errors_m, dtype=np.float64) * CM_PER_M, frame_indices,
+                        "translation error", "cm")
+
+
+def plot_rotation_errors(path: str | Path, errors_deg: np.ndarray, frame_indices=None) -> Path:
+    """Per-frame rotation error in degrees over the frame index, with its RMSE as a line."""
+    return _plot_errors(path, np.asarray(errors_deg, dtype=np.float64), frame_indices, "rotation error", "deg")
+
+
+def _plot_errors(path: str | Path, errors: np.ndarray, frame_indices, quantity: str, unit: str) -> Path:
+    frames = np.arange(len(errors)) if frame_indices is None else np.asarray(frame_indices)
     figure = Figure(figsize=(8, 4), layout="constrained")
     ax = figure.add_subplot()
-    ax.plot(frames, errors_cm, "C0-", lw=1.2)
-    rmse = float(np.sqrt(np.mean(errors_cm ** 2)))
-    ax.axhline(rmse, color="C3", ls="--", lw=1.0, label=f"RMSE {rmse:.2f} cm")
+    ax.plot(frames, errors, "C0-", lw=1.2)
+    rmse = float(np.sqrt(np.mean(errors ** 2)))
+    ax.axhline(rmse, color="C3", ls="--", lw=1.0, label=f"RMSE {rmse:.2f} {unit}")
     ax.set_xlabel("frame")
-    ax.set_ylabel("translation error [cm]")
+    ax.set_ylabel(f"{quantity} [{unit}]")
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     ax.legend()
@@ -191,7 +202,7 @@ def to_json_value(value: Any) -> Any:
 def write_metrics_json(path: str | Path, metrics: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_json_value(metrics), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json.dumps(to_json_value(metrics), indent=2, allow_nan=False) + "\n")
     return path
 
 
@@ -214,8 +225,10 @@ def _view_images(gaussian_map: GaussianMap, rig: Rig, frame: RigFrameData, pose:
 def _trajectory_metrics(gt: np.ndarray, est: np.ndarray, frame_index: np.ndarray,
                         out_dir: Path) -> tuple[dict, dict[str, Path]]:
     """ATE aligned (None, with the reason, where alignment is undetermined) and as given,
-    RPE over consecutive matched frames, and the two trajectory plots."""
+    the rotation error with the first poses aligned (and the last frame's), RPE over
+    consecutive matched frames, and the three trajectory plots."""
     unaligned = ate(gt, est, align=False)
+    rotation = rotation_error(gt, est)
     try:
         aligned, note = ate(gt, est, align=True), None
     except ValueError as exc:
@@ -223,11 +236,14 @@ def _trajectory_metrics(gt: np.ndarray, est: np.ndarray, frame_index: np.ndarray
     shown = aligned if aligned is not None else unaligned
     metrics = {"ate_aligned": None if aligned is None else aligned.summary(), "ate_aligned_note": note,
                "ate_unaligned": unaligned.summary(),
+               "rotation": rotation.summary(), "last_frame_rotation_error_deg": rotation.last,
                "rpe": rpe(gt, est).summary() if len(gt) > 1 else None}
     files = {"trajectory": plot_trajectory_xy(out_dir / REPORT_FILES["trajectory"], gt[:, :3, 3],
                                               shown.aligned_poses[:, :3, 3],
                                               "estimate (aligned)" if shown.aligned else "estimate (as given)"),
-             "errors": plot_translation_errors(out_dir / REPORT_FILES["errors"], shown.errors, frame_index)}
+             "errors": plot_translation_errors(out_dir / REPORT_FILES["errors"], shown.errors, frame_index),
+             "rotation_errors": plot_rotation_errors(out_dir / REPORT_FILES["rotation_errors"],
+                                                     rotation.errors_deg, frame_index)}
     return metrics, files
 
 

@@ -18,10 +18,17 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .durable import atomic_write_text
 from .geometry import (invert, look_at_rotation, matrix_to_quaternion, pose_to_transform,
                        rotation_about_line)
 
 DEFAULT_CAMERA_NAMES = ("up", "mid", "down")
+# Limits a calibration from a file or the domain must stay within: a 1e9 x 1e9 camera would
+# make every render allocate gigabytes, a 50k-deep YAML would exhaust the parser's stack.
+MAX_CALIBRATION_BYTES = 1 << 20
+MAX_IMAGE_SIDE = 8192
+MAX_CAMERAS = 16
+MAX_TRANSLATION_M = 100.0
 
 
 class CalibrationError(ValueError):
@@ -138,7 +145,7 @@ class Rig:
         return yaml.dump(self.to_dict(), Dumper=_CalibrationDumper, sort_keys=False)
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(self.to_yaml())
+        atomic_write_text(path, self.to_yaml())
 
     @classmethod
     def load(cls, path: str | Path) -> "Rig":
@@ -151,10 +158,15 @@ class Rig:
 
     @classmethod
     def from_yaml(cls, text: str, source: str = "<string>") -> "Rig":
+        if len(text) > MAX_CALIBRATION_BYTES:
+            raise CalibrationError(f"{source}: {len(text)} characters; a calibration has at most "
+                                   f"{MAX_CALIBRATION_BYTES}")
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise CalibrationError(f"{source}: not valid YAML: {exc}") from exc
+        except RecursionError as exc:
+            raise CalibrationError(f"{source}: nested too deeply to be a calibration") from exc
         return cls.from_dict(data, source)
 
     @classmethod
@@ -171,8 +183,8 @@ class Rig:
         rate = reader.number(motor.get("rate_deg_per_s", 90.0), "rig.motor.rate_deg_per_s")
         frame_rate = reader.number(rig.get("frame_rate_hz", 30.0), "rig.frame_rate_hz", positive=True)
         cam_list = reader.get(rig, "cameras", "rig")
-        if not isinstance(cam_list, list) or not cam_list:
-            raise CalibrationError(f"{source}: field 'rig.cameras' must be a non-empty list")
+        if not isinstance(cam_list, list) or not cam_list or len(cam_list) > MAX_CAMERAS:
+            raise CalibrationError(f"{source}: field 'rig.cameras' must be a list of 1 to {MAX_CAMERAS} cameras")
         cameras = []
         for index, entry in enumerate(cam_list):
             where = f"rig.cameras[{index}]"
@@ -181,8 +193,8 @@ class Rig:
             if not isinstance(name, str) or not name.isidentifier():
                 raise CalibrationError(f"{source}: field '{where}.name' must be an identifier, got {name!r}")
             where = f"rig.cameras[{name}]"
-            width = reader.integer(reader.get(cam, "width", where), f"{where}.width")
-            height = reader.integer(reader.get(cam, "height", where), f"{where}.height")
+            width = reader.integer(reader.get(cam, "width", where), f"{where}.width", MAX_IMAGE_SIDE)
+            height = reader.integer(reader.get(cam, "height", where), f"{where}.height", MAX_IMAGE_SIDE)
             K = reader.vector(reader.get(cam, "K", where), f"{where}.K", 9).reshape(3, 3)
             if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[2, 2] - 1.0) > 1e-9:
                 raise CalibrationError(f"{source}: field '{where}.K' needs fx, fy > 0 and K[2][2] = 1")
@@ -236,9 +248,9 @@ class _FieldReader:
             raise self.fail(where, f"must be positive, got {value!r}")
         return float(value)
 
-    def integer(self, value: Any, where: str) -> int:
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-            raise self.fail(where, f"must be a positive integer, got {value!r}")
+    def integer(self, value: Any, where: str, largest: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= largest:
+            raise self.fail(where, f"must be an integer from 1 to {largest}, got {value!r}")
         return value
 
     def vector(self, value: Any, where: str, length: int | None) -> np.ndarray:
@@ -260,31 +272,40 @@ class _FieldReader:
                 raise self.fail(f"{where}.quaternion_xyzw", "must not be zero")
             matrix = pose_to_transform(translation, quat)
         rot = matrix[:3, :3]
+        if np.abs(matrix[:3, 3]).max() > MAX_TRANSLATION_M:
+            raise self.fail(where, f"translation beyond {MAX_TRANSLATION_M} m")
         if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-5) or np.linalg.det(rot) < 0 \
                 or not np.allclose(matrix[3], [0, 0, 0, 1]):
             raise self.fail(where, "must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
         return matrix
 
 
-def default_rig(width: int = 320, height: int = 240) -> Rig:
+DEFAULT_CAMERA_SPACING_M = 0.10
+DEFAULT_CAMERA_PITCH_DEG = 35.0
+DEFAULT_CAMERA_ARM_M = 0.08
+
+
+def default_rig(width: int = 320, height: int = 240, spacing: float = DEFAULT_CAMERA_SPACING_M,
+                pitch_deg: float = DEFAULT_CAMERA_PITCH_DEG, arm: float = DEFAULT_CAMERA_ARM_M) -> Rig:
     """The simulated rig, after the paper's: three cameras on a mast, pitched so neighbours overlap.
 
-    The cameras sit 8 cm in front of the motor axis (so a turn also translates them) and
-    10 cm apart vertically; up and down are pitched by +-35 degrees, about two thirds of
-    the vertical field of view, which leaves an overlap band with the middle camera.
-    ICL-NUIM-like intrinsics (f = 481 px at 640x480), scaled to the requested size.
+    The cameras sit 8 cm (`arm`) in front of the motor axis (so a turn also translates them) and
+    10 cm (`spacing`) apart vertically; up and down are pitched by +-35 degrees (`pitch_deg`),
+    about two thirds of the vertical field of view, which leaves an overlap band with the middle
+    camera. ICL-NUIM-like intrinsics (f = 481 px at 640x480), scaled to the requested size.
     """
     K = np.array([[481.2 * width / 640.0, 0.0, (width - 1) / 2.0],
                   [0.0, 481.2 * height / 480.0, (height - 1) / 2.0],
                   [0.0, 0.0, 1.0]])
     cameras = []
-    for name, pitch_deg, height_m in (("up", 35.0, 0.10), ("mid", 0.0, 0.0), ("down", -35.0, -0.10)):
-        pitch = np.deg2rad(pitch_deg)
+    for name, camera_pitch_deg, height_m in (("up", pitch_deg, spacing), ("mid", 0.0, 0.0),
+                                             ("down", -pitch_deg, -spacing)):
+        pitch = np.deg2rad(camera_pitch_deg)
         forward = np.array([np.cos(pitch), 0.0, np.sin(pitch)])
         rot = look_at_rotation(forward, np.array([0.0, 0.0, 1.0]))
         T = np.eye(4)
         T[:3, :3] = rot
-        T[:3, 3] = [0.08, 0.0, height_m]
+        T[:3, 3] = [arm, 0.0, height_m]
         cameras.append(CameraModel(name, width, height, K.copy(), T))
     return Rig(tuple(cameras), np.zeros(3), np.array([0.0, 0.0, 1.0]), np.deg2rad(90.0), 30.0, "sim-rig")
 

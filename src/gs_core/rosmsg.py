@@ -17,7 +17,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from .frames import CameraImage, RigFrameData
 from .geometry import make_transform, quaternion_to_matrix, transform_to_pose
-from .rig import CameraModel, Rig
+from .rig import MAX_IMAGE_SIDE, CameraModel, Rig
 
 WORLD_FRAME = "map"
 RIG_FRAME = "rig_base"
@@ -36,6 +36,10 @@ DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 COLOR_ENCODINGS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "bgra8": (4, True)}
 DEPTH_ENCODINGS = {"16UC1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32FC1": np.dtype("<f4")}
+# A pose further than this from the map origin is garbage, not a rig in a building.
+MAX_POSITION_M = 1e4
+# A unit quaternion after float32 rounding and a few compositions; (1e-6, 0, 0, 0) is not one.
+QUATERNION_NORM_TOLERANCE = 1e-3
 
 
 class MessageError(ValueError):
@@ -222,8 +226,8 @@ def rig_frame(frame: RigFrameData, rig: Rig):
 # --- parsers ----------------------------------------------------------------------------
 def _pixels(msg, channels: int, dtype: np.dtype) -> np.ndarray:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    if height <= 0 or width <= 0:
-        raise MessageError("bad_size", f"image of {width}x{height} pixels")
+    if not (0 < height <= MAX_IMAGE_SIDE and 0 < width <= MAX_IMAGE_SIDE):
+        raise MessageError("bad_size", f"image of {width}x{height} pixels (each side 1 to {MAX_IMAGE_SIDE})")
     row_bytes = width * channels * dtype.itemsize
     if step < row_bytes:
         raise MessageError("bad_size", f"step {step} shorter than a row of {row_bytes} bytes")
@@ -261,8 +265,10 @@ def depth_to_numpy(msg) -> np.ndarray:
 def _rigid(point, quaternion, what: str) -> np.ndarray:
     t = np.array([point.x, point.y, point.z], dtype=np.float64)
     q = np.array([quaternion.x, quaternion.y, quaternion.z, quaternion.w], dtype=np.float64)
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or np.linalg.norm(q) < 1e-9:
-        raise MessageError("bad_pose", f"{what} with translation {t} and quaternion {q}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or np.abs(t).max() > MAX_POSITION_M \
+            or abs(np.linalg.norm(q) - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise MessageError("bad_pose", f"{what} with translation {t} and quaternion {q} (a unit quaternion and "
+                                       f"a position within {MAX_POSITION_M:g} m)")
     return make_transform(quaternion_to_matrix(q), t)
 
 
@@ -276,7 +282,8 @@ def pose_from_msg(msg) -> np.ndarray:
 
 def camera_model_from_info(info, name: str, T_base_cam: np.ndarray) -> CameraModel:
     K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
-    if int(info.width) <= 0 or int(info.height) <= 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
+    if not (0 < int(info.width) <= MAX_IMAGE_SIDE and 0 < int(info.height) <= MAX_IMAGE_SIDE) \
+            or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise MessageError("bad_camera_info", f"camera {name}: size {info.width}x{info.height}, K {K.tolist()}")
     return CameraModel(name, int(info.width), int(info.height), K, T_base_cam, str(info.distortion_model) or
                        "plumb_bob", tuple(float(v) for v in info.d))

@@ -6,7 +6,7 @@ import numpy as np
 
 from .loop.closure import LoopClosureResult
 from .loop.pose_graph import Edge
-from .map_sync import GaussianBlock, MapDelta
+from .map_sync import MAX_GAUSSIANS, MAX_ID, GaussianBlock, MapDelta
 from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg, WORLD_FRAME
 
 MAP_UPDATE = "gs_interfaces/msg/MapUpdate"
@@ -32,6 +32,10 @@ def gaussian_block(block: GaussianBlock):
 def gaussian_block_from_msg(msg) -> GaussianBlock:
     """Checked: sizes that disagree or non-finite values raise MessageError."""
     n = len(msg.ids)
+    if n > MAX_GAUSSIANS:
+        raise MessageError("bad_size", f"GaussianBlock of {n} Gaussians (at most {MAX_GAUSSIANS})")
+    if n and int(np.max(msg.ids)) >= MAX_ID:
+        raise MessageError("bad_value", "GaussianBlock ids must lie below 2^62")
     sizes = {"means": 3 * n, "log_scales": n, "colors": 3 * n, "opacity_logits": n, "anchor_frames": n,
              "anchor_times": n}
     for name, size in sizes.items():
@@ -57,6 +61,10 @@ def map_update(delta: MapDelta, stamp_ns: int, frame_id: str = WORLD_FRAME):
 
 
 def map_delta_from_msg(msg) -> MapDelta:
+    if max(int(msg.version), int(msg.base_version)) >= MAX_ID or len(msg.removed_ids) > MAX_GAUSSIANS or \
+            (len(msg.removed_ids) and int(np.max(msg.removed_ids)) >= MAX_ID):
+        raise MessageError("bad_value", f"MapUpdate versions {msg.base_version} -> {msg.version} or removed ids "
+                                        f"out of range")
     return MapDelta(int(msg.version), int(msg.base_version), bool(msg.full), gaussian_block_from_msg(msg.added),
                     gaussian_block_from_msg(msg.changed), np.array(msg.removed_ids, dtype=np.int64))
 
@@ -89,6 +97,8 @@ def loop_result_from_msg(msg) -> LoopClosureResult:
 def loop_closure_from_msg(msg) -> tuple[bool, dict[int, np.ndarray]]:
     """(accepted, corrected poses by frame index); a bad pose raises MessageError."""
     indices = [int(i) for i in msg.frame_indices]
+    if any(i >= MAX_ID for i in indices + [int(msg.frame_i), int(msg.frame_j)]):
+        raise MessageError("bad_value", "LoopClosure frame indices must lie below 2^62")
     if len(indices) != len(msg.poses):
         raise MessageError("bad_size", f"LoopClosure has {len(indices)} frame indices and {len(msg.poses)} poses")
     return bool(msg.accepted), {i: pose_from_msg(p) for i, p in zip(indices, msg.poses)}

@@ -5,8 +5,10 @@ Writes into the output folder:
     trajectory_<camera>.txt   each camera's poses (world <- camera optical frame)
     keyframes.txt             indices of the keyframes
     map.ply                   the Gaussian map (standard 3DGS layout)
-    metrics.json              ATE, PSNR / SSIM / depth L1 on keyframe and other views, timing
-    report/*.png              trajectory from above, per-frame error, rendered vs observed, depth errors
+    metrics.json              ATE, rotation error, the encoder-alone poses' errors, PSNR / SSIM /
+                              depth L1 on keyframe and other views, timing
+    report/*.png              trajectory from above, per-frame translation and rotation error,
+                              rendered vs observed, depth errors
 """
 from __future__ import annotations
 
@@ -19,12 +21,15 @@ import numpy as np
 
 from .config import SlamConfig
 from .dataset import read_trajectory, write_trajectory
+from .durable import atomic_write_text
 from .frames import RigFrameData
-from .report import ViewImages, plot_color_views, plot_depth_errors, plot_trajectory_xy, plot_translation_errors, \
-    write_metrics_json
+from .geometry import invert
+from .report import ViewImages, plot_color_views, plot_depth_errors, plot_rotation_errors, plot_trajectory_xy, \
+    plot_translation_errors, write_metrics_json
+from .rig import Rig
 from .slam import RigSlam
 from .sources import FrameSource
-from .trajectory import ate
+from .trajectory import ate, rotation_error
 from .view_eval import evaluate_views, render_views
 
 log = logging.getLogger("rigsplat.run")
@@ -43,6 +48,7 @@ class SequenceRun:
         self.truth: dict[int, np.ndarray] = {}
         self.held_out: list[RigFrameData] = []      # non-keyframes kept for evaluation
         self.frame_seconds: list[float] = []
+        self.motor_angles: dict[int, float] = {}   # the encoder's readings, for the encoder-alone poses
         self.eval_stride = eval_stride
         self._non_keyframes = 0
 
@@ -53,6 +59,7 @@ class SequenceRun:
         if result is None:
             return None
         self.frame_seconds.append(elapsed)
+        self.motor_angles[frame.index] = frame.motor_angle
         if frame.T_world_rig_gt is not None:
             self.truth[frame.index] = frame.T_world_rig_gt
         if result.kind != "keyframe":
@@ -66,7 +73,7 @@ class SequenceRun:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         return write_outputs(self.slam, source, out_dir, self.truth, self.held_out, self.frame_seconds,
-                             self.config)
+                             self.config, self.motor_angles)
 
 
 def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | None = None,
@@ -95,13 +102,14 @@ def _progress_bar(total, description, enabled):
 
 
 def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict[int, np.ndarray],
-                  held_out: list[RigFrameData], frame_seconds: list[float], config: SlamConfig) -> dict[str, Any]:
+                  held_out: list[RigFrameData], frame_seconds: list[float], config: SlamConfig,
+                  motor_angles: dict[int, float] | None = None) -> dict[str, Any]:
     stamps, poses = slam.trajectory()
     write_trajectory(out_dir / "trajectory.txt", stamps, poses)
     for cam in source.rig.cameras:
         write_trajectory(out_dir / f"trajectory_{cam.name}.txt", stamps, [T @ cam.T_base_cam for T in poses])
     keyframe_indices = [k.index for k in slam.keyframes.keyframes]
-    (out_dir / "keyframes.txt").write_text("".join(f"{i}\n" for i in keyframe_indices))
+    atomic_write_text(out_dir / "keyframes.txt", "".join(f"{i}\n" for i in keyframe_indices))
     slam.map.save_ply(out_dir / "map.ply")
     report = out_dir / "report"
     report.mkdir(exist_ok=True)
@@ -116,7 +124,7 @@ def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict
     }
     indices = sorted(slam.poses)
     if truth and all(i in truth for i in indices):
-        metrics["trajectory"] = trajectory_metrics(slam, source, indices, truth, report)
+        metrics["trajectory"] = trajectory_metrics(slam, source, indices, truth, report, motor_angles)
     keyframes = [k.frame for k in slam.keyframes.keyframes]
     eval_frames = sorted(keyframes[:: max(1, len(keyframes) // 12)] + held_out, key=lambda f: f.index)
     views = evaluate_views(slam.map, source.rig, eval_frames, [slam.poses[f.index] for f in eval_frames],
@@ -131,23 +139,52 @@ def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict
 
 
 def trajectory_metrics(slam: RigSlam, source: FrameSource, indices: list[int], truth: dict[int, np.ndarray],
-                       report: Path) -> dict[str, Any]:
+                       report: Path, motor_angles: dict[int, float] | None = None) -> dict[str, Any]:
     """ATE on each camera's trajectory (the rig base turns in place, so its positions alone
-    cannot be aligned) and on the rig base without alignment (the first pose is known)."""
+    cannot be aligned) and on the rig base without alignment (the first pose is known); the
+    rotation error (first poses aligned; one figure for the rig and every camera on it) and
+    that of the last frame; and, given the encoder's readings, the same for the poses the
+    encoder alone gives, the figure the SLAM has to beat."""
     gt_rig = np.stack([truth[i] for i in indices])
     est_rig = np.stack([slam.poses[i] for i in indices])
+    middle = slam.keyframes.middle
     result: dict[str, Any] = {"rig_unaligned": ate(gt_rig, est_rig, align=False).summary()}
     for cam in source.rig.cameras:
         gt_cam, est_cam = gt_rig @ cam.T_base_cam, est_rig @ cam.T_base_cam
         result[f"{cam.name}_aligned"] = ate(gt_cam, est_cam, align=True).summary()
         result[f"{cam.name}_unaligned"] = ate(gt_cam, est_cam, align=False).summary()
-    middle = slam.keyframes.middle
+    rotation = rotation_error(gt_rig, est_rig)
+    result["rotation"] = rotation.summary()
+    result["last_frame_rotation_error_deg"] = rotation.last
+    # A bag's frame without an encoder reading near it carries NaN: no encoder-alone pose then.
+    readings = [motor_angles.get(i, float("nan")) for i in indices] if motor_angles else []
+    if readings and np.all(np.isfinite(readings)):
+        result["encoder_alone"] = encoder_alone_metrics(source.rig, gt_rig, readings, middle)
+    plot_rotation_errors(report / "rotation_error.png", rotation.errors_deg, indices)
     errors = ate(gt_rig @ source.rig.camera(middle).T_base_cam, est_rig @ source.rig.camera(middle).T_base_cam,
                  align=False)
     plot_trajectory_xy(report / "trajectory_xy.png", (gt_rig @ source.rig.camera(middle).T_base_cam)[:, :3, 3],
                        (est_rig @ source.rig.camera(middle).T_base_cam)[:, :3, 3], f"estimate ({middle} camera)")
     plot_translation_errors(report / "translation_error.png", errors.errors, indices)
     return result
+
+
+def encoder_alone_poses(rig: Rig, T_world_rig0: np.ndarray, motor_angles) -> np.ndarray:
+    """T_world_base Rot(axis, angle) for each encoder reading, T_world_base fixed by the first
+    pose (known) and the first reading: the rig as its calibration and encoder alone place it."""
+    angles = [float(a) for a in motor_angles]
+    T_world_base = T_world_rig0 @ invert(rig.motor_transform(angles[0]))
+    return np.stack([rig.rig_pose(T_world_base, angle) for angle in angles])
+
+
+def encoder_alone_metrics(rig: Rig, gt_rig: np.ndarray, motor_angles, camera: str) -> dict[str, Any]:
+    """ATE (rig base and `camera`, first pose known) and rotation error of the encoder-alone poses."""
+    est_rig = encoder_alone_poses(rig, gt_rig[0], motor_angles)
+    T_base_cam = rig.camera(camera).T_base_cam
+    rotation = rotation_error(gt_rig, est_rig)
+    return {"rig_unaligned": ate(gt_rig, est_rig, align=False).summary(),
+            f"{camera}_unaligned": ate(gt_rig @ T_base_cam, est_rig @ T_base_cam, align=False).summary(),
+            "rotation": rotation.summary(), "last_frame_rotation_error_deg": rotation.last}
 
 
 def timing_summary(frame_seconds: list[float]) -> dict[str, Any]:

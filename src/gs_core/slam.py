@@ -13,13 +13,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from .config import SlamConfig
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .loop import LoopClosureResult, LoopDetector
-from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, pick_device
+from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, apply_threads, pick_device
 from .rig import Rig
 from .tracking import TrackingResult
 
@@ -44,8 +43,7 @@ class RigSlam:
     def __init__(self, rig: Rig, config: SlamConfig | None = None):
         self.rig = rig
         self.config = config or SlamConfig()
-        if self.config.threads > 0:
-            torch.set_num_threads(self.config.threads)
+        apply_threads(self.config)
         self.device = pick_device(self.config.device)
         self.builder = MapBuilder(rig, self.config, self.device)
         self.frontend = FrameTracker(rig, self.config, self.device)

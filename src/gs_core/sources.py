@@ -18,11 +18,13 @@ class FrameSource:
 
 
 def simulated(scene: str = "room", deg: float = 3.0, noise: str | None = None, frames: int | None = None,
-              width: int = 320, height: int = 240, seed: int = 0) -> FrameSource:
+              width: int = 320, height: int = 240, seed: int = 0, **sim_options) -> FrameSource:
+    """`sim_options`: any other SimConfig field (depth_noise, encoder_scale, base_creep, rig_spacing, ...)."""
     from .sim import RigSimulator, SimConfig     # imported late: it starts an EGL context
     simulator = RigSimulator(SimConfig(scene=scene, deg_per_frame=deg, noise=noise, frames=frames,
-                                       width=width, height=height, seed=seed))
-    label = f"sim {scene}{deg:g}{noise or ''} {width}x{height}"
+                                       width=width, height=height, seed=seed, **sim_options))
+    label = f"sim {scene}{deg:g}{noise or ''} {width}x{height}" + "".join(
+        f" {key}={value}" for key, value in sorted(sim_options.items()))
     return FrameSource(simulator.rig, simulator.frames, simulator.num_frames, label)
 
 

@@ -10,6 +10,9 @@ pyramid, each level stopping once an update moves the pose less than a threshold
 
 The initial pose comes from the motor: T_world_base * Rot(axis, angle), combined with the
 correction that tracking applied to the previous frames (see TrackingConfig.prior).
+
+This is `tracking.method: render`; the default, depth against depth, is geometric_tracking.py.
+PosePredictor serves both.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ import numpy as np
 import torch
 
 from .config import TrackingConfig
+from .encoder_model import EncoderScale
 from .geometry import invert
 from .raster import Gaussians, render, se3_exp
 from .rig import Rig
@@ -38,28 +42,53 @@ class TrackingResult:
 class PosePredictor:
     """Initial rig poses from the motor prior and the history of tracking corrections."""
 
-    def __init__(self, rig: Rig, config: TrackingConfig):
+    def __init__(self, rig: Rig, config: TrackingConfig, estimate_scale: bool = False):
         self.rig = rig
         self.config = config
         self.T_world_base: np.ndarray | None = None
         self._corrections: list[np.ndarray] = []     # C_t = T_est_t @ T_prior_t^-1 (world frame)
         self.gated = 0                               # predictions that fell back to the bare prior
         self._poses: list[np.ndarray] = []
+        self._angles: list[float] = []
+        self.angle0 = 0.0
+        # None: the encoder's scale is taken as exact (the paper's variant).
+        self.encoder_scale = EncoderScale(config.encoder_scale_weight) if estimate_scale else None
+
+    @property
+    def scale(self) -> float:
+        return 1.0 if self.encoder_scale is None else float(self.encoder_scale.scale)
+
+    @property
+    def offset(self) -> float:
+        return 0.0 if self.encoder_scale is None else float(self.encoder_scale.offset)
 
     def start(self, T_world_rig0: np.ndarray, motor_angle: float) -> None:
         """Anchor the world frame: the first rig pose is known."""
         angle = motor_angle if np.isfinite(motor_angle) else 0.0
+        self.angle0 = angle
         self.T_world_base = T_world_rig0 @ invert(self.rig.motor_transform(angle))
+
+    def turn(self, motor_angle: float) -> float:
+        """The motor angle the encoder reading stands for, its scale applied."""
+        return self.angle0 + self.scale * (motor_angle - self.angle0) + self.offset
 
     def prior(self, motor_angle: float) -> np.ndarray | None:
         if self.T_world_base is None or not np.isfinite(motor_angle):
             return None
-        return self.T_world_base @ self.rig.motor_transform(motor_angle)
+        return self.T_world_base @ self.rig.motor_transform(self.turn(motor_angle))
+
+    def increment(self, motor_angle: float) -> np.ndarray:
+        """The last pose moved by the encoder's turn since then: blind to where the base is."""
+        if self._angles and np.isfinite(self._angles[-1]) and np.isfinite(motor_angle):
+            step = invert(self.rig.motor_transform(self.turn(self._angles[-1]))) @ \
+                self.rig.motor_transform(self.turn(motor_angle))
+            return self._poses[-1] @ step
+        return self.constant_velocity()
 
     def predict(self, motor_angle: float) -> np.ndarray:
         prior = self.prior(motor_angle) if self.config.use_motor_prior else None
         if prior is None:
-            return self._constant_velocity()
+            return self.constant_velocity()
         mode = self.config.prior
         if mode not in ("none", "last", "velocity"):
             raise ValueError(f"tracking.prior must be none, last or velocity, got {mode!r}")
@@ -76,29 +105,45 @@ class PosePredictor:
         c = self.config
         relative = invert(prior) @ predicted
         translation = np.linalg.norm(relative[:3, 3]) / c.prior_sigma_translation
-        rotation = np.linalg.norm(_rotation_vector(relative[:3, :3])) / c.prior_sigma_rotation
+        rotation = np.linalg.norm(rotation_vector(relative[:3, :3])) / c.prior_sigma_rotation
         inside = max(translation, rotation) <= c.prior_gate
         if not inside:
             self.gated += 1
         return inside
 
-    def _constant_velocity(self) -> np.ndarray:
+    def constant_velocity(self) -> np.ndarray:
         if len(self._poses) >= 2:
             return self._poses[-1] @ invert(self._poses[-2]) @ self._poses[-1]
         return self._poses[-1].copy()
 
     def record(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
         self._poses.append(np.asarray(T_world_rig, dtype=np.float64).copy())
+        self._angles.append(motor_angle)
         prior = self.prior(motor_angle)
         if prior is not None:
             self._corrections.append(self._poses[-1] @ invert(prior))
-        self._poses, self._corrections = self._poses[-3:], self._corrections[-3:]
+            if self.encoder_scale is not None and len(self._poses) > 1:
+                self.encoder_scale.observe(motor_angle - self.angle0, self.tracked_turn(T_world_rig, motor_angle))
+        self._poses, self._corrections, self._angles = self._poses[-3:], self._corrections[-3:], self._angles[-3:]
+
+    def tracked_turn(self, T_world_rig: np.ndarray, motor_angle: float) -> float:
+        """The turn since the first frame that a tracked pose shows: the encoder's (scaled) turn
+        plus the rotation about the axis left between it and the pose."""
+        axis = self.rig.axis_direction / np.linalg.norm(self.rig.axis_direction)
+        # Turns about the axis commute, so the rest is Rot(axis, angle error) times the wobble.
+        rest = invert(self.prior(motor_angle)) @ np.asarray(T_world_rig, dtype=np.float64)
+        return self.turn(motor_angle) - self.angle0 + float(rotation_vector(rest[:3, :3]) @ axis)
 
     def rebase(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
         """After a loop closure moved the last pose: continue from the corrected one."""
         self._poses = [np.asarray(T_world_rig, dtype=np.float64).copy()]
+        self._angles = [motor_angle]
         prior = self.prior(motor_angle)
         self._corrections = [] if prior is None else [self._poses[0] @ invert(prior)]
+
+    @property
+    def last_pose(self) -> np.ndarray | None:
+        return self._poses[-1] if self._poses else None
 
 
 def tracking_loss(outputs, views: list[View], config: TrackingConfig) -> tuple[torch.Tensor, int]:
@@ -121,16 +166,21 @@ def tracking_loss(outputs, views: list[View], config: TrackingConfig) -> tuple[t
     return total / pixels, pixels
 
 
+def tracked_cameras(rig: Rig, config: TrackingConfig) -> list[str]:
+    """The cameras tracking uses (`tracking.cameras`; empty: every camera of the rig)."""
+    names = config.cameras or list(rig.camera_names)
+    unknown = set(names) - set(rig.camera_names)
+    if unknown:
+        raise ValueError(f"tracking.cameras names unknown camera(s) {sorted(unknown)}")
+    return names
+
+
 class RigTracker:
     def __init__(self, rig: Rig, config: TrackingConfig, backend: str = "auto"):
         self.rig = rig
         self.config = config
         self.backend = backend
-        names = config.cameras or list(rig.camera_names)
-        unknown = set(names) - set(rig.camera_names)
-        if unknown:
-            raise ValueError(f"tracking.cameras names unknown camera(s) {sorted(unknown)}")
-        self.camera_names = names
+        self.camera_names = tracked_cameras(rig, config)
         if len(config.iterations) != len(config.scales):
             raise ValueError("tracking.iterations and tracking.scales need one entry per pyramid level")
 
@@ -173,7 +223,7 @@ class RigTracker:
             return delta.sum() * 0.0
         # log(T_prior^-1 T exp(delta)) ~ xi0 + delta for the small deviations at stake.
         relative = invert(T_prior) @ T
-        xi0 = torch.as_tensor(np.concatenate([relative[:3, 3], _rotation_vector(relative[:3, :3])]))
+        xi0 = torch.as_tensor(np.concatenate([relative[:3, 3], rotation_vector(relative[:3, :3])]))
         xi = xi0 + delta
         return c.prior_weight * ((xi[:3] / c.prior_sigma_translation).square().sum()
                                  + (xi[3:] / c.prior_sigma_rotation).square().sum())
@@ -222,7 +272,7 @@ def _frozen(source) -> Gaussians:
     return Gaussians(*(t.detach() for t in g))
 
 
-def _rotation_vector(R: np.ndarray) -> np.ndarray:
+def rotation_vector(R: np.ndarray) -> np.ndarray:
     angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
     axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     if angle < 1e-9:

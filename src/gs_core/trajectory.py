@@ -1,9 +1,13 @@
-"""Trajectory evaluation: timestamp association, Umeyama alignment, ATE and RPE.
+"""Trajectory evaluation: timestamp association, Umeyama alignment, ATE, rotation error and RPE.
 
 Poses are (N, 4, 4) numpy arrays, world <- body (as read_trajectory gives them). The
 absolute trajectory error (ATE) compares positions, in the unit of the poses (metres),
-after an optional Umeyama alignment of the estimate onto the ground truth. The relative
-pose error (RPE) compares motions over a fixed frame gap and needs no alignment.
+after an optional Umeyama alignment of the estimate onto the ground truth. The rotation
+error is the angle of T_gt^-1 T_est per pose (degrees) after moving the estimate so its
+first pose is the ground truth's (evo_ape -r angle_deg --align_origin): a rig turning in
+place sweeps its cameras over a circle a few centimetres wide, and an alignment fitted to
+such positions leaves orientation almost free, so ATE alone can hide a tilted estimate.
+The relative pose error (RPE) compares motions over a fixed frame gap and needs no alignment.
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .dataset import read_trajectory
+from .geometry import invert
 
 DEFAULT_MAX_DIFF = 0.01   # seconds; evo_ape's default, so results match it without flags
 
@@ -143,16 +148,79 @@ def ate(gt_poses, est_poses, align: bool = True, with_scale: bool = False) -> Tr
     return TrajectoryError(errors, aligned, transform, scale, align)
 
 
-def ate_tum(gt_path: str | Path, est_path: str | Path, max_diff: float = DEFAULT_MAX_DIFF,
-            align: bool = True, with_scale: bool = False) -> tuple[np.ndarray, TrajectoryError]:
-    """ATE between two TUM trajectory files, associated by timestamp; also returns the
-    matched estimate timestamps. Raises ValueError when no stamps match."""
+def read_associated(gt_path: str | Path, est_path: str | Path, max_diff: float = DEFAULT_MAX_DIFF
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two TUM trajectory files, associated by timestamp: (estimate stamps, ground-truth poses,
+    estimated poses) of the matched pairs. Raises ValueError when no stamps match."""
     gt_stamps, gt = read_trajectory(Path(gt_path))
     est_stamps, est = read_trajectory(Path(est_path))
     gt_index, est_index = associate(gt_stamps, est_stamps, max_diff)
     if len(est_index) == 0:
         raise ValueError(f"no pose of {est_path} is within {max_diff} s of one in {gt_path}")
-    return est_stamps[est_index], ate(gt[gt_index], est[est_index], align, with_scale)
+    return est_stamps[est_index], gt[gt_index], est[est_index]
+
+
+def ate_tum(gt_path: str | Path, est_path: str | Path, max_diff: float = DEFAULT_MAX_DIFF,
+            align: bool = True, with_scale: bool = False) -> tuple[np.ndarray, TrajectoryError]:
+    """ATE between two TUM trajectory files, associated by timestamp; also returns the
+    matched estimate timestamps. Raises ValueError when no stamps match."""
+    stamps, gt, est = read_associated(gt_path, est_path, max_diff)
+    return stamps, ate(gt, est, align, with_scale)
+
+
+# --- rotation error -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RotationError:
+    """Per-pose rotation errors (degrees) and their statistics."""
+    errors_deg: np.ndarray        # (N,) angle of T_gt_i^-1 A T_est_i
+    alignment: np.ndarray         # 4x4 A applied to the estimate from the left (identity if none)
+    align_origin: bool
+
+    @property
+    def rmse(self) -> float:
+        return float(np.sqrt(np.mean(self.errors_deg ** 2)))
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.errors_deg))
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.errors_deg))
+
+    @property
+    def max(self) -> float:
+        return float(np.max(self.errors_deg))
+
+    @property
+    def last(self) -> float:
+        """The last pose's error: what a loop closure at the end of a turn must remove."""
+        return float(self.errors_deg[-1])
+
+    def summary(self) -> dict:
+        return {"rmse_deg": self.rmse, "mean_deg": self.mean, "median_deg": self.median, "max_deg": self.max,
+                "last_deg": self.last, "poses": int(len(self.errors_deg)), "align_origin": self.align_origin}
+
+
+def rotation_error(gt_poses, est_poses, align_origin: bool = True) -> RotationError:
+    """Rotation error of associated poses: the angle of T_gt_i^-1 T_est_i, in degrees.
+
+    align_origin moves the estimate by T_gt_0 T_est_0^-1 first, so its first pose is the
+    ground truth's (evo's --align_origin): the error then measures drift from the start.
+    The error is the same for any camera rigidly mounted on the body (T_body_cam cancels).
+    """
+    gt, est = _check_pose_pair(gt_poses, est_poses)
+    alignment = gt[0] @ invert(est[0]) if align_origin else np.eye(4)
+    moved = alignment[:3, :3] @ est[:, :3, :3]
+    errors = rotation_angle_deg(gt[:, :3, :3].transpose(0, 2, 1) @ moved)
+    return RotationError(errors, alignment, align_origin)
+
+
+def rotation_error_tum(gt_path: str | Path, est_path: str | Path, max_diff: float = DEFAULT_MAX_DIFF,
+                       align_origin: bool = True) -> tuple[np.ndarray, RotationError]:
+    """rotation_error between two TUM trajectory files, associated by timestamp as ate_tum."""
+    stamps, gt, est = read_associated(gt_path, est_path, max_diff)
+    return stamps, rotation_error(gt, est, align_origin)
 
 
 # --- relative pose error --------------------------------------------------------------------

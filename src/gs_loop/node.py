@@ -16,14 +16,18 @@ from rclpy.action import ActionServer
 
 from gs_core import rosmsg, rosmsg_map
 from gs_core.loop import LoopCloser
+from gs_core.loop.plausibility import implausible_correction
 from gs_core.mapping import Mapper
 from gs_core.pipeline import LoopServer, frame_views, pick_device
 from gs_core.rig import Rig
 from rigsplat import slam_topics as topics
-from rigsplat.node_base import SlamNode
+from rigsplat.node_base import REPLICA_PARAMETERS, Param, SlamNode
 from rigsplat.rosutil import MAP_QOS, message_type, run_node
 
-PARAMETERS = {"map_frame": rosmsg.WORLD_FRAME}
+PARAMETERS = {
+    "map_frame": Param(rosmsg.WORLD_FRAME, "TF frame of the map"),
+    **REPLICA_PARAMETERS,
+}
 GLOBAL_OPTIMISE = "gs_interfaces/action/GlobalOptimise"
 
 
@@ -38,7 +42,7 @@ class GsLoop(SlamNode):
         self.subscribe_with_rig(rosmsg_map.TRACKED_FRAME, topics.TRACKED_FRAME, self._on_frame, MAP_QOS)
         self.subscribe_with_rig(rosmsg_map.LOOP_CLOSURE, topics.LOOP_APPLIED, self._on_applied, MAP_QOS)
         self._stamp = 0
-        self._optimise = ActionServer(self, message_type(GLOBAL_OPTIMISE), "~/optimise", self._run_optimise)
+        self._optimise = ActionServer(self, message_type(GLOBAL_OPTIMISE), "~/optimise", self._optimise_guarded)
 
     def on_rig(self, rig: Rig) -> None:
         if self.server is None:
@@ -68,6 +72,15 @@ class GsLoop(SlamNode):
         self.counts["loops_accepted" if proposal.accepted else "loops_refused"] += 1
         self._proposals.publish(rosmsg.serialize(
             rosmsg_map.loop_closure(proposal, self._stamp, self.params["map_frame"]), rosmsg_map.LOOP_CLOSURE))
+
+    def _optimise_guarded(self, goal):
+        """The action's boundary: whatever fails, the goal is aborted and the server stays up."""
+        try:
+            return self._run_optimise(goal)
+        except Exception as exc:          # noqa: BLE001 - this is the boundary
+            self.drop(f"error_{type(exc).__name__}", f"action ~/optimise: {exc!r}")
+            goal.abort()
+            return message_type(GLOBAL_OPTIMISE).Result(success=False, message=f"failed: {exc!r}"[:500])
 
     def _run_optimise(self, goal):
         result = message_type(GLOBAL_OPTIMISE).Result()
@@ -101,13 +114,20 @@ class GsLoop(SlamNode):
 
     def _on_applied(self, data: bytes) -> None:
         try:
-            self.server.applied(rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE)))
+            result = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE))
         except rosmsg.MessageError as exc:
             self.drop(exc.reason, f"loop closure: {exc}")
+            return
+        known = {i: T for i, T in result.poses.items() if i in self.server.poses}
+        why = implausible_correction(known, self.server.poses) if known else None
+        if why is not None:
+            self.drop("implausible_loop", f"applied loop closure ignored: {why}")
+            return
+        self.server.applied(result)
 
 
 def main(args=None) -> int:
-    return run_node(GsLoop, args)
+    return run_node(GsLoop, args, GsLoop.parameters(PARAMETERS))
 
 
 if __name__ == "__main__":

@@ -8,38 +8,57 @@ Out: /map/updates gs_interfaces/MapUpdate (reliable; after every frame and loop 
      Gaussian updating and bundle adjustment), /rig/frame_ack gs_interfaces/FrameAck (a frame
      is acknowledged once mapped: lockstep replay waits for it).
 Services: ~/save and ~/load gs_interfaces/MapFile (the state a restarted mapper resumes
-from, in a folder), ~/reset std_srvs/Trigger (an empty map; replicas follow), ~/render
-gs_interfaces/RenderView (the map seen by one rig camera at a rig pose).
+from, in a folder: empty for state_dir, else a relative name under `state_root`, default
+state_dir; absolute paths and '..' are refused), ~/reset std_srvs/Trigger (an empty map;
+replicas follow), ~/render gs_interfaces/RenderView (the map seen by one rig camera at a rig
+pose). `allow_reset` and `allow_load` switch the two that change the map off (the launcher
+does so in live mode): anyone on the domain can call a service.
 State: with `state_dir` set (default <out_dir>/state) the state is saved every
-`autosave_every` mapped frames; `resume:=true` starts from it (replicas get a snapshot).
+`autosave_every` mapped frames (default 1: saved before the frame is acknowledged, so no
+acknowledged frame is lost); `resume:=true` starts from it (replicas get a snapshot). A
+failed save is counted (`state_save_failed`) and logged; the node and its map go on.
 On shutdown, with `out_dir` set: trajectory.txt (TUM, map <- rig base), trajectory_<camera>.txt,
-keyframes.txt, map.ply and tracking_map.ply (the map replicas follow), and the state.
+keyframes.txt, map.ply and tracking_map.ply (the map replicas follow), then the state; each
+written atomically, and each independently of the others' success.
+Loop closures (from gs_loop, or anyone on the domain) are applied only if every frame moves
+less than max_loop_correction_m / max_loop_correction_deg and the first frame stays put.
 """
 from __future__ import annotations
 
 import time
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
 from gs_core import rosmsg, rosmsg_map
 from gs_core.dataset import write_trajectory
+from gs_core.durable import atomic_write_text, check_writable, remove_partials
+from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.pipeline import MapBuilder, pick_device
 from gs_core.rig import Rig
 from gs_core.state import StateError, load_state, save_state
 from gs_core.view_eval import render_views
 from rigsplat import slam_topics as topics
-from rigsplat.node_base import SlamNode
+from rigsplat.node_base import Param, SlamNode
 from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, to_rclpy
 
 PARAMETERS = {
-    "map_frame": rosmsg.WORLD_FRAME,
-    "cloud_period_s": 2.0,          # the PointCloud2 of the map at most this often (0: never)
-    "out_dir": "",                  # where to write the trajectory and map on shutdown
-    "state_dir": "",                # saved state (default <out_dir>/state; empty and no out_dir: none)
-    "autosave_every": 10,           # mapped frames between saves of the state (0: only on request)
-    "resume": False,                # start from the state in state_dir
+    "map_frame": Param(rosmsg.WORLD_FRAME, "TF frame of the map"),
+    "cloud_period_s": Param(2.0, "publish the map's PointCloud2 at most this often (s; 0: never)", (0.0, None)),
+    "out_dir": Param("", "where to write the trajectory and the map on shutdown (empty: nowhere)"),
+    "state_dir": Param("", "the saved state (empty: <out_dir>/state, or none without out_dir)"),
+    "autosave_every": Param(1, "mapped frames between saves of the state (1: each frame is saved before "
+                           "it is acknowledged; 0: only on request)", (0, None)),
+    "resume": Param(False, "start from the state in state_dir"),
+    "state_root": Param("", "~/save and ~/load names are relative to this (empty: state_dir)"),
+    "allow_reset": Param(True, "~/reset may clear the map (rigsplat launch --live: false)"),
+    "allow_load": Param(True, "~/load may replace the map (rigsplat launch --live: false)"),
+    "max_loop_correction_m": Param(0.5, "a loop closure moving any frame further than this is refused (m)",
+                                   (0.0, None)),
+    "max_loop_correction_deg": Param(10.0, "a loop closure turning any frame more than this is refused (degrees)",
+                                     (0.0, 180.0)),
+    "min_resync_interval_s": Param(1.0, "at most one snapshot per this long for /map/resync (s)", (0.0, None)),
 }
 MAP_FILE = "gs_interfaces/srv/MapFile"
 RENDER_VIEW = "gs_interfaces/srv/RenderView"
@@ -70,7 +89,9 @@ class GsMapper(SlamNode):
                                                       if self.params["out_dir"] else "")
         self._frames_since_save = 0
         self._reacks_left = 0
+        self._last_resync = -float("inf")
         self.create_timer(2.0, self._reacknowledge)
+        self._prepare_folders()
         if self.params["resume"]:
             if not self.state_dir:
                 raise SystemExit("resume:=true needs state_dir (or out_dir)")
@@ -78,6 +99,19 @@ class GsMapper(SlamNode):
                 self._load(self.state_dir)
             except StateError as exc:
                 raise SystemExit(f"cannot resume: {exc}") from exc
+
+    def _prepare_folders(self) -> None:
+        """Fail at start, not at the first save, when a folder cannot be written; clear what
+        a write killed mid-way left there."""
+        for folder in (self.params["out_dir"], self.state_dir):
+            if not folder:
+                continue
+            try:
+                check_writable(folder)
+            except OSError as exc:
+                raise SystemExit(f"gs_mapper: {exc}") from exc
+            for partial in remove_partials(folder):
+                self.get_logger().warning(f"removed {partial}, left by a write that did not finish")
 
     def on_rig(self, rig: Rig) -> None:
         if self.builder is None:
@@ -135,9 +169,14 @@ class GsMapper(SlamNode):
             return
         if not proposal.accepted:
             return
-        unknown = set(proposal.poses) - set(self.builder.poses)
-        if unknown:
-            self.drop("unknown_frames", f"loop closure moves frames this map never saw: {sorted(unknown)[:5]}")
+        limits = CorrectionLimits(float(self.params["max_loop_correction_m"]),
+                                  float(self.params["max_loop_correction_deg"]))
+        why = implausible_correction(proposal.poses, self.builder.poses, limits)
+        if why is None and proposal.loop_edge is not None:
+            why = implausible_correction({0: proposal.loop_edge.T_ij}, {0: np.eye(4)},
+                                         CorrectionLimits(100.0, 180.0, 100.0))
+        if why is not None:
+            self.drop("implausible_loop", f"loop closure {proposal.partner}-{proposal.frame} refused: {why}")
             return
         result = self.builder.apply_loop(proposal)
         self.counts["loops_applied"] += 1
@@ -153,20 +192,53 @@ class GsMapper(SlamNode):
     def _on_resync(self, data: bytes) -> None:
         if self.builder is None:
             return
+        # A snapshot is the whole map: one per request would let any process flood the domain.
+        if time.monotonic() - self._last_resync < float(self.params["min_resync_interval_s"]):
+            self.counts["resyncs_throttled"] += 1
+            return
+        self._last_resync = time.monotonic()
         self._publish_snapshot()
         self.counts["resyncs"] += 1
 
     # --- state and services ---------------------------------------------------------------------
-    def _save(self, folder: str) -> Path:
-        path = save_state(folder, builder=self.builder, publisher=self.publisher)
+    def _save(self, folder: str) -> Path | None:
+        """The state to `folder`; a failure (a full disk, a removed folder) is counted and
+        logged and leaves the map as it is, and the next save tries again."""
+        try:
+            path = save_state(folder, self.builder, self.publisher)
+        except Exception as exc:          # noqa: BLE001 - torch.save reports a full disk as RuntimeError
+            self.counts["state_save_failed"] += 1
+            self.get_logger().error(f"saving the state to {folder} failed ({self.counts['state_save_failed']} "
+                                    f"so far): {exc!r}")
+            return None
         self._frames_since_save = 0
         self.counts["states_saved"] += 1
         return path
 
+    def _service_folder(self, name: str) -> str:
+        """Where ~/save or ~/load may act: state_dir for an empty name, else a relative name
+        inside state_root (default state_dir). Raises ValueError for anything else."""
+        root = self.params["state_root"] or self.state_dir
+        if not name:
+            if not self.state_dir:
+                raise ValueError("no path given and no state_dir")
+            return self.state_dir
+        if not root:
+            raise ValueError("no state_dir or state_root to keep states in")
+        relative = PurePosixPath(name)
+        if relative.is_absolute() or ".." in relative.parts or "\\" in name or "\0" in name:
+            raise ValueError(f"{name!r}: a relative name inside the state root is needed (no '..', not absolute)")
+        folder = (Path(root) / relative).resolve()
+        if not folder.is_relative_to(Path(root).resolve()):
+            raise ValueError(f"{name!r} leads outside the state root {root}")
+        return str(folder)
+
     def _load(self, folder: str) -> None:
         """Take over a saved state and send every replica a snapshot of it."""
-        state = load_state(folder, self.device)
-        self.builder, self.publisher = state["builder"], state["publisher"]
+        builder, publisher = load_state(folder, self.device)
+        if self.rig is not None and builder.rig.to_yaml() != self.rig.to_yaml():
+            raise StateError(f"{folder}: the saved state is of another rig than the calibration in use")
+        self.builder, self.publisher = builder, publisher
         self.rig = self.builder.rig
         self.counts["states_loaded"] += 1
         self._reacks_left = 10
@@ -176,28 +248,42 @@ class GsMapper(SlamNode):
                                f"{len(self.builder.map)} Gaussians, map version {self.publisher.version}")
 
     def _save_service(self, request, response):
-        folder = request.path or self.state_dir
-        if self.builder is None or not folder:
-            response.success, response.message = False, "nothing to save yet" if folder else "no path and no state_dir"
-            return response
         try:
-            response.path = str(self._save(folder))
-            response.success, response.message = True, f"{len(self.builder.poses)} frames saved"
-        except OSError as exc:
-            response.success, response.message = False, f"cannot save to {folder}: {exc}"
+            folder = self._service_folder(request.path)
+        except ValueError as exc:
+            self.counts["service_refused"] += 1
+            response.success, response.message = False, f"save refused: {exc}"
+            return response
+        if self.builder is None:
+            response.success, response.message = False, "nothing to save yet"
+            return response
+        path = self._save(folder)
+        response.success = path is not None
+        response.path = str(path or "")
+        response.message = (f"{len(self.builder.poses)} frames saved" if path is not None
+                            else f"cannot save to {folder}: see the mapper's log")
         return response
 
     def _load_service(self, request, response):
-        folder = request.path or self.state_dir
+        if not self.params["allow_load"]:
+            self.counts["service_refused"] += 1
+            response.success, response.message = False, "load is switched off (parameter allow_load)"
+            return response
         try:
+            folder = self._service_folder(request.path)
             self._load(folder)
             response.success, response.path = True, folder
             response.message = f"{len(self.builder.poses)} frames, {len(self.builder.map)} Gaussians"
-        except StateError as exc:
+        except (StateError, ValueError) as exc:
+            self.counts["service_refused"] += 1
             response.success, response.message = False, str(exc)
         return response
 
     def _reset_service(self, _request, response):
+        if not self.params["allow_reset"]:
+            self.counts["service_refused"] += 1
+            response.success, response.message = False, "reset is switched off (parameter allow_reset)"
+            return response
         if self.rig is None:
             response.success, response.message = False, "no rig calibration yet"
             return response
@@ -255,14 +341,19 @@ class GsMapper(SlamNode):
         self._pubs["cloud"].publish(rosmsg.serialize(cloud, rosmsg_map.POINT_CLOUD2))
 
     def close(self) -> None:
+        """The outputs first, then the state: either may fail (a full disk) without costing the other."""
         super().close()
         out = self.params["out_dir"]
         if not out or self.builder is None or not self.builder.poses:
             return
+        try:
+            save_outputs(self.builder, Path(out))
+            self.get_logger().info(f"trajectory and map of {len(self.builder.poses)} frames written to {out}")
+        except Exception as exc:          # noqa: BLE001 - the state below may still be saved
+            self.counts["outputs_failed"] += 1
+            self.get_logger().error(f"writing the outputs to {out} failed: {exc!r}")
         if self.state_dir:
             self._save(self.state_dir)
-        save_outputs(self.builder, Path(out))
-        self.get_logger().info(f"trajectory and map of {len(self.builder.poses)} frames written to {out}")
 
 
 def save_outputs(builder: MapBuilder, out: Path) -> None:
@@ -273,13 +364,13 @@ def save_outputs(builder: MapBuilder, out: Path) -> None:
     write_trajectory(out / "trajectory.txt", stamps, poses)
     for cam in builder.rig.cameras:
         write_trajectory(out / f"trajectory_{cam.name}.txt", stamps, [T @ cam.T_base_cam for T in poses])
-    (out / "keyframes.txt").write_text("".join(f"{k.index}\n" for k in builder.keyframes.keyframes))
+    atomic_write_text(out / "keyframes.txt", "".join(f"{k.index}\n" for k in builder.keyframes.keyframes))
     builder.map.save_ply(out / "map.ply")
     builder.tracked_map.save_ply(out / "tracking_map.ply")     # what the replicas copy
 
 
 def main(args=None) -> int:
-    return run_node(GsMapper, args)
+    return run_node(GsMapper, args, GsMapper.parameters(PARAMETERS))
 
 
 if __name__ == "__main__":

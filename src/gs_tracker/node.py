@@ -22,21 +22,27 @@ import numpy as np
 from gs_core import rosmsg, rosmsg_map
 from gs_core.geometry import invert
 from gs_core.keyframes import KeyframeDatabase
+from gs_core.loop.plausibility import implausible_correction
 from gs_core.pipeline import FrameRejected, FrameTracker, pick_device
 from gs_core.rig import Rig
 from rigsplat import slam_topics as topics
-from rigsplat.node_base import SlamNode
+from rigsplat.node_base import REPLICA_PARAMETERS, Param, SlamNode
 from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, SENSOR_QOS, message_type, run_node
 
 PARAMETERS = {
-    "frame_topic": "/rig/frame",
-    "reliable_frames": False,       # RigFrame QoS (lockstep replays publish reliably)
-    "lockstep": False,
-    "map_frame": rosmsg.WORLD_FRAME,
-    "odom_frame": "odom",
-    "base_frame": rosmsg.RIG_FRAME,
-    "lockstep_timeout_s": 30.0,     # lockstep: resend the frame and ask for a resync after this
-    "min_consumers": 0,             # lockstep: hold the first frame until this many match /slam/tracked_frame
+    "frame_topic": Param("/rig/frame", "the RigFrames to track (rig_driver's <prefix>/frame)"),
+    "reliable_frames": Param(False, "RigFrame QoS: reliable (lockstep replays publish reliably) or best effort"),
+    "lockstep": Param(False, "track frame k+1 only once the map update for frame k has arrived "
+                      "(a replay then gives what `rigsplat run` gives)"),
+    "map_frame": Param(rosmsg.WORLD_FRAME, "TF frame of the map"),
+    "odom_frame": Param("odom", "TF frame of the odometry (map -> odom carries the loop corrections)"),
+    "base_frame": Param(rosmsg.RIG_FRAME, "TF frame of the rig"),
+    "lockstep_timeout_s": Param(30.0, "lockstep: resend the frame and ask for a resync after this long (s)",
+                                (0.0, None)),
+    "min_consumers": Param(0, "lockstep: hold the first frame until this many match /slam/tracked_frame "
+                           "(the launcher: 2)",
+                           (0, None)),
+    **REPLICA_PARAMETERS,
 }
 ODOMETRY = "nav_msgs/msg/Odometry"
 PATH = "nav_msgs/msg/Path"
@@ -205,6 +211,10 @@ class GsTracker(SlamNode):
         known = [i for i in poses if i in self.path]
         if not accepted or not known or self.last_index is None:
             return
+        why = implausible_correction({i: poses[i] for i in known}, {i: T for i, (_, T) in self.path.items()})
+        if why is not None:
+            self.drop("implausible_loop", f"loop closure not applied: {why}")
+            return
         newest = max(known)
         correction = poses[newest] @ invert(self.path[newest][1])     # carries frames the loop did not see
         odom_rig_before = invert(self.T_map_odom) @ self.path[self.last_index][1]
@@ -221,7 +231,7 @@ class GsTracker(SlamNode):
 
 
 def main(args=None) -> int:
-    return run_node(GsTracker, args)
+    return run_node(GsTracker, args, GsTracker.parameters(PARAMETERS))
 
 
 if __name__ == "__main__":

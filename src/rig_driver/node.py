@@ -17,7 +17,6 @@ import time
 from collections import Counter
 
 import numpy as np
-from rclpy.node import Node
 
 from gs_core import rosmsg
 from gs_core.bagio import TF_STATIC_TOPIC, RigTopics
@@ -26,49 +25,51 @@ from gs_core.pacing import Pacer
 from gs_core.rig import DEFAULT_CAMERA_NAMES, CalibrationError, Rig, default_rig
 from gs_core.sources import FrameSource, from_path, simulated
 from gs_core.sync import FrameAssembler
+from rigsplat.cli import SIM_NOISE, SIM_SCENES
+from rigsplat.node_base import CountingNode, Param
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type, run_node
 
+SOURCES = ("live", "sim", "dataset", "bag")
 PARAMETERS = {
-    "source": "sim",               # live | sim | dataset | bag
-    "path": "",                    # dataset folder or bag (sources dataset, bag)
-    "calibration": "",             # rig.yaml with extrinsics and motor axis (source live)
-    "topic_prefix": "/rig",
-    "rate": 1.0,                   # replay speed; 0 = as fast as possible
-    "lockstep": False,             # wait for a FrameAck of each frame before the next
-    "ack_topic": "/rig/frame_ack",
-    "ack_timeout_s": 30.0,
-    "loop": False,
-    "publish_camera_topics": True,  # sim / dataset / bag: also publish per-camera topics
-    "reliable_frames": False,       # RigFrame QoS: reliable (lockstep default) or best effort
-    "camera_names": list(DEFAULT_CAMERA_NAMES),   # live
-    "reliable_inputs": False,       # live: reliable camera subscriptions (lockstep replays)
-    "sync_tolerance_s": 0.005,      # live: stamps within this are one trigger
-    "stats_period_s": 5.0,          # period of the counts on /diagnostics and in the log
-    "wait_for_subscribers": 0,      # replay: hold the first frame until `wait_for_topic` has this many
-    "wait_for_topic": "",           # ... subscribers (default: the frame topic)
-    "wait_for_calibration_subscribers": 0,   # replay: and until this many have matched the calibration
-    "wait_timeout_s": 30.0,
-    "sim_scene": "room",
-    "sim_deg": 3.0,
-    "sim_noise": "",
-    "sim_frames": 0,                # 0: enough to turn a little more than 360 degrees
-    "sim_width": 320,
-    "sim_height": 240,
-    "sim_seed": 0,
+    "source": Param("sim", "live: the rig's camera topics; sim: the simulator; dataset: a sequence folder; "
+                    "bag: a rosbag2 bag", choices=SOURCES),
+    "path": Param("", "the dataset folder or bag (sources dataset, bag)"),
+    "calibration": Param("", "rig.yaml with the extrinsics and the motor axis (source live; empty: the simulated rig)"),
+    "topic_prefix": Param("/rig", "prefix of the output topics (<prefix>/frame, <prefix>/calibration)"),
+    "rate": Param(1.0, "replay speed (1: real time; 0: as fast as possible)", (0.0, None)),
+    "lockstep": Param(False, "wait for a FrameAck of each frame before the next"),
+    "ack_topic": Param("/rig/frame_ack", "lockstep: where the FrameAcks arrive"),
+    "ack_timeout_s": Param(30.0, "lockstep: go on without an ack after this long (s)", (0.0, None)),
+    "loop": Param(False, "replay: start again at the end"),
+    "publish_camera_topics": Param(True, "sim, dataset, bag: also publish the per-camera topics a rig's "
+                                   "drivers would"),
+    "reliable_frames": Param(False, "RigFrame QoS: reliable (always with lockstep) or best effort"),
+    "camera_names": Param(list(DEFAULT_CAMERA_NAMES), "live: the cameras, as named in their topics"),
+    "reliable_inputs": Param(False, "live: reliable camera subscriptions (for lockstep replays; a real "
+                           "driver's best-effort streams need false)"),
+    "sync_tolerance_s": Param(0.005, "live: images stamped within this are one trigger (s)", (0.0, None)),
+    "wait_for_subscribers": Param(0, "replay: hold the first frame until wait_for_topic has this many "
+                                  "subscribers", (0, None)),
+    "wait_for_topic": Param("", "replay: the topic wait_for_subscribers counts on (empty: the frame topic)"),
+    "wait_for_calibration_subscribers": Param(0, "replay: and until this many have matched the calibration "
+                                              "(the launcher: 3)",
+                                              (0, None)),
+    "wait_timeout_s": Param(30.0, "replay: start anyway after waiting this long (s)", (0.0, None)),
+    "sim_scene": Param("room", "sim: the scene", choices=SIM_SCENES),
+    "sim_deg": Param(3.0, "sim: motor turn per frame (degrees)"),
+    "sim_noise": Param("", "sim: noise model (empty: none)", choices=("", *SIM_NOISE)),
+    "sim_frames": Param(0, "sim: frame count (0: enough to turn a little more than 360 degrees)", (0, None)),
+    "sim_width": Param(320, "sim: image width (pixels)", (1, None)),
+    "sim_height": Param(240, "sim: image height (pixels)", (1, None)),
+    "sim_seed": Param(0, "sim: random seed of the noise", (0, None)),
 }
 
 
-class RigDriver(Node):
+class RigDriver(CountingNode):
     def __init__(self):
-        super().__init__("rig_driver")
-        for name, default in PARAMETERS.items():
-            self.declare_parameter(name, default)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.params = p
+        super().__init__("rig_driver", PARAMETERS)
+        p = self.params
         self.topics = RigTopics(p["topic_prefix"])
-        self.counts: Counter[str] = Counter()
-        self.finished = False
-        self.exit_code = 0
         self._stop = threading.Event()
         self._pacer = Pacer(rate=float(p["rate"]), lockstep=bool(p["lockstep"]),
                             ack_timeout_s=float(p["ack_timeout_s"]))
@@ -80,9 +81,6 @@ class RigDriver(Node):
         if p["lockstep"]:
             self.create_subscription(message_type(rosmsg.FRAME_ACK), p["ack_topic"], self._on_ack,
                                      RELIABLE_QOS, raw=True)
-        self._diagnostics_pub = self.create_publisher(message_type(rosmsg.DIAGNOSTIC_ARRAY), "/diagnostics",
-                                                      RELIABLE_QOS)
-        self.create_timer(float(p["stats_period_s"]), self._log_stats)
         source = p["source"]
         if source == "live":
             self._start_live()
@@ -105,17 +103,8 @@ class RigDriver(Node):
         self.counts["frames_published"] += 1
 
     def _on_ack(self, data: bytes) -> None:
-        self._pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, rosmsg.FRAME_ACK).header))
-
-    def _log_stats(self) -> None:
-        if not self.counts:
-            return
-        self.get_logger().info("counts: " + ", ".join(f"{k}={v}" for k, v in sorted(self.counts.items())))
-        dropped = sum(v for k, v in self.counts.items() if k.startswith("dropped_"))
-        status = rosmsg.diagnostic_status(self.get_fully_qualified_name(), dict(self.counts),
-                                          warn=dropped > 0, message=f"{dropped} inputs dropped")
-        self._diagnostics_pub.publish(rosmsg.serialize(rosmsg.diagnostic_array([status], time.time_ns()),
-                                                       rosmsg.DIAGNOSTIC_ARRAY))
+        if not self._pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, rosmsg.FRAME_ACK).header)):
+            self.drop("ack_of_unsent_frame", "an acknowledgement of a frame not yet published")
 
     def _wait_for_subscribers(self) -> None:
         """Discovery runs per pair of processes: a node the launcher sees may not have matched
@@ -174,6 +163,7 @@ class RigDriver(Node):
                     self._pacer.wait_until_due(frame.timestamp)
                     if camera_pubs is not None:
                         self._publish_camera_topics(camera_pubs, frame, rig)
+                    self._pacer.sending(rosmsg.stamp_to_ns(frame.timestamp))
                     self._publish_frame(frame, rig)
                     if not self._pacer.wait_for_ack(rosmsg.stamp_to_ns(frame.timestamp), self._stop):
                         self.get_logger().warning(f"no acknowledgement of frame {index} within "
@@ -186,7 +176,7 @@ class RigDriver(Node):
         except Exception as exc:   # a damaged dataset or bag ends the replay, not the process silently
             self.get_logger().error(f"replay stopped: {exc}")
             self.exit_code = 1
-        self._log_stats()
+        self.log_counts()
         self.finished = True
 
     def _camera_publishers(self, rig: Rig) -> dict:
@@ -246,21 +236,15 @@ class RigDriver(Node):
         self.create_subscription(joint, self.topics.motor, self._on_motor, qos, raw=True)
         self.get_logger().info(f"live: synchronising cameras {', '.join(names)} on {self.topics.prefix}/*")
 
-    def _drop(self, reason: str, detail: str) -> None:
-        self.counts["dropped_" + reason] += 1
-        if self.counts["dropped_" + reason] in (1, 10, 100) or self.counts["dropped_" + reason] % 1000 == 0:
-            self.get_logger().warning(f"dropped input ({reason}, {self.counts['dropped_' + reason]} so far): "
-                                      f"{detail}")
-
     def _on_info(self, name: str, data: bytes) -> None:
         try:
             info = rosmsg.deserialize(data, rosmsg.CAMERA_INFO)
             rosmsg.camera_model_from_info(info, name, np.eye(4))
         except rosmsg.MessageError as exc:
-            self._drop(exc.reason, f"camera_info of {name}: {exc}")
+            self.drop(exc.reason, f"camera_info of {name}: {exc}")
             return
         except Exception as exc:
-            self._drop("undecodable", f"camera_info of {name}: {exc}")
+            self.drop("undecodable", f"camera_info of {name}: {exc}")
             return
         with self._live_lock:
             self._infos[name] = info
@@ -273,7 +257,7 @@ class RigDriver(Node):
             position = float(msg.position[names.index(rosmsg.MOTOR_JOINT)]) if rosmsg.MOTOR_JOINT in names \
                 else float(msg.position[0])
         except Exception as exc:
-            self._drop("bad_joint_state", str(exc))
+            self.drop("bad_joint_state", str(exc))
             return
         with self._live_lock:
             self._assembler.add_motor(rosmsg.header_ns(msg.header), position)
@@ -283,17 +267,17 @@ class RigDriver(Node):
             msg = rosmsg.deserialize(data, rosmsg.IMAGE)
             pixels = rosmsg.color_to_numpy(msg) if kind == "color" else rosmsg.depth_to_numpy(msg)
         except rosmsg.MessageError as exc:
-            self._drop(exc.reason, f"{kind} of {name}: {exc}")
+            self.drop(exc.reason, f"{kind} of {name}: {exc}")
             return
         except Exception as exc:
-            self._drop("undecodable", f"{kind} of {name}: {exc}")
+            self.drop("undecodable", f"{kind} of {name}: {exc}")
             return
         stamp_ns = rosmsg.header_ns(msg.header)
         with self._live_lock:
             before = Counter(self._assembler.drops)
             frames = self._assembler.add_image(name, kind, stamp_ns, pixels)
             for reason in self._assembler.drops - before:
-                self._drop(reason, f"{kind} of {name} stamped {stamp_ns * 1e-9:.3f}")
+                self.drop(reason, f"{kind} of {name} stamped {stamp_ns * 1e-9:.3f}")
             for assembled in frames:
                 self._publish_live_frame(assembled)
 
@@ -310,10 +294,11 @@ class RigDriver(Node):
 
     def close(self) -> None:
         self._stop.set()
+        super().close()
 
 
 def main(args=None) -> int:
-    return run_node(RigDriver, args)
+    return run_node(RigDriver, args, RigDriver.parameters(PARAMETERS))
 
 
 if __name__ == "__main__":

@@ -9,30 +9,25 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import Counter
-
-from rclpy.node import Node
 
 from gs_core import rosmsg
-from gs_core.bagio import TF_STATIC_TOPIC, RigBag
+from gs_core.bagio import TF_STATIC_TOPIC, BagError, RigBag
 from gs_core.pacing import Pacer
+from rigsplat.node_base import CountingNode
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type
 
 LATCHED_TOPICS_SUFFIXES = ("/calibration",)
 
 
-class BagPlayer(Node):
+class BagPlayer(CountingNode):
     def __init__(self, bag_path: str, rate: float = 1.0, lockstep: bool = False, loop: bool = False,
                  ack_topic: str = "/rig/frame_ack", ack_timeout_s: float = 30.0, group_tolerance_s: float = 0.005,
                  reliable: bool | None = None, wait_for_subscribers: int = 0, wait_timeout_s: float = 30.0):
-        super().__init__("rigsplat_bag_player")
+        super().__init__("rigsplat_bag_player", {})
         self.bag = RigBag(bag_path)
         self.loop = loop
         self.group_tolerance_ns = int(group_tolerance_s * 1e9)
         self.pacer = Pacer(rate=rate, lockstep=lockstep, ack_timeout_s=ack_timeout_s)
-        self.counts: Counter[str] = Counter()
-        self.finished = False
-        self.exit_code = 0
         self._stop = threading.Event()
         self.wait_for_subscribers, self.wait_timeout_s = wait_for_subscribers, wait_timeout_s
         stream_qos = RELIABLE_QOS if (lockstep if reliable is None else reliable) else SENSOR_QOS
@@ -83,7 +78,7 @@ class BagPlayer(Node):
                     self._topic_publishers[topic].publish(bytes(data))
                     self.counts["messages"] += 1
                     if topic.endswith("/image_raw") or topic.endswith("/image_rect_raw"):
-                        image_stamp = max(image_stamp or 0, rosmsg.leading_stamp_ns(data))
+                        image_stamp = max(image_stamp or 0, self._image_stamp(topic, log_ns, data))
                 if group_start is not None:
                     frame_index = self._end_group(image_stamp, frame_index)
                 if not self.loop:
@@ -95,6 +90,13 @@ class BagPlayer(Node):
                                + (f", {self.pacer.ack_timeouts} acknowledgement timeouts"
                                   if self.pacer.ack_timeouts else ""))
         self.finished = True
+
+    def _image_stamp(self, topic: str, log_ns: int, data: bytes) -> int:
+        try:
+            return rosmsg.leading_stamp_ns(data)
+        except ValueError as exc:         # shorter than a header: a damaged recording
+            raise BagError(f"{self.bag.path}: the {topic} message logged at {log_ns * 1e-9:.6f} s "
+                           f"({len(data)} bytes) has no header stamp") from exc
 
     def _end_group(self, image_stamp: int | None, frame_index: int) -> int:
         if image_stamp is None:
@@ -109,3 +111,4 @@ class BagPlayer(Node):
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
         self.bag.close()
+        super().close()

@@ -1,7 +1,9 @@
 """`rigsplat bag record`: write live DDS topics into a rosbag2 bag (mcap or sqlite3).
 
 Messages are stored as received (raw CDR) under the publisher's type, so nothing is lost
-to a conversion. Topics are matched once they appear in the graph.
+to a conversion. Topics are matched once they appear in the graph. The bag is closed (its
+mcap summary and metadata.yaml written) on SIGINT/SIGTERM; what a recorder killed harder
+leaves is made readable again by `rigsplat bag reindex` (gs_core.bag_repair).
 """
 from __future__ import annotations
 
@@ -9,25 +11,18 @@ import threading
 import time
 from pathlib import Path
 
-from rclpy.node import Node
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-
 from gs_core import rosmsg
-from gs_core.bagio import BagError
+from gs_core.bagio import new_writer
+from rigsplat.node_base import CountingNode
 from rigsplat.rosutil import LATCHED_QOS, SENSOR_QOS, message_type
 
 
-class BagRecorder(Node):
+class BagRecorder(CountingNode):
     def __init__(self, topics: list[str], output: str | Path, storage: str = "mcap",
                  max_messages: int = 0, duration_s: float = 0.0):
-        super().__init__("rigsplat_bag_recorder")
+        super().__init__("rigsplat_bag_recorder", {})
         output = Path(output)
-        if output.exists():
-            raise BagError(f"{output}: already exists")
-        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
-        self._writer = Writer(output, version=9, storage_plugin=plugin)
-        if plugin == StoragePlugin.MCAP:
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer = new_writer(output, storage)
         self._writer.open()
         self._lock = threading.Lock()
         self._wanted = list(topics)
@@ -35,8 +30,6 @@ class BagRecorder(Node):
         self.message_count = 0
         self.max_messages = max_messages
         self.deadline = time.monotonic() + duration_s if duration_s > 0 else None
-        self.finished = False
-        self.exit_code = 0
         self.create_timer(0.2, self._discover)
         self.get_logger().info(f"recorder ready: waiting for {len(self._wanted)} topics, writing {output}")
 
@@ -77,3 +70,4 @@ class BagRecorder(Node):
             self.finished = True
             self._writer.close()
         self.get_logger().info(f"recorded {self.message_count} messages")
+        super().close()

@@ -3,9 +3,101 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
+
+
+class UsageError(SystemExit):
+    """A bad argument: exit code 2, the message already on stderr. Its text is the message
+    (not the code), for whoever catches it in-process."""
+
+    def __init__(self, message: str):
+        super().__init__(2)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but every error one line (argparse's own prints the whole usage first, a
+    screenful for `sim`), and each command's parser left in args.command_parser so that a
+    command can refuse arguments that depend on each other in the same words."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise UsageError(message)
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        if getattr(namespace, "command_parser", None) is None:    # the innermost (sub)command's
+            namespace.command_parser = self
+        return namespace, extras
+
+
+def _number(kind: type, low=None, high=None, above=None):
+    """An argparse type: kind(text) within [low, high], and > above if given."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"got {text!r}") from None
+        if value != value or (low is not None and value < low) or (high is not None and value > high) \
+                or (above is not None and value <= above):
+            bounds = " and ".join(([f"> {above}"] if above is not None else []) +
+                                  ([f">= {low}"] if low is not None else []) +
+                                  ([f"<= {high}"] if high is not None else []))
+            raise argparse.ArgumentTypeError(f"must be {bounds}, got {text!r}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+# Fast DDS maps a domain to ports 7400 + 250 * id: above 232 they leave the 16-bit range.
+MAX_DOMAIN_ID = 232
+_count = _number(int, low=0)
+_positive_int = _number(int, low=1)
+_seconds = _number(float, low=0.0)
+_positive = _number(float, above=0.0)
+
+
+def _bag_like(path: Path) -> bool:
+    """A rosbag2 bag, or what a killed recorder left (which the readers refuse with a hint)."""
+    return path.is_file() or (path / "metadata.yaml").exists() or any(path.glob("*.mcap")) \
+        or any(path.glob("*.db3"))
+
+
+def _sequence(text: str) -> Path:
+    """An argparse type: a dataset folder (rig.yaml) or a rosbag2 bag."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such file or folder")
+    if path.is_dir() and not (path / "rig.yaml").exists() and not _bag_like(path):
+        raise argparse.ArgumentTypeError(f"{text}: neither a dataset (no rig.yaml) nor a rosbag2 bag "
+                                         f"(no metadata.yaml)")
+    return path
+
+
+def _bag(text: str) -> Path:
+    """An argparse type: a rosbag2 bag."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such file or folder")
+    if not _bag_like(path):
+        raise argparse.ArgumentTypeError(f"{text}: not a rosbag2 bag (no metadata.yaml)"
+                                         + (" but a dataset: `rigsplat bag convert` makes a bag of it"
+                                            if (path / "rig.yaml").exists() else ""))
+    return path
+
+
+def _existing_file(text: str) -> Path:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return path
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -18,6 +110,29 @@ def _size(text: str) -> tuple[int, int]:
     return width, height
 
 
+def _pair(kind: type, names: str):
+    """An argparse type for 'A:B' (e.g. FRAME:DEG), parsed as (kind(A), float(B))."""
+    def parse(text: str):
+        try:
+            first, second = text.split(":")
+            return kind(first), float(second)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"expected {names}, got {text!r}") from exc
+    parse.__name__ = names
+    return parse
+
+
+# The simulator's names, spelled out so that parsing a command does not import the renderer
+# (tests/test_sim.py checks them against gs_core.sim).
+SIM_SCENES = ("room", "office", "workshop")
+SIM_NOISE = ("n1", "n2")
+SIM_DEPTH_NOISE = ("none", "n1", "kinect-disparity")
+# `rigsplat sim` flag -> SimConfig field; a flag left out leaves the field at its default.
+SIM_OPTIONS = {"depth_noise": "depth_noise", "encoder_scale": "encoder_scale", "encoder_slip": "encoder_slip",
+               "base_creep": "base_creep", "rig_spacing": "rig_spacing", "rig_pitch": "rig_pitch_deg",
+               "rig_arm": "rig_arm"}
+
+
 def _progress(iterable, total, description):
     from tqdm import tqdm
     return tqdm(iterable, total=total, desc=description, unit="frame", file=sys.stderr,
@@ -26,9 +141,10 @@ def _progress(iterable, total, description):
 
 def cmd_sim(args) -> int:
     from gs_core.dataset import DatasetWriter
-    from gs_core.sources import simulated
     width, height = args.size
-    source = simulated(args.scene, args.deg, args.noise, args.frames, width, height, args.seed)
+    options = {field: getattr(args, flag) for flag, field in SIM_OPTIONS.items() if getattr(args, flag) is not None}
+    source = _simulated(args, args.scene, args.deg, args.noise, args.frames, width, height, args.seed, **options)
+    _clear_output(args, args.out)
     start = time.perf_counter()
     with DatasetWriter(args.out, source.rig) as writer:
         for frame in _progress(source.frames(), source.length, source.description):
@@ -38,10 +154,37 @@ def cmd_sim(args) -> int:
     return 0
 
 
+def _simulated(args, *parameters, **options):
+    """gs_core's simulated source; what SimConfig refuses is a bad argument."""
+    from gs_core.sources import simulated
+    try:
+        return simulated(*parameters, **options)
+    except ValueError as exc:
+        args.command_parser.error(str(exc))
+
+
+def _clear_output(args, path: Path) -> None:
+    """Refuse an output that holds anything (old and new files would mix) unless --overwrite,
+    which removes it first."""
+    if not path.exists() or (path.is_dir() and not any(path.iterdir())):
+        return
+    if not args.overwrite:
+        what = "a file" if not path.is_dir() else f"not empty ({sum(1 for _ in path.iterdir())} entries)"
+        args.command_parser.error(f"{path} is {what}; give --overwrite to replace it, or another path")
+    resolved = path.resolve()
+    if resolved in (Path.cwd().resolve(), *Path.cwd().resolve().parents, Path.home().resolve()):
+        args.command_parser.error(f"{path} holds the current folder or is the home folder: not removing it")
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
 def cmd_bag_convert(args) -> int:
     from gs_core.bagio import write_bag
     from gs_core.sources import from_path
     source = from_path(args.sequence)
+    _clear_output(args, args.bag)
     count = write_bag(args.bag, source.rig, _progress(source.frames(), source.length, "convert"),
                       storage=args.storage)
     size = sum(p.stat().st_size for p in Path(args.bag).rglob("*") if p.is_file())
@@ -85,11 +228,23 @@ def cmd_bag_record(args) -> int:
                                      max_messages=args.max_messages, duration_s=args.duration))
 
 
+def cmd_bag_reindex(args) -> int:
+    from gs_core.bag_repair import reindex
+    try:
+        report = reindex(args.bag, args.output)
+    except OSError as exc:           # a folder it may not rename or write: say so in one line
+        print(f"rigsplat: error: {args.bag}: {exc}", file=sys.stderr)
+        return 2
+    print(report.summary())
+    return 0
+
+
 def cmd_import_tum(args) -> int:
     import numpy as np
     from gs_core.dataset import TUM_DEFAULT_K, import_tum
     K = TUM_DEFAULT_K if args.intrinsics is None else np.array(
         [[args.intrinsics[0], 0, args.intrinsics[2]], [0, args.intrinsics[1], args.intrinsics[3]], [0, 0, 1]])
+    _clear_output(args, args.out)
     dataset = import_tum(args.tum, args.out, K=K, depth_scale=args.depth_scale)
     print(f"imported {len(dataset)} frames as a one-camera rig into {args.out}")
     return 0
@@ -108,7 +263,9 @@ def cmd_run(args) -> int:
         config.loop.enabled = False
     if args.frames:
         config.max_frames = args.frames
-    metrics = run_sequence(from_path(args.sequence), args.out, config)
+    source = from_path(args.sequence)
+    _clear_output(args, args.out)
+    metrics = run_sequence(source, args.out, config)
     trajectory = metrics.get("trajectory") or {}
     summary = metrics["views"]["summary"]
     mid = trajectory.get("mid_unaligned", {})
@@ -133,6 +290,10 @@ def cmd_eval(args) -> int:
     for name, values in trajectory.items():
         if isinstance(values, dict) and "rmse_m" in values:
             print(f"ATE {name}: {values['rmse_m'] * 100:.3f} cm")
+    rotation = trajectory.get("rotation")
+    if rotation:
+        print(f"rotation error (first poses aligned): RMSE {rotation['rmse_deg']:.3f} deg, "
+              f"last frame {rotation['last_deg']:.3f} deg")
     return 0
 
 
@@ -141,34 +302,42 @@ def cmd_launch(args) -> int:
     from gs_core.dataset import DatasetWriter
     from gs_core.report import evaluate_run
     from gs_core.runner import camera_ate_cm
-    from gs_core.sources import from_path, simulated
-    from rigsplat.launch import launch
+    from gs_core.sources import from_path
+    from rigsplat.launch import LaunchError, launch
+    from rigsplat.ros_env import DomainLockError
     chosen = [flag for flag, given in (("--bag", args.bag is not None), ("--sim", args.sim), ("--live", args.live))
               if given]
     if len(chosen) != 1:
-        raise SystemExit("rigsplat launch: give exactly one source: --bag B, --sim or --live")
+        args.command_parser.error("give exactly one source: --bag B, --sim or --live")
+    if args.live and args.calibration is None:
+        args.command_parser.error("--live needs --calibration rig.yaml (extrinsics and motor axis)")
+    domain_id = args.domain_id          # given, or $ROS_DOMAIN_ID
+    if domain_id is None and args.live:          # ROS's default, where a robot's camera drivers are
+        domain_id = 0
     source = None
     if args.bag is not None:
         source = from_path(args.bag)
         parameters = {"source": "bag", "path": str(args.bag)}
     elif args.sim:
-        width, height = (int(v) for v in args.size.split("x"))
-        source = simulated(args.scene, args.deg, args.noise or None, args.frames or None, width, height)
-        parameters = {"source": "sim", "sim_scene": args.scene, "sim_deg": args.deg, "sim_noise": args.noise,
+        width, height = args.size
+        source = _simulated(args, args.scene, args.deg, args.noise, args.frames or None, width, height)
+        parameters = {"source": "sim", "sim_scene": args.scene, "sim_deg": args.deg, "sim_noise": args.noise or "",
                       "sim_frames": args.frames, "sim_width": width, "sim_height": height}
     else:
-        if args.calibration is None:
-            raise SystemExit("rigsplat launch --live needs --calibration rig.yaml (extrinsics and motor axis)")
         parameters = {"source": "live", "calibration": str(args.calibration)}
         print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C")
-    domain_id = args.domain_id
-    if domain_id is None and args.live:          # the robot's domain, where the camera drivers are
-        domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    result = launch(parameters, args.out, lockstep=args.lockstep and not args.live,
-                    params_file=str(args.params) if args.params else None,
-                    config=str(args.config) if args.config else None,
-                    expected_frames=source.length if source is not None else None,
-                    domain_id=domain_id, localhost_only=not args.live)
+    _clear_output(args, args.out)
+    try:
+        result = launch(parameters, args.out, lockstep=args.lockstep and not args.live,
+                        params_file=str(args.params) if args.params else None,
+                        config=str(args.config) if args.config else None,
+                        expected_frames=source.length if source is not None else None,
+                        domain_id=domain_id, localhost_only=not args.live,
+                        allow_remote_reset=args.allow_remote_reset or not args.live,
+                        stop_grace_s=args.stop_grace)
+    except (LaunchError, DomainLockError) as exc:
+        print(f"rigsplat launch: error: {exc}", file=sys.stderr)
+        return 2
     print(f"launch: {result['frames_acknowledged']} frames mapped in {result['wall_s']:.1f} s; "
           f"exit codes {result['exit_codes']}; restarts {result['restarts']}")
     trajectory = args.out / "trajectory.txt"
@@ -192,76 +361,118 @@ def cmd_launch(args) -> int:
     return 0 if all(code == 0 for code in result["exit_codes"].values()) else 1
 
 
+def _overwrite_option(command: argparse.ArgumentParser, output: str = "--out") -> None:
+    command.add_argument("--overwrite", action="store_true",
+                         help=f"replace {output} if it exists and holds anything (default: refuse; old and new "
+                              f"files would mix)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rigsplat", description=__doc__)
+    from importlib.metadata import version
+    parser = _Parser(prog="rigsplat", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"rigsplat {version('rigsplat')}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="render a simulated rig sequence into a dataset folder")
-    sim.add_argument("--scene", choices=("room", "office"), default="room")
+    sim.add_argument("--scene", choices=SIM_SCENES, default="room")
     sim.add_argument("--deg", type=float, default=3.0, help="motor turn per frame (degrees)")
-    sim.add_argument("--noise", choices=("n1",), default=None, help="the paper's noisy variant")
-    sim.add_argument("--frames", type=int, default=None, help="default: a little more than one turn")
+    sim.add_argument("--noise", choices=SIM_NOISE, default=None,
+                     help="n1: the paper's noisy variant; n2: n1 + 0.5%% encoder scale error + 5 mm / 0.2 deg "
+                          "base creep per turn")
+    sim.add_argument("--depth-noise", choices=SIM_DEPTH_NOISE, default=None,
+                     help="depth model (default: the --noise variant's; n1 and n2 use n1's)")
+    sim.add_argument("--encoder-scale", type=float, default=None, metavar="K",
+                     help="the encoder reports K x the angle turned (e.g. 1.005)")
+    sim.add_argument("--encoder-slip", type=_pair(int, "FRAME:DEG"), default=None, metavar="FRAME:DEG",
+                     help="from frame FRAME on the encoder reads DEG degrees more")
+    sim.add_argument("--base-creep", type=_pair(float, "MM:DEG"), default=None, metavar="MM:DEG",
+                     help="the mount shifts MM mm and tilts DEG degrees per turn (ground truth follows it)")
+    sim.add_argument("--rig-spacing", type=float, default=None, metavar="M",
+                     help="vertical distance between neighbouring cameras (default 0.10 m)")
+    sim.add_argument("--rig-pitch", type=float, default=None, metavar="DEG",
+                     help="pitch of the up and down cameras (default 35 degrees)")
+    sim.add_argument("--rig-arm", type=float, default=None, metavar="M",
+                     help="distance of the cameras from the motor axis (default 0.08 m)")
+    sim.add_argument("--frames", type=_positive_int, default=None, help="default: a little more than one turn")
     sim.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
-    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--seed", type=_count, default=0)
     sim.add_argument("--out", required=True, type=Path)
+    _overwrite_option(sim)
     sim.set_defaults(func=cmd_sim)
 
-    bag = sub.add_parser("bag", help="rosbag2 bags: convert, info, play, record")
+    bag = sub.add_parser("bag", help="rosbag2 bags: convert, info, play, record, reindex")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
     convert = bag_sub.add_parser("convert", help="a sequence folder (or bag) into a rosbag2 bag")
-    convert.add_argument("sequence", type=Path)
+    convert.add_argument("sequence", type=_sequence)
     convert.add_argument("bag", type=Path)
+    _overwrite_option(convert, "BAG")
     convert.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     convert.set_defaults(func=cmd_bag_convert)
     info = bag_sub.add_parser("info", help="what a bag holds")
-    info.add_argument("bag", type=Path)
+    info.add_argument("bag", type=_bag)
     info.add_argument("--check", action="store_true", help="also assemble every frame")
     info.set_defaults(func=cmd_bag_info)
     play = bag_sub.add_parser("play", help="publish a bag over DDS")
-    play.add_argument("bag", type=Path)
-    play.add_argument("--rate", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
+    play.add_argument("bag", type=_bag)
+    play.add_argument("--rate", type=_seconds, default=1.0, help="1 = real time, 0 = as fast as possible")
     play.add_argument("--lockstep", action="store_true", help="wait for a FrameAck after each frame")
     play.add_argument("--loop", action="store_true")
     play.add_argument("--ack-topic", default="/rig/frame_ack")
-    play.add_argument("--ack-timeout", type=float, default=30.0, help="seconds to wait for an ack")
-    play.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+    play.add_argument("--ack-timeout", type=_positive, default=30.0, help="seconds to wait for an ack")
+    play.add_argument("--wait-for-subscribers", type=_count, default=0, metavar="N",
                       help="start once every image topic has N subscribers (at most 30 s)")
     play.set_defaults(func=cmd_bag_play)
     record = bag_sub.add_parser("record", help="record live DDS topics")
     record.add_argument("topics", nargs="+")
     record.add_argument("-o", "--output", required=True, type=Path)
     record.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
-    record.add_argument("--max-messages", type=int, default=0, help="stop after this many (0: never)")
-    record.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
+    record.add_argument("--max-messages", type=_count, default=0, help="stop after this many (0: never)")
+    record.add_argument("--duration", type=_seconds, default=0.0, help="stop after this many seconds (0: never)")
     record.set_defaults(func=cmd_bag_record)
+    repair = bag_sub.add_parser("reindex", help="make a readable bag of what a killed recorder left (an mcap "
+                                "without metadata.yaml or summary, its last chunk possibly cut)")
+    repair.add_argument("bag", type=Path, help="the recording's folder (or one .mcap file, with -o)")
+    repair.add_argument("-o", "--output", type=Path, default=None,
+                        help="write the bag here (default: in place; the recorder's files go to BAG.unindexed)")
+    repair.set_defaults(func=cmd_bag_reindex)
 
     run = sub.add_parser("run", help="the SLAM offline on a sequence folder or bag, with a report")
-    run.add_argument("sequence", type=Path)
+    run.add_argument("sequence", type=_sequence)
     run.add_argument("--out", required=True, type=Path)
-    run.add_argument("--config", type=Path, help="YAML overriding any SLAM parameter")
+    _overwrite_option(run)
+    run.add_argument("--config", type=_existing_file, help="YAML overriding any SLAM parameter")
     run.add_argument("--no-loop", action="store_true", help="without loop closure")
     launch = sub.add_parser("launch", help="the node suite (rig_driver, gs_tracker, gs_mapper, gs_loop) "
                                            "as separate processes over DDS")
-    launch.add_argument("--bag", type=Path, help="replay this bag through rig_driver")
+    launch.add_argument("--bag", type=_bag, help="replay this bag through rig_driver")
     launch.add_argument("--sim", action="store_true", help="rig_driver renders a simulated sequence "
                         "(--scene, --deg, --noise, --frames, --size)")
     launch.add_argument("--live", action="store_true", help="rig_driver synchronises the rig's camera topics "
                         "(needs --calibration); runs until Ctrl-C")
-    launch.add_argument("--scene", choices=("room", "office"), default="room")
+    launch.add_argument("--scene", choices=SIM_SCENES, default="room")
     launch.add_argument("--deg", type=float, default=3.0, help="--sim: motor turn per frame (degrees)")
-    launch.add_argument("--noise", default="", help="--sim: noise model (n1) or none")
-    launch.add_argument("--frames", type=int, default=0, help="--sim: frame count (0: a little over a turn)")
-    launch.add_argument("--size", default="320x240", help="--sim: WIDTHxHEIGHT")
-    launch.add_argument("--calibration", type=Path, help="--live: rig.yaml")
-    launch.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a private one; --live: "
+    launch.add_argument("--noise", choices=SIM_NOISE, default=None, help="--sim: noise model (default: none)")
+    launch.add_argument("--frames", type=_count, default=0, help="--sim: frame count (0: a little over a turn)")
+    launch.add_argument("--size", type=_size, default=(320, 240), help="--sim: WIDTHxHEIGHT (default 320x240)")
+    launch.add_argument("--calibration", type=_existing_file, help="--live: rig.yaml")
+    # A string default goes through `type`: a bad $ROS_DOMAIN_ID is refused as the flag would be.
+    launch.add_argument("--domain-id", type=_number(int, 0, MAX_DOMAIN_ID), default=os.environ.get("ROS_DOMAIN_ID"),
+                        help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID where set, else a private one; --live: "
                         "$ROS_DOMAIN_ID, and discovery beyond localhost)")
     launch.add_argument("--lockstep", action="store_true", help="each frame waits until the previous is mapped")
-    launch.add_argument("--params", type=Path, help="ROS 2 parameter file for the nodes")
-    launch.add_argument("--config", type=Path, help="SLAM configuration (YAML) for the SLAM nodes")
+    launch.add_argument("--params", type=_existing_file, help="ROS 2 parameter file for the nodes")
+    launch.add_argument("--config", type=_existing_file, help="SLAM configuration (YAML) for the SLAM nodes")
+    launch.add_argument("--allow-remote-reset", action="store_true",
+                        help="--live: leave gs_mapper's reset and load services open to everyone on the domain "
+                             "(default: allow_reset:=false allow_load:=false)")
+    launch.add_argument("--stop-grace", type=_seconds, default=60.0, metavar="S",
+                        help="at the end, SIGKILL a node only after S seconds without progress in its log or "
+                             "(the mapper) its outputs (default 60; a large map takes longer to save)")
     launch.add_argument("--out", type=Path, required=True)
+    _overwrite_option(launch)
     launch.set_defaults(func=cmd_launch)
     run.add_argument("--baseline", action="store_true", help="SplaTAM-like: middle camera, constant velocity")
-    run.add_argument("--frames", type=int, default=0, help="stop after this many frames")
+    run.add_argument("--frames", type=_count, default=0, help="stop after this many frames (0: all)")
     run.set_defaults(func=cmd_run)
 
     evaluate = sub.add_parser("eval", help="evaluate a trajectory and map against a sequence's ground truth")
@@ -270,7 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("map", type=Path)
     evaluate.add_argument("--out", required=True, type=Path)
     evaluate.add_argument("--keyframes", type=Path, help="keyframes.txt of the run")
-    evaluate.add_argument("--stride", type=int, default=10, help="score every n-th frame")
+    evaluate.add_argument("--stride", type=_positive_int, default=10, help="score every n-th frame")
     evaluate.add_argument("--backend", default="auto")
     evaluate.add_argument("--device", default="cpu")
     evaluate.set_defaults(func=cmd_eval)
@@ -278,8 +489,9 @@ def build_parser() -> argparse.ArgumentParser:
     tum = sub.add_parser("import-tum", help="a plain TUM RGB-D sequence as a one-camera rig")
     tum.add_argument("tum", type=Path)
     tum.add_argument("--out", required=True, type=Path)
+    _overwrite_option(tum)
     tum.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None)
-    tum.add_argument("--depth-scale", type=float, default=5000.0, help="depth PNG units per metre")
+    tum.add_argument("--depth-scale", type=_positive, default=5000.0, help="depth PNG units per metre")
     tum.set_defaults(func=cmd_import_tum)
     return parser
 
@@ -292,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (BagError, DatasetError, CalibrationError, ConfigError, FileExistsError) as exc:
+    # OSError: an output it may not write, a disk full: the user's to fix, not a traceback.
+    except (BagError, DatasetError, CalibrationError, ConfigError, OSError) as exc:
         print(f"rigsplat: error: {exc}", file=sys.stderr)
         return 2
 

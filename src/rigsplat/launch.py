@@ -7,12 +7,22 @@
 The launcher starts the SLAM nodes, waits until each has subscribed to what it needs,
 then starts rig_driver; it follows the mapper's acknowledgements for progress. A mapper or
 loop server that dies is started again (the mapper resumes from the state it saves every
-few frames; the tracker's lockstep watchdog resends what the dead one missed); a tracker
-that dies ends the run. When the source has finished it asks gs_loop for a global
-optimisation (the loop candidates still held at the end of a sequence), waits for the
-mapper to apply what it proposes, stops the nodes (SIGINT) and collects what the mapper
-wrote to --out, with each node's counts (<node>.counts.json). Where the source has ground
-truth, the CLI evaluates the run like `rigsplat run` does.
+few frames; the tracker's lockstep watchdog resends what the dead one missed), but not
+into the same failure: one that dies again within `restart_window_s` of its restart (or,
+the mapper, before it has mapped a frame since) ends the run, with the node and its log
+named, as a tracker that dies does. When the source has finished it asks gs_loop for a
+global optimisation (the loop candidates still held at the end of a sequence), waits for
+the mapper to apply what it proposes, stops the nodes (SIGINT) and collects what the
+mapper wrote to --out, with each node's counts (<node>.counts.json). A node that takes
+long to stop (a mapper saving a large map) is SIGKILLed only after `stop_grace_s` seconds
+in which neither its log nor (the mapper) what it writes to --out has changed, or after
+`stop_limit_s` in all. Where the source has ground truth, the CLI evaluates the run like
+`rigsplat run` does.
+
+A live launch (localhost_only False) uses the profile that reaches other hosts, prints
+what that exposes, and starts gs_mapper with allow_reset:=false and allow_load:=false (its
+reset and load services would let anyone on the domain wipe or replace the map) unless
+allow_remote_reset.
 """
 from __future__ import annotations
 
@@ -28,7 +38,7 @@ from typing import Any, Callable
 
 from gs_core.state import STATE_FILE
 from rigsplat import slam_topics as topics
-from rigsplat.ros_env import claim_domain_id, ros_environment
+from rigsplat.ros_env import claim_domain_id, exposure_notice, ros_environment
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
 READY = {"/rig/frame": 1, topics.TRACKED_FRAME: 2, topics.MAP_UPDATES: 2, topics.LOOP_PROPOSAL: 1}
@@ -45,6 +55,38 @@ def node_command(module: str, parameters: dict[str, Any], params_file: str | Non
 
 
 RESTARTABLE = ("gs_mapper", "gs_loop")
+DRAIN_QUIET_S = 10.0          # after the source ends: stop once no frame was mapped for this long
+
+
+class LaunchError(RuntimeError):
+    """The run cannot go on; the message names the node and its log."""
+
+
+def log_hint(log: Path, lines: int = 3) -> str:
+    """'see LOG (it ends: ...)', on one line, for an error that ends a run."""
+    try:
+        text = [line.strip() for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        text = []
+    tail = " | ".join(text[-lines:])
+    return f"see {log}" + (f" (it ends: {tail[-400:]})" if tail else "")
+
+
+def live_mapper_parameters(localhost_only: bool, allow_remote_reset: bool | None) -> dict[str, bool]:
+    """gs_mapper's reset/load switches: closed on a live domain unless asked for."""
+    if allow_remote_reset is None:
+        allow_remote_reset = localhost_only
+    return {} if allow_remote_reset else {"allow_reset": False, "allow_load": False}
+
+
+def watch_notice(env: dict[str, str]) -> str:
+    """Which domain the run is on and the environment a viewer needs to see it: a private domain
+    no one is told of cannot be watched, and a viewer finds nodes on the loopback profile
+    only with the same profile."""
+    names = ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+    settings = " ".join(f"{name}={env[name]}" for name in names if env.get(name))
+    return (f"the nodes are on ROS_DOMAIN_ID {env.get('ROS_DOMAIN_ID', '0')}; to watch them (RViz, Foxglove "
+            f"bridge, ros2 topic), start the viewer with: {settings}")
 
 
 def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, params_file: str | None = None,
@@ -52,23 +94,39 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            timeout_s: float = 3600.0, domain_id: int | None = None,
            node_parameters: dict[str, dict[str, Any]] | None = None, max_restarts: int = 3,
            on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
-           localhost_only: bool = True) -> dict[str, Any]:
+           localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
+           stop_limit_s: float = 3600.0, restart_window_s: float = 20.0) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
     while the source plays (tests use it to kill nodes). localhost_only False lets a live
-    rig's camera drivers on other hosts be seen."""
+    rig's camera drivers on other hosts be seen. allow_remote_reset (default: localhost_only)
+    leaves gs_mapper's reset and load services open. stop_grace_s, stop_limit_s and
+    restart_window_s: see the module. A run that cannot go on raises LaunchError."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id, localhost_only=localhost_only,
                           ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"))
     # Node logs go to files: unbuffered, so a stalled run's log says where it stands.
     env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    print(f"launch: {watch_notice(env)}", file=sys.stderr, flush=True)
+    exposure = exposure_notice(env)
+    if not localhost_only:
+        print(f"launch: {exposure}", file=sys.stderr, flush=True)
     common = {"config": config} if config else {}
-    overrides = node_parameters or {}
+    overrides = {**(node_parameters or {})}
+    overrides["gs_mapper"] = {**live_mapper_parameters(localhost_only, allow_remote_reset),
+                              **overrides.get("gs_mapper", {})}
+    if not localhost_only:
+        closed = overrides["gs_mapper"].get("allow_reset") is False
+        print("launch: gs_mapper's reset and load services are " +
+              ("closed (allow_reset:=false allow_load:=false; --allow-remote-reset opens them)" if closed
+               else "OPEN to everyone on the domain"), file=sys.stderr, flush=True)
     logs = {name: open(out / f"{name}.log", "w") for name in (*SLAM_NODES, "rig_driver")}
     processes: dict[str, subprocess.Popen] = {}
     restarts: dict[str, int] = {name: 0 for name in SLAM_NODES}
+    started_at: dict[str, float] = {}
+    acked_at_start: dict[str, int] = {}
     started = time.monotonic()
     own = {
         "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2},
@@ -80,6 +138,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         parameters = {**parameters, **overrides.get(name, {})}
         processes[name] = subprocess.Popen(node_command(name, parameters, params_file), env=env,
                                            stdout=logs[name], stderr=subprocess.STDOUT)
+        started_at[name] = time.monotonic()
+        acked_at_start[name] = watcher.acked
 
     def start_slam_node(name: str, resume: bool = False) -> None:
         parameters = {**common, **own[name], "counts_out": str(out / f"{name}.counts.json")}
@@ -88,10 +148,21 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         start(name, parameters)
 
     def restart(name: str) -> None:
-        """A dead SLAM node: start it again where that is safe, else raise."""
+        """A dead SLAM node: start it again where that is safe, else raise LaunchError."""
         code = processes[name].returncode
-        if name not in RESTARTABLE or restarts[name] >= max_restarts:
-            raise RuntimeError(f"{name} exited (code {code}) during the run; see {out / (name + '.log')}")
+        logs[name].flush()
+        hint = log_hint(out / f"{name}.log")
+        if name not in RESTARTABLE:
+            raise LaunchError(f"{name} exited (code {code}) during the run; {hint}")
+        if restarts[name]:
+            up_s = time.monotonic() - started_at[name]
+            idle = name == "gs_mapper" and watcher.acked == acked_at_start[name]
+            if up_s < restart_window_s or idle:
+                raise LaunchError(f"{name} exited again (code {code}) {up_s:.1f} s after restart {restarts[name]}"
+                                  f"{', before mapping a frame' if idle else ''}: not restarting it into the same "
+                                  f"failure; {hint}")
+        if restarts[name] >= max_restarts:
+            raise LaunchError(f"{name} exited (code {code}) after {max_restarts} restarts; {hint}")
         restarts[name] += 1
         resume = name == "gs_mapper" and (out / "state" / STATE_FILE).exists()
         logs[name].write(f"\n--- rigsplat launch: {name} exited (code {code}); restart {restarts[name]}"
@@ -105,7 +176,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     try:
         for name in SLAM_NODES:
             start_slam_node(name)
-        watcher.wait_ready(processes, READY, timeout_s=120.0)
+        watcher.wait_ready(processes, READY, timeout_s=120.0, log_dir=out)
         # The driver holds its first frame until it has matched the tracker itself (a reliable
         # volatile frame sent before that is lost, and lockstep would wait out its timeout) and
         # every SLAM node has matched its latched calibration (a short replay can be over
@@ -120,15 +191,12 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         if optimise_at_end:
             loops = watcher.optimise(processes, restart, deadline=started + timeout_s)
     finally:
-        for name in ("rig_driver", *SLAM_NODES):
-            process = processes.get(name)
-            if process is not None and process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        for name, process in processes.items():
-            try:
-                process.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                process.kill()
+        ordered = {name: processes[name] for name in ("rig_driver", *SLAM_NODES) if name in processes}
+        killed = stop_processes(ordered, lambda name: node_output_signature(out, name), grace_s=stop_grace_s,
+                                limit_s=stop_limit_s)
+        for name, why in killed.items():
+            logs[name].write(f"\n--- rigsplat launch: SIGKILLed {name}: {why} ---\n")
+            print(f"launch: SIGKILLed {name}: {why}; see {out / (name + '.log')}", file=sys.stderr, flush=True)
         watcher.close()
         for handle in logs.values():
             handle.close()
@@ -138,7 +206,58 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         counts[name] = json.loads(path.read_text()) if path.exists() else None
     return {"frames_acknowledged": acked, "wall_s": time.monotonic() - started,
             "exit_codes": {name: p.returncode for name, p in processes.items()}, "restarts": restarts,
-            "final_optimisation": loops, "loops_applied": watcher.loops, "counts": counts, "out": str(out)}
+            "final_optimisation": loops, "loops_applied": watcher.loops, "counts": counts, "out": str(out),
+            "killed_at_stop": killed, "exposure": exposure}
+
+
+def node_output_signature(out: Path, name: str) -> tuple:
+    """What changes while a node makes progress: its log and, the mapper's, what it writes to
+    --out (a large map being saved shows there, not in the log)."""
+    watched = [out / f"{name}.log"]
+    if name == "gs_mapper":
+        watched += [p for p in (*out.iterdir(), *(out / "state").glob("*")) if p.is_file() and p.suffix != ".log"]
+    return file_signature(watched)
+
+
+def file_signature(paths) -> tuple:
+    """(path, size, mtime) of each existing file: what changes while a process writes."""
+    signature = []
+    for path in paths:
+        try:
+            info = os.stat(path)
+        except OSError:
+            continue
+        signature.append((str(path), info.st_size, info.st_mtime_ns))
+    return tuple(sorted(signature))
+
+
+def stop_processes(processes: dict[str, subprocess.Popen], progress: Callable[[str], object],
+                   grace_s: float, limit_s: float, poll_s: float = 0.5) -> dict[str, str]:
+    """SIGINT every running process (in the given order), then wait for them. One is SIGKILLed
+    only once progress(name) has stayed the same for grace_s, or limit_s after the SIGINT:
+    a node saving a large map is still writing. Returns {name: why} of those killed."""
+    for process in processes.values():
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    asked = time.monotonic()
+    seen = {name: progress(name) for name in processes}
+    changed = dict.fromkeys(processes, asked)
+    killed: dict[str, str] = {}
+    while any(p.poll() is None for p in processes.values()):
+        time.sleep(poll_s)
+        now = time.monotonic()
+        for name, process in processes.items():
+            if process.poll() is not None:
+                continue
+            current = progress(name)
+            if current != seen[name]:
+                seen[name], changed[name] = current, now
+            if now - changed[name] >= grace_s or now - asked >= limit_s:
+                process.kill()
+                process.wait()
+                killed[name] = (f"no progress (log or output) for {now - changed[name]:.0f} s after SIGINT"
+                                if now - asked < limit_s else f"still running {limit_s:.0f} s after SIGINT")
+    return killed
 
 
 class _Watcher:
@@ -156,9 +275,11 @@ class _Watcher:
         rclpy.init()
         self.node = rclpy.create_node("rigsplat_launch")
         self.acked = 0
+        self._acked_frames: set[int] = set()
         self.applied = 0
         self.loops: list[dict] = []          # the loop closures the mapper applied
-        self.node.create_subscription(message_type(rosmsg.FRAME_ACK), topics.FRAME_ACK, self._on_ack, RELIABLE_QOS,
+        # Deep: acks queue up while the launcher is busy (a supervisor hook, an optimise call).
+        self.node.create_subscription(message_type(rosmsg.FRAME_ACK), topics.FRAME_ACK, self._on_ack, MAP_QOS,
                                       raw=True)
         self.node.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_applied,
                                       MAP_QOS, raw=True)
@@ -166,30 +287,41 @@ class _Watcher:
         self.GlobalOptimise = message_type("gs_interfaces/action/GlobalOptimise")
         self.optimise_client = ActionClient(self.node, self.GlobalOptimise, "/gs_loop/optimise")
 
-    def _on_ack(self, _data: bytes) -> None:
-        self.acked += 1
+    def _on_ack(self, data: bytes) -> None:
+        """Progress is the set of frames acknowledged: a repeated, foreign or garbled ack is no progress."""
+        from gs_core import rosmsg
+        try:
+            self._acked_frames.add(int(rosmsg.deserialize(data, rosmsg.FRAME_ACK).frame_index))
+        except Exception:          # noqa: BLE001 - anyone on the domain can publish here
+            return
+        self.acked = len(self._acked_frames)
 
     def _on_applied(self, data: bytes) -> None:
         from gs_core import rosmsg, rosmsg_map
-        msg = rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE)
+        try:
+            msg = rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE)
+        except Exception:          # noqa: BLE001 - anyone on the domain can publish here
+            return
         self.applied += 1
         self.loops.append({"frame_i": int(msg.frame_i), "frame_j": int(msg.frame_j),
                            "correction_m": float(msg.correction_m)})
 
-    def wait_ready(self, processes: dict, wanted: dict[str, int], timeout_s: float) -> None:
+    def wait_ready(self, processes: dict, wanted: dict[str, int], timeout_s: float, log_dir: Path) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             dead = [name for name, p in processes.items() if p.poll() is not None]
             if dead:
-                raise RuntimeError(f"{', '.join(dead)} exited during start-up; see the logs")
+                raise LaunchError("; ".join(f"{name} exited during start-up (code {processes[name].returncode}): "
+                                            f"{log_hint(log_dir / (name + '.log'))}" for name in dead))
             if all(self.node.count_subscribers(topic) >= count for topic, count in wanted.items()):
                 return
             self.rclpy.spin_once(self.node, timeout_sec=0.1)
-        raise RuntimeError(f"the SLAM nodes did not subscribe within {timeout_s:.0f} s")
+        raise LaunchError(f"the SLAM nodes did not subscribe within {timeout_s:.0f} s; see the logs in {log_dir}")
 
     def follow(self, processes: dict, expected: int | None, progress: bool, deadline: float,
                restart: Callable[[str], None], on_progress=None) -> int:
-        """Until rig_driver has finished (or the deadline passed); dead SLAM nodes go to restart()."""
+        """Until rig_driver has finished and the mapper has mapped what it sent (or the deadline
+        passed); dead SLAM nodes go to restart()."""
         from tqdm import tqdm
         bar = tqdm(total=expected, desc="frames mapped", unit="frame", disable=not progress, dynamic_ncols=True)
         try:
@@ -199,9 +331,15 @@ class _Watcher:
                 bar.update(self.acked - bar.n)
                 if on_progress is not None:
                     on_progress(self.acked, processes)
-            end = time.monotonic() + 5.0          # the last acknowledgement in flight
-            while time.monotonic() < end and (expected is None or self.acked < expected):
+            # The source is done, but frames it sent may still be on their way through the
+            # tracker and the mapper (a real-time replay queues them): wait while acknowledgements
+            # keep coming, until DRAIN_QUIET_S pass without one (or all expected are in).
+            end, seen = time.monotonic() + DRAIN_QUIET_S, self.acked
+            while time.monotonic() < min(end, deadline) and (expected is None or self.acked < expected):
                 self.rclpy.spin_once(self.node, timeout_sec=0.1)
+                if self.acked != seen:
+                    end, seen = time.monotonic() + DRAIN_QUIET_S, self.acked
+                    bar.update(self.acked - bar.n)
             bar.update(self.acked - bar.n)
         finally:
             bar.close()

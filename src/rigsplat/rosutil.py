@@ -3,6 +3,7 @@ that shuts down cleanly on SIGINT / SIGTERM."""
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from typing import Callable
 
@@ -47,10 +48,30 @@ def from_rclpy(message, typename: str):
     return rosmsg.deserialize(serialize_message(message), typename)
 
 
-def run_node(make_node: Callable[[], Node], args=None, on_ready: Callable[[Node], None] | None = None) -> int:
-    """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive."""
-    rclpy.init(args=args)
-    node = make_node()
+def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None = None,
+             on_ready: Callable[[Node], None] | None = None) -> int:
+    """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive.
+
+    parameters (name -> node_base.Param): what `--help` lists; it is answered before rclpy
+    starts, so asking a node what it takes joins no DDS domain. A parameter the node refuses
+    is one line on stderr and exit code 2."""
+    from rigsplat.node_base import ParameterError, parameter_help
+    argv = list(sys.argv if args is None else args)
+    own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    module = make_node.__module__
+    if module == "__main__":          # run as `python -m pkg.node`: the module's real name
+        module = getattr(getattr(sys.modules["__main__"], "__spec__", None), "name", None)
+    program = f"python -m {module}" if module else argv[0]
+    if parameters is not None and ("--help" in own or "-h" in own):
+        print(parameter_help(program, parameters), end="")
+        return 0
+    rclpy.init(args=argv)
+    try:
+        node = make_node()
+    except ParameterError as exc:
+        print(f"{program}: error: {exc}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
     stop = threading.Event()
 
     def request_stop(*_):

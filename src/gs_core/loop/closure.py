@@ -6,10 +6,14 @@ Bundle Adjusting), as one sequence of steps over explicit inputs:
 2. pose graph over every frame (odometry + loop edges), see pose_graph.py;
 3. Gaussian updating: every Gaussian moves with its anchor frame, mu* = T_opt T_origin^-1 mu;
    or, for the ablation, `refine_iterations` of map refinement instead;
-4. bundle adjustment: keyframes and rand-list frames, mixed and split into bins of
-   `bin_size` frames adjacent in time, refine their poses with the middle-camera tracking
-   loss against the map; the map is fixed here, so each bin's loss separates per frame;
-5. a last pose graph with those poses held fixed moves every other frame.
+4. bundle adjustment: keyframes and rand-list frames (not the first frame, whose pose is
+   given), mixed and split into bins of `bin_size` frames adjacent in time; each bin is one
+   optimisation, coarse to fine, of all its poses over the summed middle-camera tracking
+   loss (the paper's L_local) plus the pose graph's relative poses between the bin's
+   neighbours (`bundle_odometry_weight`; 0 is the paper's bare sum, which separates per
+   frame under a fixed map and makes `bin_size` meaningless);
+5. a last pose graph, started from the adjusted poses and holding them with priors of
+   `bundle_sigma_*`, moves every other frame.
 
 The core owns no ROS; RigSlam calls close() and applies the returned poses.
 """
@@ -29,10 +33,10 @@ from ..gaussian_map import GaussianMap
 from ..geometry import invert
 from ..keyframes import KeyframeDatabase, StoredFrame
 from ..mapping import Mapper, frame_target
-from ..raster import Gaussians
+from ..raster import Gaussians, render, se3_exp
 from ..rig import Rig
-from ..tracking import RigTracker
-from ..views import View, view_of
+from ..tracking import RigTracker, tracking_loss
+from ..views import View, downsample, view_of
 from .detection import LoopCandidate
 from .pose_graph import Edge, PoseGraph, PoseGraphResult, odometry_edges
 
@@ -76,9 +80,12 @@ class LoopCloser:
         self.edge_tracker = RigTracker(rig, edge_config, config.backend)
         ba_config = copy.deepcopy(config.tracking)
         ba_config.cameras = [middle]
-        levels = min(len(c.bundle_iterations), len(config.tracking.scales))   # the finest ones
-        ba_config.iterations = list(c.bundle_iterations[-levels:])
-        ba_config.scales = list(config.tracking.scales[-levels:])
+        if len(c.bundle_iterations) != len(c.bundle_scales):
+            raise ValueError("loop.bundle_iterations and loop.bundle_scales need one entry per pyramid level")
+        if c.bundle_prior not in ("encoder", "pose_graph", "none"):
+            raise ValueError(f"loop.bundle_prior must be encoder, pose_graph or none, got {c.bundle_prior!r}")
+        ba_config.iterations = list(c.bundle_iterations)
+        ba_config.scales = list(c.bundle_scales)
         self.ba_tracker = RigTracker(rig, ba_config, config.backend)
         self.edges: list[Edge] = []             # loop edges accepted so far
 
@@ -134,10 +141,15 @@ class LoopCloser:
             seconds["refine_map"] = time.perf_counter() - clock
         if c.bundle_adjustment:
             clock = time.perf_counter()
-            adjusted = self.bundle_adjust(tracking_map, keyframes, new_poses, device)
+            adjusted = self.bundle_adjust(tracking_map, keyframes, new_poses, device, seconds)
             seconds["bundle_adjustment"] = time.perf_counter() - clock
             clock = time.perf_counter()
-            second = self.graph.optimise(new_poses, odometry_edges(poses) + self.edges, fixed=adjusted)
+            # Started where BA left its frames: started from the pre-BA poses, priors of
+            # 1e-6 against BA's millimetre moves made an initial error of 3e8-3e9, and the
+            # loop edges were then dropped as contradicting the odometry.
+            second = self.graph.optimise({**new_poses, **adjusted}, odometry_edges(poses) + self.edges,
+                                         fixed=adjusted,
+                                         fixed_sigmas=(c.bundle_sigma_rotation, c.bundle_sigma_translation))
             seconds["pose_graph_2"] = time.perf_counter() - clock
             result.graph.append(second)
             new_poses = second.poses
@@ -178,31 +190,144 @@ class LoopCloser:
             self.mapper.optimise(gmap, [frame_target(views, poses[frame.index], lambda_side)], 1)
 
     def bundle_adjust(self, tracking_map: GaussianMap, keyframes: KeyframeDatabase, poses: dict[int, np.ndarray],
-                      device: torch.device) -> dict[int, np.ndarray]:
-        frames = [s for s in keyframes.all_frames() if s.index in poses]
+                      device: torch.device, seconds: dict[str, float] | None = None) -> dict[int, np.ndarray]:
+        """The stored frames' poses refined against the (corrected) map, bin by bin. The first
+        frame is left out: its pose was given (the gauge), and BA had moved it by 5 mm."""
+        first = min(poses)
+        frames = [s for s in keyframes.all_frames() if s.index in poses and s.index != first]
         size = max(1, self.config.loop.bin_size)
         adjusted: dict[int, np.ndarray] = {}
         map_splats = _detached(tracking_map)
+        clock = time.perf_counter()
+        views = {s.index: self._views(s, device, [self.middle])[self.middle] for s in frames}
+        if seconds is not None:
+            seconds["bundle_views"] = time.perf_counter() - clock
         for start in range(0, len(frames), size):
-            for stored in frames[start:start + size]:
-                views = {self.middle: self._views(stored, device)[self.middle]}
-                tracked = self.ba_tracker.track(map_splats, views, poses[stored.index], None, self._splats(views),
-                                                self.prior(stored.index))
-                adjusted[stored.index] = tracked.T_world_rig
+            members = [s.index for s in frames[start:start + size]]
+            adjusted.update(self._adjust_bin(map_splats, members, views, poses, seconds))
         return adjusted
+
+    def _adjust_bin(self, map_splats: Gaussians, members: list[int], views: dict[int, View],
+                    poses: dict[int, np.ndarray], seconds: dict[str, float] | None) -> dict[int, np.ndarray]:
+        """One bin: every member's pose in one Adam over the summed loss, coarse to fine."""
+        c, tc = self.config.loop, self.ba_tracker.config
+        T = [np.asarray(poses[i], dtype=np.float64).copy() for i in members]
+        priors = [self.prior(i) if c.bundle_prior == "encoder" else poses[i] if c.bundle_prior == "pose_graph"
+                  else None for i in members]
+        # The pose graph's relative poses between neighbours in the bin, and how far the
+        # odometry chain between them can have drifted.
+        measured = [invert(poses[a]) @ poses[b] for a, b in zip(members, members[1:])]
+        links = [sum(1 for k in poses if a < k <= b) for a, b in zip(members, members[1:])]
+        splats = {i: self._splats({self.middle: views[i]}) for i in members}
+        # Each frame renders only the Gaussians around its view: the cost of a render at these
+        # sizes is mostly per Gaussian, and one camera sees a fraction of a turn's map.
+        seen = {i: _around_view(map_splats, views[i].camera, T[k]) for k, i in enumerate(members)}
+        for level, (scale, iterations) in enumerate(zip(tc.scales, tc.iterations)):
+            clock = time.perf_counter()
+            factor = max(1, int(round(1.0 / scale)))
+            targets = []
+            for i in members:
+                target = downsample(views[i], factor)
+                if tc.target == "splatted" and splats[i] is not None:
+                    target = self.ba_tracker._splatted_targets(splats[i], [target])[0]
+                targets.append(target)
+            T = self._optimise_bin([seen[i] for i in members], targets, T, priors, measured, links, iterations,
+                                   tc.lr_decay_per_level ** level)
+            if seconds is not None:
+                key = f"bundle_level_{scale:g}"
+                seconds[key] = seconds.get(key, 0.0) + time.perf_counter() - clock
+        return dict(zip(members, T))
+
+    def _optimise_bin(self, map_splats: list[Gaussians], targets: list[View], T: list[np.ndarray],
+                      priors: list[np.ndarray | None], measured: list[np.ndarray], links: list[int],
+                      iterations: int, step: float) -> list[np.ndarray]:
+        c, tc = self.config.loop, self.ba_tracker.config
+        n = len(T)
+        rho = torch.zeros(n, 3, dtype=torch.float64, requires_grad=True)
+        phi = torch.zeros(n, 3, dtype=torch.float64, requires_grad=True)
+        optimiser = torch.optim.Adam([{"params": [rho], "lr": tc.lr_translation * step},
+                                      {"params": [phi], "lr": tc.lr_rotation * step}])
+        inverse_measured = [torch.as_tensor(invert(m)) for m in measured]
+        current = [torch.as_tensor(invert(a) @ b) for a, b in zip(T, T[1:])]
+        inverse_priors = [None if p is None or tc.prior_weight <= 0 else torch.as_tensor(invert(p) @ t)
+                          for p, t in zip(priors, T)]
+        odometry_sigma = _sigma_vector(c.odometry_sigma_translation, c.odometry_sigma_rotation)
+        prior_sigma = _sigma_vector(tc.prior_sigma_translation, tc.prior_sigma_rotation)
+        best_loss, best = float("inf"), torch.zeros(n, 6, dtype=torch.float64)
+        for _ in range(iterations):
+            delta = torch.cat([rho, phi], dim=1)
+            loss = delta.sum() * 0.0
+            seen = 0
+            for k in range(n):
+                outputs = render(map_splats[k], [targets[k].camera], T[k], pose_delta=delta[k],
+                                 backend=self.config.backend)
+                frame_loss, pixels = tracking_loss(outputs, [targets[k]], tc)
+                if pixels:
+                    loss = loss + frame_loss
+                    seen += 1
+                if inverse_priors[k] is not None:       # weighted as tracking weights its encoder prior
+                    residual = _residual(inverse_priors[k] @ se3_exp(delta[k]))
+                    loss = loss + tc.prior_weight * (residual / prior_sigma).square().sum()
+            if seen == 0:
+                break
+            if c.bundle_odometry_weight > 0:
+                for k, (M_inv, A, count) in enumerate(zip(inverse_measured, current, links)):
+                    residual = _residual(M_inv @ se3_exp(-delta[k]) @ A @ se3_exp(delta[k + 1]))
+                    loss = loss + c.bundle_odometry_weight * (residual / odometry_sigma).square().sum() / count
+            value = float(loss.detach())
+            if value < best_loss:
+                best_loss, best = value, delta.detach().clone()
+            optimiser.zero_grad()
+            loss.backward()
+            before = delta.detach().clone()
+            optimiser.step()
+            moved = torch.cat([rho, phi], dim=1).detach() - before
+            if bool((moved[:, :3].norm(dim=1) < tc.converged_translation).all()
+                    and (moved[:, 3:].norm(dim=1) < tc.converged_rotation).all()):
+                break
+        with torch.no_grad():
+            return [T[k] @ se3_exp(best[k]).numpy() for k in range(n)]
 
     # --- helpers -----------------------------------------------------------------------------
     def _splats(self, views: dict[str, View]) -> Gaussians | None:
         return self.mapper.observation_splats(views) if self.config.tracking.target == "splatted" else None
 
-    def _views(self, stored: StoredFrame, device: torch.device) -> dict[str, View]:
+    def _views(self, stored: StoredFrame, device: torch.device, names: list[str] | None = None) -> dict[str, View]:
         max_depth = self.config.densify.max_depth
         return {name: view_of(self.rig.camera(name), image, device, max_depth)
-                for name, image in stored.frame.images.items()}
+                for name, image in stored.frame.images.items() if names is None or name in names}
 
 
 def _moved(before: dict[int, np.ndarray], after: dict[int, np.ndarray], index: int) -> float:
     return float(np.linalg.norm(after[index][:3, 3] - before[index][:3, 3]))
+
+
+def _sigma_vector(translation: float, rotation: float) -> torch.Tensor:
+    return torch.tensor([translation] * 3 + [rotation] * 3, dtype=torch.float64)
+
+
+def _residual(E: torch.Tensor) -> torch.Tensor:
+    """(translation, rotation vector) of a near-identity 4x4 transform, to first order."""
+    R = E[:3, :3]
+    return torch.cat([E[:3, 3], 0.5 * torch.stack([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])])
+
+
+def _around_view(splats: Gaussians, camera, T_world_rig: np.ndarray, margin: float = 0.25,
+                 near: float = 0.01) -> Gaussians:
+    """The Gaussians whose means project within `margin` (a fraction of the image) of the
+    camera's image at this pose: BA moves poses by millimetres, so the rest stay outside."""
+    with torch.no_grad():
+        T_cam_world = torch.as_tensor(invert(T_world_rig @ camera.T_base_cam), dtype=splats.means.dtype,
+                                      device=splats.means.device)
+        local = splats.means @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+        z = local[:, 2]
+        safe_z = z.clamp(min=near)
+        u = camera.fx * local[:, 0] / safe_z + camera.cx
+        v = camera.fy * local[:, 1] / safe_z + camera.cy
+        keep = (z > near) & (u > -margin * camera.width) & (u < (1 + margin) * camera.width) & \
+            (v > -margin * camera.height) & (v < (1 + margin) * camera.height)
+        index = keep.nonzero().squeeze(1)
+        return Gaussians(*(t.index_select(0, index) for t in splats))
 
 
 def _detached(gmap: GaussianMap) -> Gaussians:

@@ -13,8 +13,10 @@ A wrong loop edge must never reach the map. Two guards, both logged:
   off and the drift in place); one still `reject_sigma` whitened sigmas off after
   optimising is taken out and the graph solved again.
 
-`fixed` poses (the bundle-adjusted keyframes in the second pass) enter as tight priors;
-the first frame is always held where it is (its pose is known).
+`fixed` poses (the bundle-adjusted keyframes in the second pass) enter as priors of
+`fixed_sigmas`. The first frame is the gauge: its pose was given, so it is a constant of the
+graph (a NonlinearEquality factor) that no `fixed` pose replaces, and comes back bit-exact
+(the bundle adjustment's own pose for it used to take its place, 5 mm off).
 """
 from __future__ import annotations
 
@@ -95,11 +97,13 @@ class PoseGraph:
         return float(max(np.linalg.norm(residual[:3]) / sigma[0], np.linalg.norm(residual[3:]) / sigma[1]))
 
     def optimise(self, poses: dict[int, np.ndarray], edges: list[Edge],
-                 fixed: dict[int, np.ndarray] | None = None) -> PoseGraphResult:
+                 fixed: dict[int, np.ndarray] | None = None,
+                 fixed_sigmas: tuple[float, float] = (FIXED_SIGMA, FIXED_SIGMA)) -> PoseGraphResult:
+        """`poses` are the initial values (and the first one the gauge); `fixed` poses are
+        held by priors of `fixed_sigmas` (rotation rad, translation m)."""
         started = time.perf_counter()
-        fixed = dict(fixed or {})
         first = min(poses)
-        fixed.setdefault(first, poses[first])
+        fixed = {i: T for i, T in (fixed or {}).items() if i != first}
         loops = [e for e in edges if e.kind == "loop"]
         rejected: list[Edge] = []
         for edge in loops:
@@ -109,7 +113,7 @@ class PoseGraph:
                             "(> %.1f)", edge.i, edge.j, off, self.reject_sigma)
                 rejected.append(edge)
         while True:
-            graph, initial = self._build(poses, [e for e in edges if e not in rejected], fixed)
+            graph, initial = self._build(poses, [e for e in edges if e not in rejected], fixed, fixed_sigmas)
             optimiser = gtsam.LevenbergMarquardtOptimizer(graph, initial, gtsam.LevenbergMarquardtParams())
             values = optimiser.optimize()
             outliers = [e for e in loops if e not in rejected and self._whitened(e, values) > self.reject_sigma]
@@ -128,12 +132,14 @@ class PoseGraph:
                  len(poses), len(edges), len(loops), len(rejected), error_before, error_after, seconds)
         return PoseGraphResult(result, error_before, error_after, rejected, seconds)
 
-    def _build(self, poses, edges, fixed) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    def _build(self, poses, edges, fixed, fixed_sigmas) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         graph = gtsam.NonlinearFactorGraph()
         initial = gtsam.Values()
         for i, T in poses.items():
             initial.insert(i, _pose3(T))
-        fixed_noise = _sigmas(FIXED_SIGMA, FIXED_SIGMA)
+        first = min(poses)
+        graph.add(gtsam.NonlinearEqualityPose3(first, _pose3(poses[first])))
+        fixed_noise = _sigmas(*fixed_sigmas)
         for i, T in fixed.items():
             graph.add(gtsam.PriorFactorPose3(i, _pose3(T), fixed_noise))
         odometry_noise, loop_noise = self.odometry_noise, self.robust_loop_noise

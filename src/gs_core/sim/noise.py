@@ -1,5 +1,7 @@
 """The `n1` noise model: a wobbling motor axis and Kinect-like depth and colour noise.
 
+(`n2` adds encoder and base drift, see drift.py; disparity.py has another depth model.)
+
 Pose: each frame the rig turns about a slightly wrong axis by a slightly wrong angle
 while the encoder still reports the nominal angle, so the true pose jitters around the
 calibrated one and tracking has something to correct. Each perturbation has a random
@@ -40,16 +42,16 @@ def axial_sigma(depth: np.ndarray) -> np.ndarray:
 def perturbed_motor_transform(rig: Rig, angle: float, rng: np.random.Generator) -> np.ndarray:
     """Rot(axis', angle'): the turn about a randomly displaced, tilted axis by a perturbed angle."""
     direction = rig.axis_direction / np.linalg.norm(rig.axis_direction)
-    offset_dir = _random_perpendicular(direction, rng)
+    offset_dir = random_perpendicular(direction, rng)
     point = rig.axis_point + offset_dir * rng.uniform(*AXIS_OFFSET_M)
-    tilt_axis = _random_perpendicular(direction, rng)
+    tilt_axis = random_perpendicular(direction, rng)
     tilt = np.deg2rad(rng.uniform(*AXIS_TILT_DEG))
     tilted = rotation_about_axis(tilt_axis, tilt) @ direction
     angle_error = np.deg2rad(rng.uniform(*ANGLE_ERROR_DEG)) * rng.choice((-1.0, 1.0))
     return rotation_about_line(point, tilted, angle + angle_error)
 
 
-def _random_perpendicular(direction: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def random_perpendicular(direction: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A unit vector perpendicular to `direction`, uniformly distributed around it."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(direction[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(direction, helper)

@@ -1,10 +1,12 @@
-"""Scene geometry: textured quads and boxes in a z-up world, and the two rooms.
+"""Scene geometry: textured quads and boxes in a z-up world, and the three rooms.
 
 `room` and `office` follow the spirit of ICL-NUIM's living room and office: a closed
 room of about 5 x 4 x 2.7 m whose walls, floor and ceiling are textured, furniture made
 of textured boxes, photographs hung as pictures, and one wall left plainly painted (the
-low-texture case that breaks photometric tracking). Scenes are built once per process
-and are fully deterministic.
+low-texture case that breaks photometric tracking). `workshop` is the odd one out, so
+nothing is tuned to one look: 7 x 5.5 x 3.2 m, concrete, brick and metal, furniture
+standing free in the room, the rig off-centre, darker and harsher light. Scenes are built
+once per process and are fully deterministic.
 
 A quad is given by its top-left corner as seen from the side it faces, an edge to the
 right and an edge down; the texture's first row is its top, so pictures hang upright.
@@ -369,7 +371,91 @@ def office() -> Scene:
     return b.build("office", lights, 0.45, _rig_stand(2.9, 2.1, -15.0))
 
 
-SCENES: dict[str, Callable[[], Scene]] = {"room": living_room, "office": office}
+@lru_cache(maxsize=None)
+def workshop() -> Scene:
+    """A larger, taller, darker room unlike the other two: concrete, brick and sheet metal,
+    free-standing furniture (a pillar, a workbench, racks out from the walls, so depth jumps
+    a metre or more and a projector casts wide shadows), the rig off-centre near a rack,
+    and harsh light from above with little ambient."""
+    room = np.array([7.0, 5.5, 3.2])
+    table = _common_textures() | {
+        "concrete": lambda: tex.stained(tex.gradient_map(tex.grey_photo("gravel.png"), (95, 95, 92),
+                                                         (170, 168, 160), 0.9)),
+        "pillar": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (130, 128, 122), (200, 198, 190), 0.6),
+        "white_brick": lambda: tex.gradient_map(tex.grey_photo("brick.png"), (150, 150, 145), (245, 242, 235), 1.6),
+        "plywood": lambda: tex.wood_planks((205, 170, 120), planks=2, seed_offset=17),
+        "roller_door": lambda: tex.corrugated((120, 135, 150)),
+        "pegboard": lambda: tex.pegboard((175, 140, 100)),
+        "steel": lambda: tex.brushed_metal((90, 95, 105)),
+        "orange_steel": lambda: tex.brushed_metal((210, 110, 30)),
+        "bench_top": lambda: tex.wood_planks((160, 115, 70), planks=10, seed_offset=19),
+        "crate": lambda: tex.wood_planks((190, 160, 110), planks=5, seed_offset=23),
+        "cardboard": lambda: tex.gradient_map(tex.grey_photo("grass.png"), (140, 105, 65), (200, 160, 110), 0.5),
+        "chessboard": _picture("chessboard_RGB.png", (250, 250, 250)),
+        "motorcycle": _picture("motorcycle_right.png", (30, 30, 30)),
+        "logo": _picture("logo.png", (40, 40, 40)),
+        "clock": _picture("clock_motion.png", (200, 30, 30)),
+        "cells": _picture("cell.png", (240, 240, 240)),
+        "phantom": _picture("phantom.png", (10, 10, 10)),
+        "notice": _picture("page.png", (220, 220, 40)),
+    }
+    b = SceneBuilder(table, seed=3)
+    b.box(np.zeros(3), room, Material("concrete", (1.5, 1.5)), inward=True, faces={
+        "nx": Material("white_brick", (0.9, 1.2)),            # west: painted brick
+        "px": Material("steel", (1.0, 1.0)),                  # east: sheet steel, with the roller door
+        "py": Material("plywood", (1.22, 2.44)),              # north: plywood sheets
+        "ny": Material("plain", tint=(0.55, 0.6, 0.52)),      # south: plain green paint, the low-texture case
+        "pz": Material("plain", tint=(0.35, 0.35, 0.37)),     # a dark, bare ceiling
+    })
+
+    # A square concrete pillar in the open floor, a metre and a half from the rig.
+    b.box([3.3, 2.45, 0.0], [3.65, 2.8, 3.2], Material("pillar", (0.7, 0.7)))
+
+    # The workbench out in the room, with a vice, a toolbox and a lamp over it.
+    steel, orange = Material("steel", (0.5, 0.5)), Material("orange_steel", (0.4, 0.4))
+    _table(b, [4.3, 1.3, 0.0], [6.3, 2.2, 0.92], Material("bench_top", (2.0, 0.9)), steel, top_thickness=0.06,
+           leg=0.07)
+    b.box([4.5, 1.45, 0.92], [4.75, 1.65, 1.1], Material("plain", tint=(0.15, 0.25, 0.55)))
+    b.box([5.3, 1.5, 0.92], [5.9, 1.8, 1.18], orange, faces={"pz": Material("plain", tint=(0.5, 0.25, 0.08))})
+    b.box([5.0, 1.7, 2.3], [5.6, 1.9, 2.38], Material("plain", tint=(0.9, 0.9, 0.85)))
+
+    # Racks of crates and boxes along the north wall, standing off it.
+    crate, cardboard = Material("crate", (0.6, 0.6)), Material("cardboard", (0.5, 0.5))
+    for x0 in (0.4, 1.7):
+        for z in (0.0, 0.7, 1.4, 2.1):
+            b.box([x0, 4.7, z + 0.66], [x0 + 1.2, 5.3, z + 0.7], steel)
+        for x in (x0, x0 + 1.16):
+            b.box([x, 4.7, 0.0], [x + 0.04, 5.3, 2.8], orange)
+        b.box([x0 + 0.1, 4.8, 0.0], [x0 + 0.6, 5.25, 0.45], crate)
+        b.box([x0 + 0.65, 4.85, 0.7], [x0 + 1.1, 5.25, 1.05], cardboard)
+        b.box([x0 + 0.1, 4.8, 1.4], [x0 + 0.7, 5.2, 1.75], crate)
+        b.box([x0 + 0.5, 4.9, 2.1], [x0 + 1.0, 5.2, 2.4], cardboard)
+    # A stack of boxes in the north-east, out on the floor.
+    b.box([5.2, 3.6, 0.0], [6.0, 4.3, 0.6], crate)
+    b.box([5.35, 3.7, 0.6], [5.95, 4.2, 1.05], cardboard)
+    b.box([5.4, 3.8, 1.05], [5.8, 4.1, 1.35], crate)
+
+    # The east wall's roller door and the south wall's tool board.
+    _hang(b, room, "px", (3.6, 1.35), (3.0, 2.7), Material("roller_door", (None, 0.9)), depth=0.05)
+    _hang(b, room, "ny", (3.0, 1.5), (2.2, 1.1), Material("pegboard", (0.6, 0.6)), depth=0.02)
+    for x, height in ((2.2, 0.3), (2.6, 0.45), (3.1, 0.25), (3.5, 0.35)):
+        b.box([x, 0.02, 1.6 - height / 2], [x + 0.12, 0.08, 1.6 + height / 2], Material("plain", tint=(0.2, 0.2, 0.22)))
+
+    # Pictures and signs: a calibration board and posters on brick, notices by the door.
+    _hang(b, room, "nx", (1.6, 1.5), _photo_size("chessboard_RGB.png", 0.8), Material("chessboard"))
+    _hang(b, room, "nx", (3.4, 1.6), _photo_size("motorcycle_right.png", 1.3), Material("motorcycle"))
+    _hang(b, room, "nx", (4.8, 1.7), _photo_size("cell.png", 0.6), Material("cells"))
+    _hang(b, room, "py", (4.2, 1.8), _photo_size("logo.png", 0.9), Material("logo"))
+    _hang(b, room, "py", (5.8, 1.6), _photo_size("phantom.png", 0.5), Material("phantom"))
+    _hang(b, room, "px", (1.2, 1.6), _photo_size("page.png", 0.5), Material("notice"))
+    _hang(b, room, "ny", (5.5, 1.9), _photo_size("clock_motion.png", 0.45), Material("clock"))
+
+    lights = (PointLight((1.8, 2.6, 3.05), 1.0), PointLight((5.3, 3.6, 3.05), 1.0),
+              PointLight((5.3, 1.8, 2.25), 0.5))
+    return b.build("workshop", lights, 0.28, _rig_stand(2.3, 3.75, 70.0))
+
+
+SCENES: dict[str, Callable[[], Scene]] = {"room": living_room, "office": office, "workshop": workshop}
 
 
 def load_scene(name: str) -> Scene:

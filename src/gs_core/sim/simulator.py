@@ -8,15 +8,37 @@ from typing import Iterator
 import numpy as np
 
 from ..frames import CameraImage, RigFrameData
-from ..rig import CameraModel, Rig, default_rig
-from . import noise
+from ..rig import DEFAULT_CAMERA_ARM_M, DEFAULT_CAMERA_PITCH_DEG, DEFAULT_CAMERA_SPACING_M, CameraModel, Rig, \
+    default_rig
+from . import disparity, noise
+from .drift import BaseCreep, CreepingBase, EncoderSlip, reported_angle
 from .renderer import SceneRenderer
 from .scenes import SCENES, load_scene
 
-NOISE_MODELS = (None, "n1")
 START_TIME_S = 1700000000.0
 # A default sequence turns a little past a full circle, so it closes its own loop.
 DEFAULT_TURN_DEG = 370.0
+DEPTH_NOISE_MODELS = ("none", "n1", "kinect-disparity")
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseVariant:
+    """What a named noise variant turns on; SimConfig's own fields override the last three."""
+    axis_wobble: bool
+    colour: bool
+    depth: str
+    encoder_scale: float = 1.0
+    base_creep: tuple[float, float] = (0.0, 0.0)     # mm, degrees per turn
+
+
+NOISE_VARIANTS: dict[str | None, NoiseVariant] = {
+    None: NoiseVariant(axis_wobble=False, colour=False, depth="none"),
+    # The paper's noisy variant.
+    "n1": NoiseVariant(axis_wobble=True, colour=True, depth="n1"),
+    # n1 with the drift of a real rig: a 0.5 % encoder scale error and a creeping base.
+    "n2": NoiseVariant(axis_wobble=True, colour=True, depth="n1", encoder_scale=1.005, base_creep=(5.0, 0.2)),
+}
+NOISE_MODELS = tuple(NOISE_VARIANTS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,7 +46,16 @@ class SimConfig:
     """What to simulate.
 
     `frames`: None gives enough frames to turn DEFAULT_TURN_DEG degrees. `seed` drives the
-    `n1` noise only; the scenes themselves are fixed.
+    noise only; the scenes themselves are fixed. `noise` names a variant (NOISE_VARIANTS);
+    `depth_noise`, `encoder_scale` and `base_creep` left at None take the variant's value,
+    and given, replace it (so `noise="n2", base_creep=(0, 0)` is n2 without creep).
+
+    `encoder_scale` k: the encoder reports k times the angle turned. `encoder_slip`
+    (frame, degrees): from that frame on it reports that much more. `base_creep` (mm,
+    degrees): the mount shifts and tilts by that much per turn (ground truth follows, the
+    encoder and the calibration do not). `rig_spacing` (m, vertical distance between
+    neighbouring cameras), `rig_pitch_deg` (of up and down) and `rig_arm` (m, from the
+    motor axis) set the rig's geometry.
     """
     scene: str = "room"
     deg_per_frame: float = 3.0
@@ -33,6 +64,13 @@ class SimConfig:
     width: int = 320
     height: int = 240
     seed: int = 0
+    depth_noise: str | None = None
+    encoder_scale: float | None = None
+    encoder_slip: tuple[int, float] | None = None
+    base_creep: tuple[float, float] | None = None
+    rig_spacing: float = DEFAULT_CAMERA_SPACING_M
+    rig_pitch_deg: float = DEFAULT_CAMERA_PITCH_DEG
+    rig_arm: float = DEFAULT_CAMERA_ARM_M
 
     def __post_init__(self):
         if self.scene not in SCENES:
@@ -45,6 +83,28 @@ class SimConfig:
             raise ValueError(f"frames must be at least 1, got {self.frames!r}")
         if self.width < 1 or self.height < 1:
             raise ValueError(f"image size must be positive, got {self.width}x{self.height}")
+        if self.depth_noise is not None and self.depth_noise not in DEPTH_NOISE_MODELS:
+            raise ValueError(f"unknown depth noise model {self.depth_noise!r} (choose from {DEPTH_NOISE_MODELS})")
+        if self.encoder_scale is not None and not (math.isfinite(self.encoder_scale) and self.encoder_scale > 0):
+            raise ValueError(f"encoder_scale must be a positive number, got {self.encoder_scale!r}")
+        if self.encoder_slip is not None and (len(self.encoder_slip) != 2 or int(self.encoder_slip[0]) < 0
+                                              or not math.isfinite(self.encoder_slip[1])):
+            raise ValueError(f"encoder_slip must be (frame >= 0, degrees), got {self.encoder_slip!r}")
+        if self.base_creep is not None and (len(self.base_creep) != 2
+                                            or not all(math.isfinite(v) for v in self.base_creep)):
+            raise ValueError(f"base_creep must be (mm, degrees), got {self.base_creep!r}")
+        for name in ("rig_spacing", "rig_pitch_deg", "rig_arm"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be a finite number, got {getattr(self, name)!r}")
+
+    @property
+    def variant(self) -> NoiseVariant:
+        """The noise variant with this configuration's overrides applied."""
+        base = NOISE_VARIANTS[self.noise]
+        return dataclasses.replace(
+            base, depth=base.depth if self.depth_noise is None else self.depth_noise,
+            encoder_scale=base.encoder_scale if self.encoder_scale is None else float(self.encoder_scale),
+            base_creep=base.base_creep if self.base_creep is None else tuple(float(v) for v in self.base_creep))
 
     @property
     def num_frames(self) -> int:
@@ -57,17 +117,24 @@ class RigSimulator:
     """Renders a rotating-rig sequence in a scene; a context manager that frees its GL objects.
 
     Frames can be produced in any order: frame i's noise comes from its own random stream
-    derived from (seed, i), so `frame(i)` gives the same data however it is reached.
+    derived from (seed, i), so `frame(i)` gives the same data however it is reached. Models
+    added after n1 draw from streams of their own, so they leave n1's draws as they were.
     """
 
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
+        self.variant = self.config.variant
         self.scene = load_scene(self.config.scene)
-        rig = default_rig(self.config.width, self.config.height)
+        c = self.config
+        rig = default_rig(c.width, c.height, spacing=c.rig_spacing, pitch_deg=c.rig_pitch_deg, arm=c.rig_arm)
         # The rig's nominal rate matches the sequence, so a calibration saved from it is consistent.
         self.rig: Rig = dataclasses.replace(
             rig, rate_rad_per_s=math.radians(self.config.deg_per_frame * rig.frame_rate_hz))
         self.T_world_base: np.ndarray = self.scene.T_world_base.copy()
+        creep = BaseCreep(*self.variant.base_creep)
+        self._creep = CreepingBase(creep, self.rig.axis_direction, c.seed) if creep.active else None
+        self._slip = None if c.encoder_slip is None else EncoderSlip(int(c.encoder_slip[0]),
+                                                                     float(c.encoder_slip[1]))
         self._renderer = SceneRenderer(self.scene)
 
     @property
@@ -75,8 +142,18 @@ class RigSimulator:
         return self.config.num_frames
 
     def nominal_angle(self, index: int) -> float:
-        """The encoder's motor angle (rad) at frame `index`."""
+        """The commanded motor angle (rad) at frame `index`: what a perfect encoder reports."""
         return math.radians(index * self.config.deg_per_frame)
+
+    def encoder_angle(self, index: int) -> float:
+        """The encoder's reading (rad) at frame `index`, with its scale error and slip."""
+        return reported_angle(self.nominal_angle(index), index, self.variant.encoder_scale, self._slip)
+
+    def base_pose(self, index: int) -> np.ndarray:
+        """T_world_base at frame `index`: the calibrated one, moved by the creep if any."""
+        if self._creep is None:
+            return self.T_world_base
+        return self.T_world_base @ self._creep.transform(self.nominal_angle(index))
 
     def timestamp(self, index: int) -> float:
         return START_TIME_S + index / self.rig.frame_rate_hz
@@ -90,20 +167,31 @@ class RigSimulator:
         if not 0 <= index < self.num_frames:
             raise IndexError(f"frame {index} is outside the sequence of {self.num_frames} frames")
         angle = self.nominal_angle(index)
-        streams = [np.random.default_rng(s)
-                   for s in np.random.SeedSequence([self.config.seed, index]).spawn(1 + len(self.rig.cameras))]
-        if self.config.noise == "n1":
+        variant = self.variant
+        cameras = self.rig.cameras
+        seeds = np.random.SeedSequence([self.config.seed, index])
+        streams = [np.random.default_rng(s) for s in seeds.spawn(1 + len(cameras))]
+        # Spawned after n1's streams, so they are new children and n1's stay as they were.
+        disparity_streams = ([np.random.default_rng(s) for s in seeds.spawn(len(cameras))]
+                             if variant.depth == "kinect-disparity" else [None] * len(cameras))
+        if variant.axis_wobble:
             motor = noise.perturbed_motor_transform(self.rig, angle, streams[0])
         else:
             motor = self.rig.motor_transform(angle)
-        T_world_rig = self.T_world_base @ motor
+        T_world_rig = self.base_pose(index) @ motor
         images = {}
-        for cam, rng in zip(self.rig.cameras, streams[1:]):
+        for cam, rng, disparity_rng in zip(cameras, streams[1:], disparity_streams):
             image = self.render(cam, T_world_rig @ cam.T_base_cam)
-            if self.config.noise == "n1":
-                image = CameraImage(noise.colour_noise(image.rgb, rng), noise.kinect_depth(image.depth, rng))
-            images[cam.name] = image
-        return RigFrameData(index, self.timestamp(index), angle, images, T_world_rig)
+            # Colour before depth: n1 draws both from one stream, in this order.
+            rgb = noise.colour_noise(image.rgb, rng) if variant.colour else image.rgb
+            if variant.depth == "n1":
+                depth = noise.kinect_depth(image.depth, rng)
+            elif variant.depth == "kinect-disparity":
+                depth = disparity.kinect_disparity_depth(image.depth, disparity_rng, cam.fx, cam.fy)
+            else:
+                depth = image.depth
+            images[cam.name] = CameraImage(rgb, depth)
+        return RigFrameData(index, self.timestamp(index), self.encoder_angle(index), images, T_world_rig)
 
     def frames(self) -> Iterator[RigFrameData]:
         for index in range(self.num_frames):

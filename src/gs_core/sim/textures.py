@@ -178,3 +178,35 @@ def framed(image: np.ndarray, frame_rgb, border: float = 0.05) -> np.ndarray:
 def screen(image: np.ndarray) -> np.ndarray:
     """A monitor or TV: the picture slightly dimmed inside a black bezel."""
     return framed((image.astype(np.float32) * 0.9).astype(np.uint8), (20, 20, 22), border=0.04)
+
+
+def pegboard(base_rgb, pitch: int = 24, hole: int = 5) -> np.ndarray:
+    """Perforated hardboard: a regular grid of dark holes over faint fibre texture."""
+    rng = np.random.default_rng(_PROCEDURAL_SEED + 4)
+    shade = 1.0 + 0.05 * _smooth_noise(rng, (3.0, 3.0))
+    rgb = np.asarray(base_rgb, np.float32)[None, None, :] * shade[:, :, None]
+    v, u = np.mgrid[0:TEX_SIZE, 0:TEX_SIZE]
+    holes = ((u % pitch - pitch // 2) ** 2 + (v % pitch - pitch // 2) ** 2) <= (hole // 2) ** 2 + 1
+    rgb[holes] *= 0.2
+    return np.clip(rgb, 0, 255).astype(np.uint8)
+
+
+def corrugated(base_rgb, ribs: int = 16) -> np.ndarray:
+    """A roller door or sheet-metal wall: horizontal ribs shaded as if lit from above, with grime."""
+    rng = np.random.default_rng(_PROCEDURAL_SEED + 5)
+    v = np.arange(TEX_SIZE, dtype=np.float32)[:, None]
+    ribs_shade = 0.85 + 0.15 * np.sin(v * (2 * np.pi * ribs / TEX_SIZE))
+    shade = ribs_shade * (1.0 + 0.06 * _smooth_noise(rng, (25.0, 8.0)) + 0.03 * _smooth_noise(rng, (80.0, 0.8)))
+    rgb = np.asarray(base_rgb, np.float32)[None, None, :] * shade[:, :, None]
+    return np.clip(rgb, 0, 255).astype(np.uint8)
+
+
+def stained(image: np.ndarray, stains: int = 14, seed_offset: int = 6) -> np.ndarray:
+    """A surface with dark, soft-edged blots (oil on concrete), so a plain floor has landmarks."""
+    rng = np.random.default_rng(_PROCEDURAL_SEED + seed_offset)
+    v, u = np.mgrid[0:TEX_SIZE, 0:TEX_SIZE].astype(np.float32)
+    shade = np.ones((TEX_SIZE, TEX_SIZE), np.float32)
+    for _ in range(stains):
+        cu, cv_, radius = rng.uniform(0, TEX_SIZE), rng.uniform(0, TEX_SIZE), rng.uniform(8, 40)
+        shade *= 1.0 - rng.uniform(0.2, 0.5) * np.exp(-((u - cu) ** 2 + (v - cv_) ** 2) / (2 * radius ** 2))
+    return np.clip(image.astype(np.float32) * shade[:, :, None], 0, 255).astype(np.uint8)

@@ -1,0 +1,66 @@
+"""Write the README's node parameter tables from the nodes' own Param declarations.
+
+    python scripts/parameter_tables.py           # rewrite README.md between the markers
+    python scripts/parameter_tables.py --check   # exit 1 if README.md is out of date
+
+Each table sits between `<!-- parameters: NODE -->` and `<!-- /parameters -->`; the text
+around them is left alone. tests/test_parameters.py runs the check, so a parameter added,
+renamed or redescribed in a node without this script fails the suite.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import sys
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+# node name -> (module, class): the nodes whose `python -m MODULE` a user runs.
+NODES = {"rig_driver": ("rig_driver.node", "RigDriver"), "gs_tracker": ("gs_tracker.node", "GsTracker"),
+         "gs_mapper": ("gs_mapper.node", "GsMapper"), "gs_loop": ("gs_loop.node", "GsLoop")}
+BLOCK = re.compile(r"(<!-- parameters: (\w+) -->\n).*?(<!-- /parameters -->)", re.S)
+
+
+def declared(node: str) -> dict:
+    module_name, class_name = NODES[node]
+    module = importlib.import_module(module_name)
+    return getattr(module, class_name).parameters(module.PARAMETERS)
+
+
+def render(text: str) -> str:
+    """`text` with every marked table rewritten from the declarations."""
+    from rigsplat.node_base import parameter_table
+    seen = []
+
+    def table(match: re.Match) -> str:
+        node = match.group(2)
+        if node not in NODES:
+            raise SystemExit(f"README.md: a parameter table for {node!r}, which is none of {', '.join(NODES)}")
+        seen.append(node)
+        return match.group(1) + parameter_table(declared(node)) + match.group(3)
+    rendered = BLOCK.sub(table, text)
+    missing = sorted(set(NODES) - set(seen))
+    if missing:
+        raise SystemExit(f"README.md: no '<!-- parameters: NODE -->' table for {', '.join(missing)}")
+    return rendered
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--check", action="store_true", help="only check; exit 1 if README.md is out of date")
+    args = parser.parse_args(argv)
+    text = README.read_text()
+    rendered = render(text)
+    if args.check:
+        if rendered != text:
+            print("README.md's parameter tables are out of date: run python scripts/parameter_tables.py",
+                  file=sys.stderr)
+            return 1
+        return 0
+    README.write_text(rendered)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

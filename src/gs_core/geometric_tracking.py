@@ -1,0 +1,349 @@
+"""Rig tracking by point-to-plane alignment of depth (Gauss-Newton, the three cameras jointly).
+
+One rig pose is solved; camera c's pose is T_world_rig * T_base_cam[c]. Each valid depth pixel
+of the current frame is moved by the candidate rig pose into the same camera of every
+reference frame (earlier frames at their estimated poses), associated with the reference pixel
+it projects onto (projective association, as KinectFusion), and its residual is the distance
+to the reference's tangent plane there:
+
+    r = n_ref . (T_refcam^-1 T_world_rig exp(xi) T_base_cam p - v_ref)
+
+weighted by the depth sensor's axial noise of both ends (sigma grows with depth squared, as
+structured light and stereo sensors do), with a Huber kernel, and gated: a pair further apart
+than `icp_max_distance`, or whose normals disagree, or whose reference pixel lies on a depth
+edge, takes no part. An optional encoder prior adds a Gaussian term on the pose. Levels go
+coarse to fine over the views' box pyramid (views.downsample), the last one at full
+resolution.
+
+Why not render-and-compare: rendered depth of isotropic splats is biased near edges and on
+slanted surfaces by about a pixel, and the bias moves with the pose, so a loss against renders
+has its minimum off the true pose by about as much as the motor axis wobbles. Depth against
+depth has no such bias, and Gauss-Newton converges in a few iterations where Adam needs tens.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .config import TrackingConfig
+from .geometry import invert
+from .raster import se3_exp
+from .rig import CameraModel, Rig
+from .tracking import TrackingResult, rotation_vector, tracked_cameras
+from .views import View, downsample
+
+
+@dataclass
+class CameraGeometry:
+    """One camera's depth at one pyramid level as points and normals in the camera frame."""
+    camera: CameraModel
+    points: torch.Tensor      # (H, W, 3), metres
+    normals: torch.Tensor     # (H, W, 3), unit, facing the camera; 0 where unknown
+    valid: torch.Tensor       # (H, W) bool: a point with a normal, away from depth edges
+    # Smoothed depth, for the noise model: a weight from the noisy depth itself favours points
+    # whose noise brought them nearer (sigma grows with depth), which biases the alignment.
+    smooth_depth: torch.Tensor
+    intensity: torch.Tensor   # (H, W) grey level in [0, 1], and its central differences
+    gradient: torch.Tensor    # (H, W, 2): d/du, d/dv
+
+    stack: torch.Tensor       # (H, W, 7): points, normals, validity in one tensor (bilinear association)
+
+
+def camera_geometry(view: View, config: TrackingConfig) -> CameraGeometry:
+    cam, depth = view.camera, view.depth
+    H, W = depth.shape
+    v, u = torch.meshgrid(torch.arange(H, device=depth.device, dtype=depth.dtype),
+                          torch.arange(W, device=depth.device, dtype=depth.dtype), indexing="ij")
+    points = torch.stack([(u - cam.cx) / cam.fx * depth, (v - cam.cy) / cam.fy * depth, depth], dim=-1)
+    has_depth = depth > 0
+    # Normals from a smoothed vertex map: at Kinect noise (3 mm at 1 m over 4 mm pixels) a normal
+    # from neighbouring raw points is tens of degrees off.
+    k = config.icp_normal_window
+    weight = F.avg_pool2d(has_depth[None, None].to(depth.dtype), k, 1, k // 2, count_include_pad=False)[0, 0]
+    summed = F.avg_pool2d((points * has_depth[..., None]).permute(2, 0, 1)[None], k, 1, k // 2,
+                          count_include_pad=False)[0].permute(1, 2, 0)
+    smooth = summed / weight.clamp(min=1e-6)[..., None]
+    normals = torch.zeros_like(points)
+    du = smooth[1:-1, 2:] - smooth[1:-1, :-2]
+    dv = smooth[2:, 1:-1] - smooth[:-2, 1:-1]
+    n = torch.linalg.cross(du, dv, dim=-1)
+    n = n / n.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    n = torch.where((n * points[1:-1, 1:-1]).sum(-1, keepdim=True) > 0, -n, n)
+    normals[1:-1, 1:-1] = n
+    valid = has_depth & (weight > 0.999) & _away_from_edges(depth, config.icp_edge_jump, k // 2 + 1)
+    valid[0, :] = valid[-1, :] = False
+    valid[:, 0] = valid[:, -1] = False
+    grey = view.color.mean(dim=-1).to(depth.dtype)
+    gradient = torch.zeros((H, W, 2), dtype=depth.dtype, device=depth.device)
+    gradient[:, 1:-1, 0] = 0.5 * (grey[:, 2:] - grey[:, :-2])
+    gradient[1:-1, :, 1] = 0.5 * (grey[2:] - grey[:-2])
+    normals = torch.where(valid[..., None], normals, torch.zeros_like(normals))
+    # points and normals are views of the stack: a kept reference frame holds them once.
+    stack = torch.cat([points, normals, valid[..., None].to(points.dtype)], dim=-1)
+    return CameraGeometry(cam, stack[..., :3], stack[..., 3:6], valid, smooth[..., 2], grey, gradient, stack)
+
+
+def _away_from_edges(depth: torch.Tensor, jump: float, radius: int) -> torch.Tensor:
+    """False within `radius` pixels of a jump to a 4-neighbour of more than `jump` of the depth
+    (or of a hole): there a point mixes two surfaces, and its normal spans them."""
+    edge = torch.zeros_like(depth, dtype=torch.bool)
+    near = torch.minimum(depth[1:], depth[:-1])
+    jump_v = ((depth[1:] - depth[:-1]).abs() > jump * near) | (near <= 0)
+    near = torch.minimum(depth[:, 1:], depth[:, :-1])
+    jump_u = ((depth[:, 1:] - depth[:, :-1]).abs() > jump * near) | (near <= 0)
+    edge[1:] |= jump_v
+    edge[:-1] |= jump_v
+    edge[:, 1:] |= jump_u
+    edge[:, :-1] |= jump_u
+    grown = F.max_pool2d(edge[None, None].float(), 2 * radius - 1, 1, radius - 1)[0, 0] > 0
+    return ~grown
+
+
+class RigDepthFrame:
+    """A tracked frame kept as a reference: its views, its rig pose, geometry per pyramid factor."""
+
+    def __init__(self, index: int, T_world_rig: np.ndarray, views: dict[str, View], config: TrackingConfig):
+        self.index = index
+        self.T_world_rig = np.asarray(T_world_rig, dtype=np.float64).copy()
+        self.views = views
+        self.config = config
+        self._levels: dict[int, dict[str, CameraGeometry]] = {}
+
+    def geometry(self, factor: int) -> dict[str, CameraGeometry]:
+        if factor not in self._levels:
+            self._levels[factor] = {name: camera_geometry(downsample(view, factor), self.config)
+                                    for name, view in self.views.items()}
+        return self._levels[factor]
+
+
+class ReferenceSet:
+    """The local reference the tracker aligns to: reference frames spaced by rotation, kept
+    while the rig turns (a turning rig comes back to them, so the set stops growing after a
+    turn), and optionally the last tracked frame."""
+
+    def __init__(self, config: TrackingConfig):
+        self.config = config
+        self.keyframes: list[RigDepthFrame] = []
+        self.last: RigDepthFrame | None = None
+
+    def add(self, frame: RigDepthFrame) -> None:
+        c = self.config
+        spacing = np.deg2rad(c.icp_reference_spacing_deg)
+        nearest = min((_angle(k.T_world_rig, frame.T_world_rig) for k in self.keyframes), default=np.inf)
+        far = min((np.linalg.norm(k.T_world_rig[:3, 3] - frame.T_world_rig[:3, 3]) for k in self.keyframes),
+                  default=np.inf)
+        if nearest >= spacing or far >= c.icp_reference_spacing_m:
+            self.keyframes.append(frame)
+        self.last = frame
+
+    def select(self, T_world_rig: np.ndarray) -> list[RigDepthFrame]:
+        c = self.config
+        reach = np.deg2rad(c.icp_reference_max_deg)
+        ranked = sorted(((_angle(k.T_world_rig, T_world_rig), k) for k in self.keyframes), key=lambda p: p[0])
+        chosen = [k for angle, k in ranked if angle <= reach][: c.icp_reference_count]
+        if c.icp_reference_last and self.last is not None and self.last not in chosen:
+            chosen.append(self.last)
+        if not chosen and self.last is not None:
+            chosen = [self.last]
+        return chosen
+
+    def move(self, correction: np.ndarray) -> None:
+        """A loop closure moved the trajectory: move the references with it (world frame)."""
+        for frame in set(self.keyframes) | ({self.last} if self.last is not None else set()):
+            frame.T_world_rig = correction @ frame.T_world_rig
+
+
+def _angle(A: np.ndarray, B: np.ndarray) -> float:
+    R = A[:3, :3].T @ B[:3, :3]
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+@dataclass
+class _Normal:
+    H: np.ndarray
+    g: np.ndarray
+    cost: float
+    pixels: int
+
+
+@dataclass
+class Prior:
+    """A Gaussian prior on the rig pose: T_world_rig ~ T with the sigmas given (m, rad)."""
+    T: np.ndarray
+    sigma_translation: float
+    sigma_rotation: float
+    weights: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.weights = np.array([self.sigma_translation ** -2] * 3 + [self.sigma_rotation ** -2] * 3)
+
+    def residual(self, T: np.ndarray) -> np.ndarray:
+        relative = invert(self.T) @ T
+        return np.concatenate([relative[:3, 3], rotation_vector(relative[:3, :3])])
+
+
+class GeometricTracker:
+    def __init__(self, rig: Rig, config: TrackingConfig):
+        self.rig = rig
+        self.config = config
+        self.camera_names = tracked_cameras(rig, config)
+        if len(config.icp_iterations) != len(config.icp_factors):
+            raise ValueError("tracking.icp_iterations and tracking.icp_factors need one entry per pyramid level")
+
+    def track(self, current: RigDepthFrame, references: list[RigDepthFrame], T_init: np.ndarray,
+              prior: Prior | None = None) -> TrackingResult:
+        c = self.config
+        T = np.asarray(T_init, dtype=np.float64).copy()
+        result = TrackingResult(T)
+        for factor, iterations in zip(c.icp_factors, c.icp_iterations):
+            now = current.geometry(factor)
+            refs = [ref.geometry(factor) for ref in references]
+            converged = False
+            for _ in range(iterations):
+                normal = self._normal_equations(now, refs, references, T)
+                if normal.pixels < 6:
+                    break
+                H, g = normal.H, normal.g
+                if prior is not None:
+                    H = H + np.diag(prior.weights)
+                    g = g + prior.weights * prior.residual(T)
+                if np.isnan(result.loss_start):
+                    result.loss_start = normal.cost
+                result.loss_end, result.pixels = normal.cost, normal.pixels
+                damping = c.icp_damping * np.trace(H) / 6.0
+                step = -np.linalg.solve(H + damping * np.eye(6), g)
+                T = T @ se3_exp(torch.as_tensor(step, dtype=torch.float64)).numpy()
+                result.iterations += 1
+                if np.linalg.norm(step[:3]) < c.converged_translation and \
+                        np.linalg.norm(step[3:]) < c.converged_rotation:
+                    converged = True
+                    break
+            result.converged_levels.append(converged)
+        result.T_world_rig = T
+        return result
+
+    def _normal_equations(self, now: dict[str, CameraGeometry], refs: list[dict[str, CameraGeometry]],
+                          references: list[RigDepthFrame], T_world_rig: np.ndarray) -> _Normal:
+        c = self.config
+        H = np.zeros((6, 6))
+        g = np.zeros(6)
+        cost, pixels = 0.0, 0
+        for name in self.camera_names:
+            geometry = now[name]
+            T_base_cam = geometry.camera.T_base_cam
+            p_cam = geometry.points[geometry.valid]
+            n_cam = geometry.normals[geometry.valid]
+            sigma_now = self._sigma(geometry.smooth_depth[geometry.valid])
+            if p_cam.shape[0] == 0:
+                continue
+            dtype, device = p_cam.dtype, p_cam.device
+            q = p_cam @ _t(T_base_cam[:3, :3], dtype, device).T + _t(T_base_cam[:3, 3], dtype, device)
+            for ref_geometry, ref in zip(refs, references):
+                target = ref_geometry[name]
+                T_ref_cam = invert(ref.T_world_rig @ target.camera.T_base_cam) @ T_world_rig @ T_base_cam
+                R, t = _t(T_ref_cam[:3, :3], dtype, device), _t(T_ref_cam[:3, 3], dtype, device)
+                p = p_cam @ R.T + t
+                cam = target.camera
+                z = p[:, 2]
+                uf = p[:, 0] / z.clamp(min=1e-6) * cam.fx + cam.cx
+                vf = p[:, 1] / z.clamp(min=1e-6) * cam.fy + cam.cy
+                u, v = torch.round(uf), torch.round(vf)
+                inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+                iu = u.clamp(0, cam.width - 1).long()
+                iv = v.clamp(0, cam.height - 1).long()
+                if c.icp_association == "bilinear":
+                    sampled = _bilinear(target.stack, uf, vf)
+                    ok = inside & (sampled[:, 6] > 0.999)
+                    v_ref, n_ref = sampled[:, :3], sampled[:, 3:6]
+                    n_ref = n_ref / n_ref.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+                else:
+                    ok = inside & target.valid[iv, iu]
+                    v_ref, n_ref = target.points[iv, iu], target.normals[iv, iu]
+                n_now = n_cam @ R.T
+                ok &= (n_now * n_ref).sum(-1) > np.cos(np.deg2rad(c.icp_max_normal_angle_deg))
+                if c.icp_symmetric:
+                    n_ref = n_ref + n_now
+                    n_ref = n_ref / n_ref.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+                offset = p - v_ref
+                r = (n_ref * offset).sum(-1)
+                ok &= offset.norm(dim=-1) < c.icp_max_distance
+                sigma = torch.sqrt(sigma_now ** 2 + self._sigma(target.smooth_depth[iv, iu]) ** 2)
+                scaled = r / sigma
+                ok &= scaled.abs() < c.icp_outlier_sigmas
+                if not ok.any():
+                    continue
+                r, sigma, scaled = r[ok].double(), sigma[ok].double(), scaled[ok].double()
+                # The Jacobian in the rig frame: dr/d(rho, phi) = (n_rig, q x n_rig).
+                R_world_ref = ref.T_world_rig[:3, :3] @ target.camera.T_base_cam[:3, :3]
+                n_rig = n_ref[ok].double() @ torch.as_tensor(T_world_rig[:3, :3].T @ R_world_ref,
+                                                             device=device).T
+                J = torch.cat([n_rig, torch.linalg.cross(q[ok].double(), n_rig, dim=-1)], dim=-1)
+                huber = torch.clamp(c.icp_huber / scaled.abs().clamp(min=1e-12), max=1.0)
+                w = huber / sigma ** 2
+                H += (J.T @ (J * w[:, None])).cpu().numpy()
+                g += (J.T @ (w * r)).cpu().numpy()
+                cost += _huber_cost(scaled, c.icp_huber)
+                pixels += int(ok.sum())
+                if c.icp_photometric_sigma > 0:
+                    R_cam_rig = torch.as_tensor(R_world_ref.T @ T_world_rig[:3, :3], device=device)
+                    Hp, gp, costp = self._photometric(geometry, target, ok, p, q, R_cam_rig)
+                    H += Hp
+                    g += gp
+                    cost += costp
+        return _Normal(H, g, cost / max(pixels, 1), pixels)
+
+    def _photometric(self, geometry: CameraGeometry, target: CameraGeometry, ok: torch.Tensor, p: torch.Tensor,
+                     q: torch.Tensor, R_cam_rig: torch.Tensor) -> tuple[np.ndarray, np.ndarray, float]:
+        """Grey-level residuals of the pairs the depth term associated: the current pixel's grey
+        against the reference image at the point's (continuous) projection. On a wall, depth
+        leaves the slide along it free; the wall's texture does not."""
+        c = self.config
+        cam = target.camera
+        p = p[ok]
+        z = p[:, 2]
+        u = p[:, 0] / z * cam.fx + cam.cx
+        v = p[:, 1] / z * cam.fy + cam.cy
+        sampled = _bilinear(torch.cat([target.intensity[..., None], target.gradient], dim=-1), u, v)
+        grey_now = geometry.intensity[geometry.valid][ok]
+        r = (sampled[:, 0] - grey_now).double()
+        gu, gv = sampled[:, 1].double(), sampled[:, 2].double()
+        keep = (gu * gu + gv * gv) > c.icp_photometric_min_gradient ** 2
+        if not keep.any():
+            return np.zeros((6, 6)), np.zeros(6), 0.0
+        x, y, z = p[keep, 0].double(), p[keep, 1].double(), z[keep].double()
+        gu, gv, r = gu[keep], gv[keep], r[keep]
+        # d r / d p (reference camera frame) = grad I . d pi / d p
+        dp = torch.stack([gu * cam.fx / z, gv * cam.fy / z, -(gu * cam.fx * x + gv * cam.fy * y) / (z * z)], dim=-1)
+        a = dp @ R_cam_rig                          # into the rig frame
+        J = torch.cat([a, torch.linalg.cross(q[ok][keep].double(), a, dim=-1)], dim=-1)
+        scaled = r / c.icp_photometric_sigma
+        w = torch.clamp(c.icp_huber / scaled.abs().clamp(min=1e-12), max=1.0) / c.icp_photometric_sigma ** 2
+        H = (J.T @ (J * w[:, None])).cpu().numpy()
+        g = (J.T @ (w * r)).cpu().numpy()
+        return H, g, _huber_cost(scaled, c.icp_huber)
+
+    def _sigma(self, z: torch.Tensor) -> torch.Tensor:
+        return self.config.icp_sigma_depth + self.config.icp_sigma_depth_quadratic * z * z
+
+
+def _huber_cost(scaled: torch.Tensor, k: float) -> float:
+    a = scaled.abs()
+    return float(torch.where(a <= k, 0.5 * a ** 2, k * (a - 0.5 * k)).sum())
+
+
+def _bilinear(image: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(N, C) samples of an (H, W, C) image at continuous pixel coordinates (clamped)."""
+    H, W = image.shape[:2]
+    u = u.clamp(0, W - 1.001)
+    v = v.clamp(0, H - 1.001)
+    u0, v0 = u.floor().long(), v.floor().long()
+    fu, fv = (u - u0)[:, None], (v - v0)[:, None]
+    return ((1 - fu) * (1 - fv) * image[v0, u0] + fu * (1 - fv) * image[v0, u0 + 1]
+            + (1 - fu) * fv * image[v0 + 1, u0] + fu * fv * image[v0 + 1, u0 + 1])
+
+
+def _t(array: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(np.ascontiguousarray(array), dtype=dtype, device=device)

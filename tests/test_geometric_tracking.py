@@ -1,0 +1,102 @@
+"""FrameTracker's default tracking (point-to-plane alignment of the rig's depth) against the
+encoder, on the simulator's living room at 320x240, and the encoder's online scale."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gs_core.config import SlamConfig
+from gs_core.geometry import invert
+from gs_core.pipeline import FrameTracker
+from gs_core.sources import simulated
+
+
+def pose_error(T_true, T_est):
+    delta = invert(T_true) @ T_est
+    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
+    return np.linalg.norm(delta[:3, 3]), angle
+
+
+def run(frames, config=None, encoder_scale=1.0):
+    """Track every frame from the first (known) pose; (tracker, tracked poses, encoder poses)."""
+    config = config or SlamConfig()
+    source_rig = frames[0][0]
+    tracker = FrameTracker(source_rig, config, torch.device("cpu"))
+    tracked, encoder = [], []
+    for rig, frame in frames:
+        frame = dataclasses.replace(frame, motor_angle=frame.motor_angle * encoder_scale)
+        result = tracker.track(frame, None, frame.T_world_rig_gt if not tracked else None)
+        if not tracked:
+            T_world_base = frame.T_world_rig_gt @ invert(rig.motor_transform(frame.motor_angle))
+        tracked.append(result.T_world_rig)
+        encoder.append(T_world_base @ rig.motor_transform(frame.motor_angle))
+    return tracker, tracked, encoder
+
+
+def sequence(noise, count):
+    source = simulated("room", 3.0, noise, count, 320, 240, 0)
+    return [(source.rig, frame) for frame in source.frames()]
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return sequence("n1", 16)
+
+
+def test_tracking_ends_nearer_the_truth_than_the_encoder_on_noisy_frames(noisy):
+    _, tracked, encoder = run(noisy)
+    errors = [(pose_error(frame.T_world_rig_gt, T)[0], pose_error(frame.T_world_rig_gt, E)[0])
+              for (_, frame), T, E in zip(noisy[1:], tracked[1:], encoder[1:])]
+    nearer = sum(after < before for after, before in errors)
+    assert nearer >= 0.8 * len(errors), errors
+    assert np.mean([a for a, _ in errors]) < 0.3 * np.mean([b for _, b in errors]), errors
+
+
+def test_tracking_stays_with_an_exact_encoder_on_clean_frames():
+    frames = sequence(None, 12)
+    _, tracked, encoder = run(frames)
+    for (_, frame), T, E in zip(frames, tracked, encoder):
+        assert pose_error(frame.T_world_rig_gt, E)[0] < 1e-6       # the clean encoder is exact
+        translation, angle = pose_error(frame.T_world_rig_gt, T)
+        assert translation < 0.0005 and angle < 0.01, (frame.index, translation, angle)
+
+
+def test_encoder_scale_estimate_converges_to_the_injected_error():
+    frames = sequence("n1", 40)
+    tracker, tracked, _ = run(frames, encoder_scale=1.005)
+    # The encoder reads 1.005 x the true turn; the estimate maps readings back to the true turn.
+    assert abs(1.0 / tracker.predictor.scale - 1.005) < 0.0005, tracker.predictor.scale
+    translation, angle = pose_error(frames[-1][1].T_world_rig_gt, tracked[-1])
+    assert translation < 0.002 and angle < 0.05, (translation, angle)
+
+
+def test_without_the_scale_estimate_it_stays_at_one():
+    """The estimate is what moves: switched off, the predictor keeps the encoder's scale."""
+    config = SlamConfig()
+    config.tracking.encoder_scale_estimate = False
+    tracker, _, _ = run(sequence(None, 6), config, encoder_scale=1.005)
+    assert tracker.predictor.scale == 1.0
+
+
+def test_the_papers_render_and_compare_stays_selectable():
+    from gs_core.slam import RigSlam
+    source = simulated("room", 3.0, "n1", 3, 160, 120, 0)
+    config = SlamConfig.from_dict({"tracking": {"method": "render", "iterations": [10, 6], "scales": [0.5, 1.0]},
+                                   "mapping": {"iterations": 2, "iterations_keyframe": 2}, "loop": {"enabled": False}})
+    slam = RigSlam(source.rig, config)
+    assert slam.frontend.geometric is None
+    frames = list(source.frames())
+    results = [slam.process(f, f.T_world_rig_gt if i == 0 else None) for i, f in enumerate(frames)]
+    for frame, result in zip(frames[1:], results[1:]):
+        assert result.tracking is not None and result.tracking.iterations > 0
+        assert np.isfinite(result.tracking.loss_end)      # Adam on the render loss ran
+        translation, angle = pose_error(frame.T_world_rig_gt, result.T_world_rig)
+        assert translation < 0.01 and angle < 0.5, (translation, angle)
+
+
+def test_unknown_method_is_refused():
+    config = SlamConfig()
+    config.tracking.method = "icp"
+    with pytest.raises(ValueError, match="tracking.method"):
+        FrameTracker(simulated("room", 3.0, None, 1, 64, 48, 0).rig, config, torch.device("cpu"))

@@ -1,0 +1,132 @@
+"""The nodes' boundary, in one process (issue 12): no callback, service or timer ends a node;
+the calibration is latched; the mapper's services stay inside their root; a failed save is
+counted and costs neither the map nor the outputs."""
+from __future__ import annotations
+
+import pytest
+
+from gs_core import rosmsg
+from gs_core.rig import default_rig
+from rigsplat.rosutil import RELIABLE_QOS, message_type
+
+TRIGGER = "std_srvs/srv/Trigger"
+
+
+def test_a_raising_callback_service_or_timer_is_counted_and_the_node_goes_on(ros):
+    from rigsplat.node_base import CountingNode, Param
+    ros()
+    node = CountingNode("boundary_test", {"max_message_mb": Param(1.0, "a small limit to cross")})
+    try:
+        handled = []
+
+        def decoder_that_fails(data: bytes):
+            handled.append(len(data))
+            raise RuntimeError("unpack_from requires a buffer of at least 4 bytes")
+        sub = node.create_subscription(message_type(rosmsg.STRING), "boundary_in", decoder_that_fails,
+                                       RELIABLE_QOS, raw=True)
+        sub.callback(b"abc")
+        sub.callback(bytes(2 * 2 ** 20))            # over max_message_mb: never reaches the decoder
+        assert handled == [3]
+        assert node.counts["dropped_error_RuntimeError"] == 1 and node.counts["dropped_oversized"] == 1
+        trigger = message_type(TRIGGER)
+        srv = node.create_service(trigger, "~/boom", lambda request, response: 1 / 0)
+        answer = srv.callback(trigger.Request(), trigger.Response())
+        assert answer.success is False and "ZeroDivisionError" in answer.message
+        timer = node.create_timer(1000.0, lambda: [][1])
+        timer.callback()
+        assert node.counts["dropped_error_ZeroDivisionError"] == 1 and node.counts["dropped_error_IndexError"] == 1
+    finally:
+        node.destroy_node()
+
+
+def test_the_first_calibration_is_latched_and_a_rival_or_a_deeply_nested_one_is_refused(ros):
+    from rigsplat.node_base import SlamNode
+    ros()
+    node = SlamNode("latch_test", {})
+    try:
+        first, rival = default_rig(64, 48), default_rig(80, 60)
+
+        def send(text: str):
+            node._on_calibration(rosmsg.serialize(rosmsg.string_msg(text), rosmsg.STRING))
+        send(first.to_yaml())
+        send(rival.to_yaml())
+        send("[" * 50_000 + "]" * 50_000)
+        send(first.to_yaml())                        # the same again (a restarted driver): fine
+        assert node.rig.to_yaml() == first.to_yaml()
+        assert node.counts["dropped_calibration_changed"] == 1 and node.counts["dropped_bad_calibration"] == 1
+        assert sum(v for k, v in node.counts.items() if k.startswith("dropped_")) == 2
+    finally:
+        node.destroy_node()
+
+
+@pytest.fixture
+def mapper(ros, tmp_path):
+    from gs_mapper.node import GsMapper
+    ros(["-p", f"out_dir:={tmp_path / 'out'}", "-p", "allow_reset:=false", "-p", "allow_load:=false"])
+    node = GsMapper()
+    node.on_rig(default_rig(64, 48))
+    yield node
+    node.destroy_node()
+
+
+def test_the_mappers_service_paths_stay_inside_the_state_root(mapper, tmp_path):
+    root = tmp_path / "out" / "state"
+    assert mapper._service_folder("") == str(root)
+    assert mapper._service_folder("copy/a") == str(root / "copy" / "a")
+    for outside in ("/etc", "../escaped", "copy/../../x", "a\\..\\b"):
+        with pytest.raises(ValueError):
+            mapper._service_folder(outside)
+
+
+def test_reset_and_load_can_be_switched_off(mapper):
+    trigger, map_file = message_type(TRIGGER), message_type("gs_interfaces/srv/MapFile")
+    assert not mapper._reset_service(trigger.Request(), trigger.Response()).success
+    assert not mapper._load_service(map_file.Request(path=""), map_file.Response()).success
+    assert mapper.counts["service_refused"] == 2
+
+
+def test_a_failed_save_is_counted_and_the_outputs_are_written_all_the_same(mapper, tmp_path, monkeypatch):
+    import gs_mapper.node as node_module
+    from gs_core.sources import simulated
+    source = simulated("room", 3.0, None, 2, 64, 48)
+    frame = next(iter(source.frames()))
+    mapper.builder.add(frame, frame.T_world_rig_gt)
+
+    def disk_full(*_args, **_kwargs):
+        raise RuntimeError("PytorchStreamWriter failed writing file data/0: file write failed")
+    monkeypatch.setattr(node_module, "save_state", disk_full)
+    assert mapper._save(str(tmp_path / "out" / "state")) is None
+    mapper.close()                                   # outputs first, then the state (fails again)
+    assert mapper.counts["state_save_failed"] == 2
+    out = tmp_path / "out"
+    assert (out / "trajectory.txt").read_text().count("\n") == 2 and (out / "map.ply").stat().st_size > 1000
+
+
+def test_a_folder_that_cannot_be_written_stops_the_mapper_at_start_with_a_clear_message(ros, tmp_path):
+    from gs_mapper.node import GsMapper
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    ros(["-p", f"out_dir:={blocked / 'out'}"])
+    with pytest.raises(SystemExit, match="not writable"):
+        GsMapper()
+
+
+def test_partials_left_by_a_killed_save_are_removed_at_start(ros, tmp_path):
+    from gs_mapper.node import GsMapper
+    state = tmp_path / "out" / "state"
+    state.mkdir(parents=True)
+    (state / "mapper_state.pt.partial").write_bytes(b"half")
+    ros(["-p", f"out_dir:={tmp_path / 'out'}"])
+    node = GsMapper()
+    try:
+        assert not (state / "mapper_state.pt.partial").exists()
+    finally:
+        node.destroy_node()
+
+
+def test_resync_requests_get_at_most_one_snapshot_per_interval(mapper):
+    snapshots = []
+    mapper._publish_snapshot = lambda: snapshots.append(1)
+    for _ in range(50):                              # a flood from anyone on the domain
+        mapper._on_resync(b"")
+    assert len(snapshots) == 1 and mapper.counts["resyncs_throttled"] == 49
