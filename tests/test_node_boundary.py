@@ -130,3 +130,27 @@ def test_resync_requests_get_at_most_one_snapshot_per_interval(mapper):
     for _ in range(50):                              # a flood from anyone on the domain
         mapper._on_resync(b"")
     assert len(snapshots) == 1 and mapper.counts["resyncs_throttled"] == 49
+
+
+def test_a_slam_node_takes_half_the_cores_unless_the_config_says_how_many(ros, tmp_path):
+    """Tracker and mapper compute side by side: torch's default (a thread per core) in each
+    oversubscribes the cores."""
+    import os
+    import rclpy
+    import torch
+    from rigsplat.node_base import SlamNode
+    before = torch.get_num_threads()
+    config = tmp_path / "slam.yaml"
+    config.write_text("threads: 3\n")
+    try:
+        ros()
+        node = SlamNode("threads_default", {})
+        assert node.torch_threads == torch.get_num_threads() == max(1, (os.cpu_count() or 1) // 2)
+        node.destroy_node()
+        rclpy.shutdown()
+        ros(["-p", f"config:={config}"])
+        node = SlamNode("threads_set", {})
+        assert node.torch_threads == torch.get_num_threads() == 3
+        node.destroy_node()
+    finally:
+        torch.set_num_threads(before)

@@ -52,7 +52,10 @@ def test_live_source_synchronises_camera_topics_into_rig_frames(tmp_path):
     finally:
         sim.stop()
         live.stop()
-    assert result["counts"]["/sim/frame"] >= 0.95 * frames
+    # The sim waits for the live driver's subscriptions, not for the probe's: with loopback
+    # unicast discovery the probe can match it a few best-effort frames late (seen: 35 of 40
+    # in 1 of 4 runs). What is under test is the live synchroniser's output, below.
+    assert result["counts"]["/sim/frame"] >= 0.85 * frames
     assert result["counts"]["/rig/frame"] >= 0.8 * frames, (result, live.log())
     assert result["last"]["/rig/frame"]["cameras"] == list(CAMERAS)
 

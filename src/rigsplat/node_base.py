@@ -288,7 +288,8 @@ class SlamNode(CountingNode):
             self.config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
         except ConfigError as exc:
             raise SystemExit(str(exc)) from exc
-        apply_threads(self.config)
+        # The tracker and the mapper compute at once; gs_loop mostly waits for them.
+        self.torch_threads = apply_threads(self.config, sharing=2)
         self.rig: Rig | None = None
         self._held: deque = deque()
         self.create_subscription(message_type(rosmsg.STRING), self.params["calibration_topic"],
