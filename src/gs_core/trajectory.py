@@ -92,8 +92,28 @@ def apply_alignment(poses: np.ndarray, transform: np.ndarray, scale: float = 1.0
 
 
 # --- absolute trajectory error --------------------------------------------------------------
+class _Statistics:
+    """RMSE, mean, median and max of the per-pose errors a subclass gives as `values`."""
+
+    @property
+    def rmse(self) -> float:
+        return float(np.sqrt(np.mean(self.values ** 2)))
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.values))
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.values))
+
+    @property
+    def max(self) -> float:
+        return float(np.max(self.values))
+
+
 @dataclass(frozen=True)
-class TrajectoryError:
+class TrajectoryError(_Statistics):
     """Per-pose translation errors (metres) and their statistics."""
     errors: np.ndarray            # (N,) |p_gt - p_est_aligned|
     aligned_poses: np.ndarray     # (N, 4, 4) the estimate as compared (after alignment)
@@ -102,20 +122,8 @@ class TrajectoryError:
     aligned: bool
 
     @property
-    def rmse(self) -> float:
-        return float(np.sqrt(np.mean(self.errors ** 2)))
-
-    @property
-    def mean(self) -> float:
-        return float(np.mean(self.errors))
-
-    @property
-    def median(self) -> float:
-        return float(np.median(self.errors))
-
-    @property
-    def max(self) -> float:
-        return float(np.max(self.errors))
+    def values(self) -> np.ndarray:
+        return self.errors
 
     def summary(self) -> dict:
         return {"rmse_m": self.rmse, "mean_m": self.mean, "median_m": self.median, "max_m": self.max,
@@ -170,27 +178,15 @@ def ate_tum(gt_path: str | Path, est_path: str | Path, max_diff: float = DEFAULT
 
 # --- rotation error -------------------------------------------------------------------------
 @dataclass(frozen=True)
-class RotationError:
+class RotationError(_Statistics):
     """Per-pose rotation errors (degrees) and their statistics."""
     errors_deg: np.ndarray        # (N,) angle of T_gt_i^-1 A T_est_i
     alignment: np.ndarray         # 4x4 A applied to the estimate from the left (identity if none)
     align_origin: bool
 
     @property
-    def rmse(self) -> float:
-        return float(np.sqrt(np.mean(self.errors_deg ** 2)))
-
-    @property
-    def mean(self) -> float:
-        return float(np.mean(self.errors_deg))
-
-    @property
-    def median(self) -> float:
-        return float(np.median(self.errors_deg))
-
-    @property
-    def max(self) -> float:
-        return float(np.max(self.errors_deg))
+    def values(self) -> np.ndarray:
+        return self.errors_deg
 
     @property
     def last(self) -> float:
