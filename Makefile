@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bags clean
+.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -14,7 +14,14 @@ demo: setup
 	@$(PY) -m rigsplat.cli launch --bag bags/sample_room3_160x120 --lockstep --out $(OUT)/demo --overwrite
 
 test: setup
+	@$(VENV)/bin/ruff check .
 	@$(PY) -m pytest -q
+
+# The README's parameter tables (from the nodes' declarations) and measured figures (from
+# bench/results/*.json); tests/test_parameters.py and tests/test_readme_figures.py fail when stale.
+readme: setup
+	$(PY) scripts/parameter_tables.py
+	$(PY) scripts/readme_figures.py
 
 bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation
 

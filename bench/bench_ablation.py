@@ -8,11 +8,13 @@ ATE and rotation error (RMSE and last frame), and the encoder-alone poses' error
 
 Rows (the paper's Tables on room3n1 / office3n1), plus the run without loop closure that
 the targets compare against:
-    no_timestamp_no_pose_graph      tracking renders the whole map, no loop closure
-    timestamp_no_loop               novel-set tracking, no loop closure (issue 4's system)
+    no_timestamp_no_pose_graph      tracking aligns to any earlier frame / renders the whole map,
+                                    no loop closure
+    timestamp_no_loop               novel-set tracking, no loop closure
     timestamp_pose_graph            + loop detection and the pose graph, Gaussians left in place
     timestamp_pose_graph_iterative  + map refinement after the pose graph (paper: 3000 iterations)
-    timestamp_pose_graph_update     + Gaussian updating and bin-wise bundle adjustment
+    timestamp_pose_graph_update     + Gaussian updating (the default system)
+    timestamp_pose_graph_update_ba  + bin-wise bundle adjustment and a last pose graph (the paper's)
 
 The rows share their past: one run goes through the sequence and is copied into the
 other rows where they start to differ (at frame tau_t for the first, at the first loop
@@ -27,17 +29,21 @@ import shutil
 import time
 
 from bench.bench_slam import parse_sequence, source_for, summarise
-from bench.common import RESULTS_DIR, write_results
+from bench.common import RESULTS_DIR, add_check_option, finish, write_results
 from gs_core.config import SlamConfig
 from gs_core.runner import SequenceRun
 
 FULL = "timestamp_pose_graph_update"
+BUNDLE_ADJUSTED = "timestamp_pose_graph_update_ba"
 
 
 def configure(row: str, config: SlamConfig, refine_iterations: int) -> None:
     loop = config.loop
     if row == "no_timestamp_no_pose_graph":
         loop.enabled, loop.timestamps = False, False
+        config.tracking.icp_references = "all"
+    elif row == BUNDLE_ADJUSTED:
+        loop.bundle_adjustment = True
     elif row == "timestamp_no_loop":
         loop.enabled = False
     elif row in ("timestamp_pose_graph", "timestamp_pose_graph_iterative"):
@@ -67,7 +73,7 @@ def run_sequence_rows(name: str, width: int, height: int, refine_iterations: int
             run.step(frame)
         if base.slam.loop_detector.pending and not base.slam.loops and "timestamp_pose_graph" not in runs:
             # The first candidate: every row with timestamps is identical up to here.
-            for row in ("timestamp_no_loop", "timestamp_pose_graph", "timestamp_pose_graph_iterative"):
+            for row in ("timestamp_no_loop", "timestamp_pose_graph", "timestamp_pose_graph_iterative", BUNDLE_ADJUSTED):
                 _fork(runs, forked_at, started, row, frame.index + 1, refine_iterations)
         print(f"{name} frame {frame.index}: {len(runs)} rows, {len(base.slam.map)} Gaussians", flush=True)
     rows = []
@@ -87,6 +93,9 @@ def run_sequence_rows(name: str, width: int, height: int, refine_iterations: int
 def _fork(runs, forked_at, started, row, index, refine_iterations) -> None:
     fork = copy.deepcopy(runs[FULL])
     configure(row, fork.config, refine_iterations)
+    # The tracker's reference set took its age limit from the config it was built with.
+    tracking = fork.config.tracking
+    fork.slam.frontend.references.max_age = fork.config.loop.tau_t if tracking.icp_references == "novel" else 0
     runs[row] = fork
     forked_at[row] = index
     started[row] = time.perf_counter()
@@ -104,6 +113,7 @@ def main() -> int:
                                                            "process when sequences run side by side)")
     parser.add_argument("--tau-t", type=int, default=0, help="override tau_t (frames), for quick looks at "
                                                              "coarser turns; 0: the paper's 60")
+    add_check_option(parser)
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     rows: list[dict] = []
@@ -111,8 +121,8 @@ def main() -> int:
         rows += run_sequence_rows(name, width, height, args.refine_iterations, args.frames or None,
                                   args.tau_t or None, args.threads)
         write_results(args.name, {"size": [width, height], "refine_iterations": args.refine_iterations,
-                                   "rows": rows})
-    return 0
+                                   "rows": rows}, args.check)
+    return finish({"size": [width, height], "rows": rows}, args.check, "ablation")
 
 
 if __name__ == "__main__":

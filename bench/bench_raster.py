@@ -1,5 +1,8 @@
 """Rasterizer forward+backward timings: `python -m bench.bench_raster` -> bench/results/raster.json.
 
+--short: the compiled kernel at 160x120 with 10k Gaussians only, no reference (what `make test`
+checks); --check: see bench/common.py.
+
 The scene is a textured box room with a crate in it, back-projected from one view into N
 Gaussians of one-pixel footprint at a resolution where N pixels cover the image, then
 rendered from a slightly moved pose with an L1 loss on colour, depth and silhouette, so the
@@ -19,7 +22,7 @@ import time
 import numpy as np
 import torch
 
-from bench.common import write_results
+from bench.common import add_check_option, finish, write_results
 from gs_core.gaussian_map import GaussianMap
 from gs_core.geometry import look_at_rotation, make_transform
 from gs_core.raster import render, se3_exp
@@ -153,12 +156,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reference-repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads(),
                         help="torch / kernel threads (default: torch's, one per core)")
+    parser.add_argument("--short", action="store_true",
+                        help="only the kernel at 160x120 with 10k Gaussians (no reference, no speed-up)")
+    add_check_option(parser)
     args = parser.parse_args(argv)
     if args.repeats < 5 or args.reference_repeats < 5:
         parser.error("the figures are medians of at least 5 runs")
     torch.set_num_threads(args.threads)
-    cases = [Case("cpu", w, h, n, args.repeats) for w, h in SIZES for n in COUNTS]
-    cases.append(Case("reference", *REFERENCE_CASE, args.reference_repeats))
+    configurations = [(*SIZES[0], COUNTS[0])] if args.short else [(w, h, n) for w, h in SIZES for n in COUNTS]
+    cases = [Case("cpu", w, h, n, args.repeats) for w, h, n in configurations]
+    if not args.short:
+        cases.append(Case("reference", *REFERENCE_CASE, args.reference_repeats))
     for case in cases:  # the reference last: the memory it leaves cached would blur the others
         case.warm_up()
     # Round robin: a burst of other work on this shared machine then costs one run of several
@@ -168,20 +176,17 @@ def main(argv: list[str] | None = None) -> int:
             if round_index < case.repeats:
                 case.time_once()
     entries = [case.entry() for case in cases]
-    reference = entries[-1]
-    fast = next(e for e in entries if e["backend"] == "cpu"
-                and (e["width"], e["height"], e["gaussians"]) == REFERENCE_CASE)
-    w, h, n = REFERENCE_CASE
-    figures = {
-        "description": __doc__.strip(),
-        "torch_threads": torch.get_num_threads(),
-        "entries": entries,
-        "speedup_vs_reference": round(reference["fwd_bwd_ms"] / fast["fwd_bwd_ms"], 1),
-        "speedup_case": {"width": w, "height": h, "gaussians": n},
-    }
-    path = write_results("raster", figures)
-    print(f"speedup vs reference at {w}x{h}, {n}: {figures['speedup_vs_reference']}x -> {path}")
-    return 0
+    figures = {"description": __doc__.strip(), "torch_threads": torch.get_num_threads(), "entries": entries}
+    if not args.short:
+        reference = entries[-1]
+        fast = next(e for e in entries if e["backend"] == "cpu"
+                    and (e["width"], e["height"], e["gaussians"]) == REFERENCE_CASE)
+        w, h, n = REFERENCE_CASE
+        figures["speedup_vs_reference"] = round(reference["fwd_bwd_ms"] / fast["fwd_bwd_ms"], 1)
+        figures["speedup_case"] = {"width": w, "height": h, "gaussians": n}
+        print(f"speedup vs reference at {w}x{h}, {n}: {figures['speedup_vs_reference']}x")
+    print(f"wrote {write_results('raster', figures, args.check)}")
+    return finish(figures, args.check, "raster", *(() if args.short else ("raster_speedup",)))
 
 
 if __name__ == "__main__":

@@ -1,15 +1,18 @@
 """Simulator throughput: 120 frames x 3 cameras at 320x240, clean and with `n1` noise.
 
-Run from the repository root: `.venv/bin/python -m bench.bench_sim`. Writes
-bench/results/sim.json. Scene building and GL set-up happen once per simulator and are
-reported apart from the per-sequence time, which is what a dataset export pays per run.
+Run from the repository root: `.venv/bin/python -m bench.bench_sim [--short] [--check]`.
+Writes bench/results/sim.json. Scene building and GL set-up happen once per simulator and
+are reported apart from the per-sequence time, which is what a dataset export pays per run.
+--short: the clean room only, 30 frames, three runs (what `make test` checks); --check: see
+bench/common.py.
 """
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 
-from bench.common import write_results
+from bench.common import add_check_option, finish, write_results
 from gs_core.sim import RigSimulator, SimConfig
 
 FRAMES = 120
@@ -24,13 +27,13 @@ def _time_sequence(sim: RigSimulator) -> float:
     return time.perf_counter() - start
 
 
-def bench_variant(scene: str, noise: str | None) -> dict:
-    config = SimConfig(scene=scene, noise=noise, frames=FRAMES, width=WIDTH, height=HEIGHT)
+def bench_variant(scene: str, noise: str | None, frames: int = FRAMES, repeats: int = RUNS) -> dict:
+    config = SimConfig(scene=scene, noise=noise, frames=frames, width=WIDTH, height=HEIGHT)
     start = time.perf_counter()
     with RigSimulator(config) as sim:
         setup_s = time.perf_counter() - start
         cameras = len(sim.rig.cameras)
-        runs = [_time_sequence(sim) for _ in range(RUNS)]
+        runs = [_time_sequence(sim) for _ in range(repeats)]
     seconds = statistics.median(runs)
     return {
         "scene": scene,
@@ -38,21 +41,29 @@ def bench_variant(scene: str, noise: str | None) -> dict:
         "setup_s": round(setup_s, 3),
         "runs_s": [round(r, 3) for r in runs],
         "seconds_per_sequence": round(seconds, 3),
-        "ms_per_image": round(1000.0 * seconds / (FRAMES * cameras), 2),
-        "frames": FRAMES,
+        "ms_per_image": round(1000.0 * seconds / (frames * cameras), 2),
+        "frames": frames,
         "cameras": cameras,
     }
 
 
-def main() -> None:
-    variants = [bench_variant(scene, noise) for scene in ("room", "office") for noise in (None, "n1")]
-    for v in variants:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--short", action="store_true", help="the clean room only, 30 frames, three runs")
+    add_check_option(parser)
+    args = parser.parse_args(argv)
+    if args.short:
+        frames, repeats, variants = 30, 3, [("room", None)]
+    else:
+        frames, repeats, variants = FRAMES, RUNS, [(s, n) for s in ("room", "office") for n in (None, "n1")]
+    measured = [bench_variant(scene, noise, frames, repeats) for scene, noise in variants]
+    for v in measured:
         print(f"{v['scene']:>6} {v['noise']:>5}: {v['seconds_per_sequence']:.2f} s per sequence, "
               f"{v['ms_per_image']:.2f} ms per image (setup {v['setup_s']:.2f} s)")
-    path = write_results("sim", {"size": [WIDTH, HEIGHT], "frames": FRAMES, "runs": RUNS,
-                                 "variants": variants})
-    print(f"wrote {path}")
+    figures = {"size": [WIDTH, HEIGHT], "frames": frames, "runs": repeats, "variants": measured}
+    print(f"wrote {write_results('sim', figures, args.check)}")
+    return finish(figures, args.check, "sim")
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -6,7 +6,8 @@
 A sequence name is <scene><degrees per frame>[n1|n2][-kinect][-wide|-compact]: room3n2,
 office3n1, workshop3n1-kinect-wide (`kinect`: the Kinect-style disparity depth model;
 `wide` / `compact`: other rig geometries, RIG_PRESETS). For each sequence (the whole
-370-degree turn unless --frames) it runs `run_sequence` without loop closure and records
+370-degree turn unless --frames) it runs `run_sequence` (with loop closure; --without-loop
+adds the same runs without it) and records
 ATE (mid camera, first pose known, and aligned), rotation error (first poses aligned; RMSE
 and last frame), the same for the encoder-alone poses, PSNR / SSIM / depth L1 on keyframe
 and other views, seconds per frame (median, and the median of each quarter of the run, to
@@ -14,7 +15,10 @@ show that time per frame stays flat). --encoder-only skips the SLAM and records 
 encoder-alone rows only (bench/results/encoder_alone.json). The SplaTAM-like
 baseline runs on the first --baseline-frames frames of the clean sequences, with rigsplat
 on the same frames beside it. Results go to bench/results/slam.json; each run's outputs to
-bench/results/slam_runs/<name>_<variant>[_<frames>]/.
+bench/results/slam_runs/<name>_<variant>[_<frames>]/. --check compares the rows run with the
+rows of the same sequence, variant and frame count in the committed file and exits 1 on a
+miss (see bench/common.py); `--encoder-only --sequences room3n1 --check` is what `make test`
+runs.
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ import shutil
 import time
 from pathlib import Path
 
-from bench.common import RESULTS_DIR, write_results
+from bench.common import RESULTS_DIR, add_check_option, finish, write_results
 import numpy as np
 
 from gs_core.config import SlamConfig, baseline_splatam_like
@@ -37,6 +41,8 @@ RIG_PRESETS = {
     "wide": {"rig_spacing": 0.15, "rig_pitch_deg": 42.0, "rig_arm": 0.12},
     "compact": {"rig_spacing": 0.06, "rig_pitch_deg": 28.0, "rig_arm": 0.04},
 }
+# A closure's top-level steps (the bundle_level_* and bundle_views entries are parts of BA).
+CLOSURE_PARTS = ("relative_pose", "pose_graph", "gaussian_update", "refine_map", "bundle_adjustment", "pose_graph_2")
 SUFFIXES = {"kinect": {"depth_noise": "kinect-disparity"}, **RIG_PRESETS}
 
 
@@ -92,6 +98,9 @@ def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
         "depth_l1_cm_keyframes": views["keyframe"]["depth_l1_cm"],
         "median_s_per_frame": timing.get("median_s_per_frame"),
         "median_s_per_frame_by_quarter": timing.get("median_s_per_frame_by_quarter"),
+        "loops_closed": [[loop["partner"], loop["frame"]] for loop in metrics.get("loops", []) if loop["accepted"]],
+        "loop_seconds": [round(sum(loop["seconds"].get(part, 0.0) for part in CLOSURE_PARTS), 2)
+                         for loop in metrics.get("loops", []) if loop["accepted"]],
     }
 
 
@@ -116,8 +125,14 @@ def main() -> int:
                              "it loses track on this rig after about 30 frames and its map then grows without "
                              "bound (457k Gaussians and 44 s a frame by frame 62 of room3)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--without-loop", action="store_true",
+                        help="beside each whole-turn row, the same run without loop closure (variant "
+                             "rigsplat_no_loop): what the loop-closure targets compare against")
+    parser.add_argument("--results", default="slam",
+                        help="results name: bench/results/<name>.json (runs in parallel each write their own)")
     parser.add_argument("--encoder-only", action="store_true",
                         help="no SLAM: the encoder-alone poses' errors only, into bench/results/encoder_alone.json")
+    add_check_option(parser)
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     if args.encoder_only:
@@ -125,13 +140,15 @@ def main() -> int:
         for name in args.sequences:
             rows.append(encoder_alone_row(name, args.frames or None, width, height))
             print(rows[-1], flush=True)
-            write_results("encoder_alone", {"size": [width, height], "runs": rows})
-        return 0
+            write_results("encoder_alone", {"size": [width, height], "runs": rows}, args.check)
+        return finish({"size": [width, height], "runs": rows}, args.check, "encoder_alone")
     runs_dir = RESULTS_DIR / "slam_runs"
     rows = []
     # (variant, config, sequences, frames): every whole-turn rigsplat row first, results
     # written after each run, so a run cut short still holds the main figures.
     runs = [] if args.baseline_only else [("rigsplat", SlamConfig, args.sequences, args.frames or None)]
+    if args.without_loop and not args.baseline_only:
+        runs.append(("rigsplat_no_loop", SlamConfig, args.sequences, args.frames or None))
     if not args.no_baseline:
         clean = [name for name in args.sequences if not parse_sequence(name)["noise"]]
         runs += [("rigsplat", SlamConfig, clean, args.baseline_frames),
@@ -141,7 +158,8 @@ def main() -> int:
             spec = parse_sequence(name)
             config = make_config()
             config.threads = args.threads
-            config.loop.enabled = False          # before loop closure, as the issue asks
+            # The system as it runs (loop closure on); the SplaTAM-like baseline has none.
+            config.loop.enabled = variant == "rigsplat"
             source = source_for(spec, frames, width, height)
             out = runs_dir / (f"{name}_{variant}" + (f"_{frames}" if frames else ""))
             shutil.rmtree(out, ignore_errors=True)
@@ -150,8 +168,8 @@ def main() -> int:
             row = summarise(name, variant, metrics, time.perf_counter() - started)
             print(row, flush=True)
             rows.append(row)
-            write_results("slam", {"size": [width, height], "runs": rows})
-    return 0
+            write_results(args.results, {"size": [width, height], "runs": rows}, args.check)
+    return finish({"size": [width, height], "runs": rows}, args.check, "slam")
 
 
 if __name__ == "__main__":

@@ -5,9 +5,11 @@ bench/results/state.json. The state is the size of the end of a whole turn at 32
 (about 250k Gaussians in each of the two maps with Adam moments, 25 keyframes of three
 cameras and 25 rand-list frames), built synthetically so the figure needs no SLAM run.
 The first save writes every stored frame's images; later saves only the maps and poses.
+--check: see bench/common.py.
 """
 from __future__ import annotations
 
+import argparse
 import shutil
 import statistics
 import tempfile
@@ -17,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import write_results
+from bench.common import add_check_option, finish, write_results
 from gs_core.config import SlamConfig
 from gs_core.frames import CameraImage, RigFrameData
 from gs_core.keyframes import StoredFrame
@@ -51,11 +53,15 @@ def end_of_turn_builder() -> MapBuilder:
         builder.keyframes.rand_list.append(StoredFrame(index + 2, (index + 2) / 30, np.eye(4), RigFrameData(
             index + 2, (index + 2) / 30, 0.0, {"mid": image()}), "rand"))
     for index in range(5 * STORED):
-        builder.poses[index], builder.timestamps[index], builder.motor_angles[index] = np.eye(4), index / 30, 0.05 * index
+        builder.poses[index], builder.timestamps[index] = np.eye(4), index / 30
+        builder.motor_angles[index] = 0.05 * index
     return builder
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_check_option(parser)
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     builder = end_of_turn_builder()
     folder = Path(tempfile.mkdtemp(prefix="rigsplat-bench-state-", dir=Path.cwd()))
@@ -76,9 +82,10 @@ def main() -> None:
                "stored_images_mib": round(frames_mib, 1), "first_save_s": round(seconds[0], 3),
                "later_saves_s": [round(s, 3) for s in seconds[1:]],
                "later_save_median_s": round(statistics.median(seconds[1:]), 3), "load_s": round(load_s, 3)}
-    path = write_results("state", figures)
+    path = write_results("state", figures, args.check)
     print(f"{path}: {figures}")
+    return finish(figures, args.check, "state")
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

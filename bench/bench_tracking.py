@@ -29,7 +29,7 @@ from bench.common import write_results  # noqa: E402
 from gs_core.config import SlamConfig  # noqa: E402
 from gs_core.geometry import invert  # noqa: E402
 from gs_core.pipeline import FrameTracker  # noqa: E402
-from gs_core.sources import from_path  # noqa: E402
+from gs_conversions.sources import from_path  # noqa: E402
 from gs_core.trajectory import ate  # noqa: E402
 
 

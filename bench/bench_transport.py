@@ -31,7 +31,7 @@ def topics() -> list[str]:
 def run_subscriber(out: str, expected: int, timeout: float) -> None:
     import rclpy
     from sensor_msgs.msg import Image
-    from gs_core import rosmsg
+    from gs_conversions import rosmsg
     from rigsplat.rosutil import SENSOR_QOS
     rclpy.init()
     node = rclpy.create_node("transport_sink")
@@ -54,7 +54,7 @@ def run_subscriber(out: str, expected: int, timeout: float) -> None:
 def run_publisher(frames: int, width: int, height: int) -> None:
     import rclpy
     from sensor_msgs.msg import Image
-    from gs_core import rosmsg
+    from gs_conversions import rosmsg
     from rigsplat.rosutil import SENSOR_QOS
     rclpy.init()
     node = rclpy.create_node("transport_source")
@@ -75,9 +75,9 @@ def run_publisher(frames: int, width: int, height: int) -> None:
         for cam in CAMERAS:
             stamp = time.time_ns()
             pubs[f"/rig/{cam}/color/image_raw"].publish(
-                rosmsg.serialize(rosmsg.color_image(rgb, stamp, cam), rosmsg.IMAGE))
+                rosmsg.serialize(rosmsg.color_image(rgb, stamp, cam)))
             pubs[f"/rig/{cam}/depth/image_rect_raw"].publish(
-                rosmsg.serialize(rosmsg.depth_image(depth, stamp, cam), rosmsg.IMAGE))
+                rosmsg.serialize(rosmsg.depth_image(depth, stamp, cam)))
     time.sleep(1.0)
     node.destroy_node()
     rclpy.shutdown()
@@ -124,6 +124,8 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--out")
+    from bench.common import add_check_option, finish, write_results
+    add_check_option(parser)
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     if args.role == "sink":
@@ -132,14 +134,13 @@ def main() -> int:
     if args.role == "source":
         run_publisher(args.frames, width, height)
         return 0
-    from bench.common import write_results
     domain = 90 + os.getpid() % 10
     runs = [measure(args.frames, width, height, use_profile, domain) for use_profile in (True, False)]
     for run in runs:
         print(json.dumps(run))
-    path = write_results("transport", {"rate_hz": 30, "cameras": len(CAMERAS), "runs": runs})
-    print(f"wrote {path}")
-    return 0
+    figures = {"rate_hz": 30, "cameras": len(CAMERAS), "runs": runs}
+    print(f"wrote {write_results('transport', figures, args.check)}")
+    return finish(figures, args.check, "transport")
 
 
 if __name__ == "__main__":

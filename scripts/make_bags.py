@@ -11,7 +11,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from gs_core.bagio import write_bag
+from gs_conversions.bagio import write_bag
 from gs_core.sources import simulated
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"

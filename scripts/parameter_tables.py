@@ -9,13 +9,14 @@ renamed or redescribed in a node without this script fails the suite.
 """
 from __future__ import annotations
 
-import argparse
 import importlib
 import re
 import sys
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import readme_blocks  # noqa: E402
+
 # node name -> (module, class): the nodes whose `python -m MODULE` a user runs.
 NODES = {"rig_driver": ("rig_driver.node", "RigDriver"), "gs_tracker": ("gs_tracker.node", "GsTracker"),
          "gs_mapper": ("gs_mapper.node", "GsMapper"), "gs_loop": ("gs_loop.node", "GsLoop")}
@@ -30,7 +31,7 @@ def declared(node: str) -> dict:
 
 def render(text: str) -> str:
     """`text` with every marked table rewritten from the declarations."""
-    from rigsplat.node_base import parameter_table
+    from rigsplat.parameters import parameter_table
     seen = []
 
     def table(match: re.Match) -> str:
@@ -47,19 +48,7 @@ def render(text: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--check", action="store_true", help="only check; exit 1 if README.md is out of date")
-    args = parser.parse_args(argv)
-    text = README.read_text()
-    rendered = render(text)
-    if args.check:
-        if rendered != text:
-            print("README.md's parameter tables are out of date: run python scripts/parameter_tables.py",
-                  file=sys.stderr)
-            return 1
-        return 0
-    README.write_text(rendered)
-    return 0
+    return readme_blocks.main(render, __doc__.split("\n")[0], "parameter tables", "scripts/parameter_tables.py", argv)
 
 
 if __name__ == "__main__":

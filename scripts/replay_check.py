@@ -36,7 +36,7 @@ def main() -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     os.environ.update(ros_environment(domain_id=claim_domain_id(), localhost_only=True,
                                       ros_home=tempfile.mkdtemp(prefix="rigsplat-demo-")))
-    from gs_core.bagio import RigBag
+    from gs_conversions.bagio import RigBag
     with RigBag(args.bag) as bag:
         expected = bag.topic_summary()[bag.topics.color(bag.rig.camera_names[0])][1]
     print(f"demo: replaying {args.bag.name} ({expected} frames) over DDS, domain {os.environ['ROS_DOMAIN_ID']}")
@@ -48,7 +48,8 @@ def main() -> int:
     try:
         received = receive(expected, args.out, lambda: subprocess.Popen(
             [sys.executable, "-m", "rigsplat.cli", "bag", "play", str(args.bag), "--lockstep",
-             "--ack-timeout", "5", "--wait-for-subscribers", "1"], stdout=logs["bag_play"], stderr=subprocess.STDOUT, cwd=REPO))
+             "--ack-timeout", "5", "--wait-for-subscribers", "1"], stdout=logs["bag_play"], stderr=subprocess.STDOUT,
+            cwd=REPO))
     finally:
         driver.terminate()
         driver.wait(timeout=10)
@@ -64,22 +65,22 @@ def main() -> int:
 def receive(expected: int, out: Path, start_player) -> dict:
     import cv2
     import rclpy
-    from gs_core import rosmsg
+    from gs_conversions import names, rosmsg
     from rigsplat.rosutil import RELIABLE_QOS, message_type
     rclpy.init()
     node = rclpy.create_node("rigsplat_demo")
-    ack_pub = node.create_publisher(message_type(rosmsg.FRAME_ACK), "/rig/frame_ack", RELIABLE_QOS)
+    ack_pub = node.create_publisher(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, RELIABLE_QOS)
     state = {"frames": 0, "angles": [], "last": None}
 
     def on_frame(data: bytes) -> None:
-        frame, rig = rosmsg.rig_frame_from_msg(rosmsg.deserialize(data, rosmsg.RIG_FRAME_MSG))
+        frame, rig = rosmsg.rig_frame_from_msg(rosmsg.deserialize(data, names.RIG_FRAME_TYPE))
         state["frames"] += 1
         state["angles"].append(frame.motor_angle)
         state["last"] = (frame, rig)
         ack_pub.publish(rosmsg.serialize(rosmsg.frame_ack(frame.index, rosmsg.stamp_to_ns(frame.timestamp),
-                                                          "demo"), rosmsg.FRAME_ACK))
+                                                          "demo")))
 
-    node.create_subscription(message_type(rosmsg.RIG_FRAME_MSG), "/rig/frame", on_frame, RELIABLE_QOS, raw=True)
+    node.create_subscription(message_type(names.RIG_FRAME_TYPE), "/rig/frame", on_frame, RELIABLE_QOS, raw=True)
     deadline = time.monotonic() + 30
     while node.count_publishers("/rig/frame") == 0 and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.1)

@@ -13,7 +13,7 @@ import time
 
 import rclpy
 
-from gs_core import rosmsg
+from gs_conversions import names, rosmsg
 from rigsplat.rosutil import RELIABLE_QOS, message_type
 
 
@@ -25,7 +25,7 @@ def main() -> int:
     args = parser.parse_args()
     rclpy.init()
     node = rclpy.create_node("ack_consumer")
-    acks = node.create_publisher(message_type(rosmsg.FRAME_ACK), "/rig/frame_ack", RELIABLE_QOS)
+    acks = node.create_publisher(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, RELIABLE_QOS)
     seen = []
 
     def on_image(data: bytes) -> None:
@@ -33,13 +33,13 @@ def main() -> int:
         stamp = rosmsg.leading_stamp_ns(data)
         seen.append(stamp)
         if index < args.ack_first:
-            acks.publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, "ack_consumer"), rosmsg.FRAME_ACK))
+            acks.publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, "ack_consumer")))
 
     # Every image topic is subscribed, so that a player waiting for subscribers starts.
     for camera in ("up", "mid", "down"):
         for stream in ("color/image_raw", "depth/image_rect_raw"):
             callback = on_image if (camera, stream) == ("mid", "color/image_raw") else (lambda data: None)
-            node.create_subscription(message_type(rosmsg.IMAGE), f"/rig/{camera}/{stream}", callback, RELIABLE_QOS,
+            node.create_subscription(message_type(names.IMAGE_TYPE), f"/rig/{camera}/{stream}", callback, RELIABLE_QOS,
                                      raw=True)
     print("consumer ready", flush=True)
     deadline = time.monotonic() + args.duration

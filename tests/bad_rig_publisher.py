@@ -13,8 +13,8 @@ import numpy as np
 import rclpy
 from rclpy.qos import qos_profile_sensor_data
 
-from gs_core import rosmsg
-from gs_core.bagio import RigTopics
+from gs_conversions import names, rosmsg
+from gs_conversions.names import RigTopics
 from gs_core.rig import default_rig
 
 WIDTH, HEIGHT = 64, 48
@@ -42,11 +42,11 @@ def main() -> int:
 
     def send(index, defect=None, stamp_ns=None):
         stamp = base + index * 33_333_333 if stamp_ns is None else stamp_ns
-        motor.publish(rosmsg.serialize(rosmsg.joint_state(index * 0.05, stamp), rosmsg.JOINT_STATE))
+        motor.publish(rosmsg.serialize(rosmsg.joint_state(index * 0.05, stamp)))
         for cam in rig.cameras:
             info_pub, color_pub, depth_pub = pubs[cam.name]
-            frame_id = rosmsg.camera_frame(cam.name)
-            info_pub.publish(rosmsg.serialize(rosmsg.camera_info(cam, stamp, frame_id), rosmsg.CAMERA_INFO))
+            frame_id = names.camera_frame(cam.name)
+            info_pub.publish(rosmsg.serialize(rosmsg.camera_info(cam, stamp, frame_id)))
             if defect == "missing_down" and cam.name == "down":
                 continue
             color = rosmsg.color_image(rgb, stamp, frame_id)
@@ -55,8 +55,8 @@ def main() -> int:
                 color.data = color.data[: WIDTH * HEIGHT]
             d = depth if not (defect == "size" and cam.name == "mid") else np.full((HEIGHT, WIDTH + 1), 2.0,
                                                                                     np.float32)
-            color_pub.publish(rosmsg.serialize(color, rosmsg.IMAGE))
-            depth_pub.publish(rosmsg.serialize(rosmsg.depth_image(d, stamp, frame_id), rosmsg.IMAGE))
+            color_pub.publish(rosmsg.serialize(color))
+            depth_pub.publish(rosmsg.serialize(rosmsg.depth_image(d, stamp, frame_id)))
         time.sleep(0.06)
 
     index = 0

@@ -18,11 +18,10 @@ import time
 import numpy as np
 import rclpy
 
-from gs_core import rosmsg, rosmsg_map
+from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.loop import LoopClosureResult
 from gs_core.map_sync import GaussianBlock, MapDelta
-from gs_core.sources import from_path
-from rigsplat import slam_topics as topics
+from gs_conversions.sources import from_path
 from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
 
 REPEAT = 3
@@ -36,13 +35,13 @@ def main() -> int:
     rclpy.init()
     node = rclpy.create_node("bad_slam_inputs")
     pubs = {
-        "frame": node.create_publisher(message_type(rosmsg.RIG_FRAME_MSG), "/rig/frame", RELIABLE_QOS),
-        "tracked": node.create_publisher(message_type(rosmsg_map.TRACKED_FRAME), topics.TRACKED_FRAME, MAP_QOS),
-        "update": node.create_publisher(message_type(rosmsg_map.MAP_UPDATE), topics.MAP_UPDATES, MAP_QOS),
-        "loop": node.create_publisher(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_PROPOSAL, MAP_QOS),
+        "frame": node.create_publisher(message_type(names.RIG_FRAME_TYPE), "/rig/frame", RELIABLE_QOS),
+        "tracked": node.create_publisher(message_type(names.TRACKED_FRAME_TYPE), names.TRACKED_FRAME_TOPIC, MAP_QOS),
+        "update": node.create_publisher(message_type(names.MAP_UPDATE_TYPE), names.MAP_UPDATES_TOPIC, MAP_QOS),
+        "loop": node.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_PROPOSAL_TOPIC, MAP_QOS),
     }
     calibrated = []
-    node.create_subscription(message_type(rosmsg.STRING), "/rig/calibration", calibrated.append, LATCHED_QOS,
+    node.create_subscription(message_type(names.STRING_TYPE), "/rig/calibration", calibrated.append, LATCHED_QOS,
                              raw=True)
     wanted = {"frame": 1, "tracked": 2, "update": 2, "loop": 1}
     deadline = time.monotonic() + 120
@@ -53,8 +52,8 @@ def main() -> int:
     print("publishing", flush=True)
     sent = {}
 
-    def send(kind: str, label: str, message, typename: str) -> None:
-        pubs[kind].publish(rosmsg.serialize(message, typename))
+    def send(kind: str, label: str, message) -> None:
+        pubs[kind].publish(rosmsg.serialize(message))
         sent[label] = sent.get(label, 0) + 1
 
     for _ in range(REPEAT):
@@ -62,25 +61,25 @@ def main() -> int:
         camera = wrong_encoding.cameras[0]
         camera.color.encoding, camera.color.step = "mono8", camera.color.width
         camera.color.data = camera.color.data[: camera.color.width * camera.color.height]
-        send("frame", "rig_frame_wrong_encoding", wrong_encoding, rosmsg.RIG_FRAME_MSG)
+        send("frame", "rig_frame_wrong_encoding", wrong_encoding)
         wrong_size = copy.deepcopy(good)
         depth = wrong_size.cameras[1].depth
         wider = np.full((depth.height, depth.width + 1), 2.0, np.float32)
         wrong_size.cameras[1].depth = rosmsg.depth_image(wider, rosmsg.header_ns(depth.header), depth.header.frame_id)
-        send("frame", "rig_frame_wrong_size", wrong_size, rosmsg.RIG_FRAME_MSG)
+        send("frame", "rig_frame_wrong_size", wrong_size)
         nan_pose = rosmsg_map.tracked_frame(good, frame.T_world_rig_gt, "keyframe", 1)
         nan_pose.pose.position.x = float("nan")
-        send("tracked", "tracked_frame_nan_pose", nan_pose, rosmsg_map.TRACKED_FRAME)
+        send("tracked", "tracked_frame_nan_pose", nan_pose)
         block = GaussianBlock(np.arange(1, 4), np.zeros((3, 3), np.float32), np.zeros(3, np.float32),
                               np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(3, np.int64),
                               np.zeros(3))
         update = rosmsg_map.map_update(MapDelta(10**6, 10**6 - 1, False, block), 1)
         update.added.means = update.added.means[:4]          # 3 ids need 9 values
-        send("update", "map_update_wrong_size", update, rosmsg_map.MAP_UPDATE)
+        send("update", "map_update_wrong_size", update)
         loop = rosmsg_map.loop_closure(LoopClosureResult(frame=1, partner=0, accepted=True,
                                                          poses={0: frame.T_world_rig_gt}), 1)
         loop.poses[0].orientation.w = float("nan")
-        send("loop", "loop_closure_nan_pose", loop, rosmsg_map.LOOP_CLOSURE)
+        send("loop", "loop_closure_nan_pose", loop)
         time.sleep(0.2)
     time.sleep(1.0)
     with open(report, "w") as handle:

@@ -13,7 +13,7 @@ import signal
 import time
 
 import rclpy
-from gs_core import rosmsg
+from gs_conversions import rosmsg
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 LATCHED = {"/tf_static", "/rig/calibration"}

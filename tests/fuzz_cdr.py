@@ -14,11 +14,10 @@ import copy
 import numpy as np
 import yaml
 
-from gs_core import rosmsg, rosmsg_map
+from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.loop import LoopClosureResult
 from gs_core.map_sync import GaussianBlock, MapDelta
 from gs_core.rig import Rig
-from rigsplat import slam_topics as topics
 
 TRUNCATIONS = 4
 BIT_FLIPS = 4
@@ -37,17 +36,17 @@ def samples(frame, rig: Rig) -> dict[str, tuple[str, str, bytes]]:
     other_rig = copy.deepcopy(rig.to_dict())
     other_rig["rig"]["name"] = "not_this_rig"
     messages = {
-        "rig_frame": ("/rig/frame", rosmsg.RIG_FRAME_MSG, rig_frame),
-        "tracked_frame": (topics.TRACKED_FRAME, rosmsg_map.TRACKED_FRAME,
+        "rig_frame": ("/rig/frame", names.RIG_FRAME_TYPE, rig_frame),
+        "tracked_frame": (names.TRACKED_FRAME_TOPIC, names.TRACKED_FRAME_TYPE,
                           rosmsg_map.tracked_frame(rig_frame, frame.T_world_rig_gt, "keyframe", 1)),
-        "map_update": (topics.MAP_UPDATES, rosmsg_map.MAP_UPDATE, update),
-        "loop_proposal": (topics.LOOP_PROPOSAL, rosmsg_map.LOOP_CLOSURE, loop),
-        "loop_applied": (topics.LOOP_APPLIED, rosmsg_map.LOOP_CLOSURE, loop),
-        "frame_ack": (topics.FRAME_ACK, rosmsg.FRAME_ACK, rosmsg.frame_ack(0, 0, "fuzz")),
-        "map_resync": (topics.MAP_RESYNC, rosmsg.STRING, rosmsg.string_msg("fuzz")),
-        "calibration": ("/rig/calibration", rosmsg.STRING, rosmsg.string_msg(yaml.safe_dump(other_rig))),
+        "map_update": (names.MAP_UPDATES_TOPIC, names.MAP_UPDATE_TYPE, update),
+        "loop_proposal": (names.LOOP_PROPOSAL_TOPIC, names.LOOP_CLOSURE_TYPE, loop),
+        "loop_applied": (names.LOOP_APPLIED_TOPIC, names.LOOP_CLOSURE_TYPE, loop),
+        "frame_ack": (names.FRAME_ACK_TOPIC, names.FRAME_ACK_TYPE, rosmsg.frame_ack(0, 0, "fuzz")),
+        "map_resync": (names.MAP_RESYNC_TOPIC, names.STRING_TYPE, rosmsg.string_msg("fuzz")),
+        "calibration": ("/rig/calibration", names.STRING_TYPE, rosmsg.string_msg(yaml.safe_dump(other_rig))),
     }
-    return {name: (topic, typename, rosmsg.serialize(message, typename))
+    return {name: (topic, typename, rosmsg.serialize(message))
             for name, (topic, typename, message) in messages.items()}
 
 
@@ -55,14 +54,14 @@ def usable(typename: str, data: bytes, rig: Rig) -> bool:
     """Whether a node would take `data` as a message (so a fuzzer must not send it)."""
     try:
         msg = rosmsg.deserialize(data, typename)
-        if typename == rosmsg.RIG_FRAME_MSG:
+        if typename == names.RIG_FRAME_TYPE:
             rosmsg.rig_frame_from_msg(msg, rig)
-        elif typename == rosmsg_map.TRACKED_FRAME:
+        elif typename == names.TRACKED_FRAME_TYPE:
             rosmsg.rig_frame_from_msg(msg.frame, rig)
             rosmsg.pose_from_msg(msg.pose)
-        elif typename == rosmsg_map.MAP_UPDATE:
+        elif typename == names.MAP_UPDATE_TYPE:
             rosmsg_map.map_delta_from_msg(msg)
-        elif typename == rosmsg_map.LOOP_CLOSURE:
+        elif typename == names.LOOP_CLOSURE_TYPE:
             rosmsg_map.loop_result_from_msg(msg)
         return True
     except Exception:          # noqa: BLE001 - any failure is what we are looking for

@@ -18,8 +18,8 @@ import numpy as np
 import rclpy
 
 import fuzz_cdr          # beside this script
-from gs_core import rosmsg
-from gs_core.sources import from_path
+from gs_conversions import rosmsg
+from gs_conversions.sources import from_path
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, to_rclpy
 
 
@@ -70,7 +70,7 @@ def refused_services(node, frame) -> dict[str, list]:
     tiny_quaternion = rosmsg.pose_msg(frame.T_world_rig_gt)
     tiny_quaternion.orientation.x, tiny_quaternion.orientation.y = 1e-6, 0.0
     tiny_quaternion.orientation.z, tiny_quaternion.orientation.w = 0.0, 0.0
-    good_pose = to_rclpy(rosmsg.pose_msg(frame.T_world_rig_gt), "geometry_msgs/msg/Pose")
+    good_pose = to_rclpy(rosmsg.pose_msg(frame.T_world_rig_gt))
     requests = {
         "save_parent": ("save", map_file.Request(path="../escaped")),
         "save_absolute": ("save", map_file.Request(path="/tmp/rigsplat-fuzz-escaped")),
@@ -79,9 +79,9 @@ def refused_services(node, frame) -> dict[str, list]:
         "reset_switched_off": ("reset", trigger.Request()),
         "render_unknown_camera": ("render", render.Request(camera="nope", pose=good_pose)),
         "render_nan_pose": ("render", render.Request(camera="mid",
-                                                     pose=to_rclpy(nan_pose, "geometry_msgs/msg/Pose"))),
+                                                     pose=to_rclpy(nan_pose))),
         "render_tiny_quaternion": ("render", render.Request(camera="mid", pose=to_rclpy(
-            tiny_quaternion, "geometry_msgs/msg/Pose"))),
+            tiny_quaternion))),
     }
     answers = {}
     for label, (service, request) in requests.items():

@@ -9,6 +9,16 @@ from gs_core.frames import CameraImage, RigFrameData
 from gs_core.rig import Rig, default_rig
 
 
+def load_script(name: str):
+    """scripts/<name>.py as a module (the scripts are not a package)."""
+    import importlib.util
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def synthetic_frames(rig: Rig, count: int = 4, seed: int = 0, with_truth: bool = True) -> list[RigFrameData]:
     rng = np.random.default_rng(seed)
     frames = []
@@ -43,6 +53,36 @@ def assert_same_map(replica_ply: Path, owner_ply: Path, min_gaussians: int = 100
         np.testing.assert_allclose(getattr(replica, name).detach().numpy(), getattr(owner, name).detach().numpy(),
                                    atol=1e-6)
     np.testing.assert_array_equal(replica.anchor_frame.numpy(), owner.anchor_frame.numpy())
+
+
+def anchor_depth_errors_m(gmap, rig: Rig, frames: list[RigFrameData], poses: dict[int, np.ndarray]) -> np.ndarray:
+    """For each Gaussian, |its depth - the depth its anchor frame's camera measured there|,
+    with the anchor frame at `poses` (the camera of the frame where it is smallest; inf
+    where no camera of that frame sees it). A map whose Gaussians moved with their anchor
+    frames' corrections (a loop closure's Gaussian updating) stays within a few millimetres
+    of what it was built from; one left behind by its poses is off by the correction."""
+    from gs_core.geometry import invert
+    means = gmap.means.detach().cpu().numpy().astype(np.float64)
+    anchors = gmap.anchor_frame.cpu().numpy()
+    by_index = {f.index: f for f in frames}
+    errors = np.full(len(means), np.inf)
+    for k in np.unique(anchors):
+        if int(k) not in poses or int(k) not in by_index:
+            continue
+        rows = np.flatnonzero(anchors == k)
+        for cam in rig.cameras:
+            T = invert(poses[int(k)] @ cam.T_base_cam)
+            p = means[rows] @ T[:3, :3].T + T[:3, 3]
+            z = np.where(p[:, 2] > 1e-3, p[:, 2], np.nan)
+            with np.errstate(invalid="ignore"):
+                u, v = np.rint(cam.fx * p[:, 0] / z + cam.cx), np.rint(cam.fy * p[:, 1] / z + cam.cy)
+                inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+            depth = by_index[int(k)].images[cam.name].depth
+            seen = np.zeros(len(rows))
+            seen[inside] = depth[v[inside].astype(int), u[inside].astype(int)]
+            error = np.where(inside & (seen > 0), np.abs(np.nan_to_num(z) - seen), np.inf)
+            errors[rows] = np.minimum(errors[rows], error)
+    return errors
 
 
 def room_with_mapper(frames: int, width: int, height: int, cameras: tuple[str, ...] | None = None):

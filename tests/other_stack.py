@@ -1,7 +1,7 @@
 """Stands for another robot stack: plain rclpy, standard message types only. Listens to the
 SLAM's outputs until SIGINT/SIGTERM, then writes what it saw as JSON (argv[1]): message
 counts, the last map -> cam_mid transform composed from /tf and /tf_static, the last
-/slam/pose, and the map cloud's field names."""
+/slam/pose (the mount's), and the map cloud's field names."""
 import json
 import signal
 import sys
@@ -63,10 +63,12 @@ def main() -> int:
     print("listening", flush=True)
     while not stop:
         rclpy.spin_once(node, timeout_sec=0.1)
-    chain = [("map", "odom"), ("odom", "rig_base"), ("rig_base", "cam_mid")]
+    # REP-105: map -> odom -> rig_mount (gs_tracker), rig_mount -> rig_base (the head, through the
+    # motor joint) and rig_base -> cam_mid (rig_driver).
+    chain = [("map", "odom"), ("odom", "rig_mount"), ("rig_mount", "rig_base"), ("rig_base", "cam_mid")]
     if all(link in edges for link in chain):
-        state["map_to_cam_mid"] = (edges[chain[0]] @ edges[chain[1]] @ edges[chain[2]]).tolist()
-        state["rig_base_to_cam_mid"] = edges[chain[2]].tolist()
+        state["map_to_cam_mid"] = (edges[chain[0]] @ edges[chain[1]] @ edges[chain[2]] @ edges[chain[3]]).tolist()
+        state["mount_to_cam_mid"] = (edges[chain[2]] @ edges[chain[3]]).tolist()
     state["seen"] = seen
     with open(out, "w") as handle:
         json.dump(state, handle)

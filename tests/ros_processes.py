@@ -82,3 +82,18 @@ def read_probe(process: Process, out: Path, timeout: float) -> dict:
     process.wait(timeout)
     assert out.exists(), f"probe wrote nothing; its log:\n{process.log()}"
     return json.loads(out.read_text())
+
+
+def drive_into_probe(log_dir: Path, topics: dict[str, str], driver_params: dict, until: int,
+                     duration: float = 40, reliable: bool = False, timeout: float = 60) -> tuple[dict, str]:
+    """Start a probe on `topics`, then rig_driver with `driver_params`; (what the probe saw,
+    the driver's log) once the driver has exited 0."""
+    probe, out = start_probe(log_dir, topics, duration=duration, until=until, reliable=reliable)
+    assert probe.wait_for_log("probe ready", 20), probe.log()
+    driver = start_node("rig_driver.node", log_dir, driver_params)
+    try:
+        result = read_probe(probe, out, timeout=timeout)
+        assert driver.wait(30) == 0, driver.log()
+    finally:
+        driver.stop()
+    return result, driver.log()

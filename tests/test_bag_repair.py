@@ -9,8 +9,8 @@ import time
 import pytest
 from rosbags.rosbag2 import Reader
 
-from gs_core.bag_repair import OP_CHUNK, _records, reindex, scan_mcap
-from gs_core.bagio import MCAP_MAGIC, BagError, RigBag, write_bag
+from gs_conversions.bag_repair import OP_CHUNK, _records, reindex, scan_mcap
+from gs_conversions.bagio import MCAP_MAGIC, BagError, RigBag, write_bag
 from rigsplat.cli import main
 from tests.helpers import small_rig, synthetic_frames
 from tests.ros_processes import Process, start_node

@@ -4,7 +4,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from gs_core.bagio import BagError, RigBag, RigTopics, write_bag
+from gs_conversions.bagio import BagError, RigBag, write_bag
+from gs_conversions.names import RigTopics
 from tests.helpers import small_rig, synthetic_frames
 
 
@@ -72,7 +73,7 @@ def test_bag_without_calibration_topic_takes_rig_from_camera_info_and_tf(tmp_pat
     write_bag(full, rig, synthetic_frames(rig, 2))
     stripped = tmp_path / "stripped"
     from rosbags.rosbag2 import Reader, Writer
-    from gs_core.rosmsg import typestore
+    from gs_conversions.rosmsg import typestore
     with Reader(full) as reader, Writer(stripped, version=9) as writer:
         connections = {}
         for connection in reader.connections:
@@ -121,7 +122,7 @@ def test_refuses_to_overwrite(tmp_path):
 def _bag_with_a_cut_image(tmp_path, rig, frames=3):
     """A bag whose mid colour image of the second frame is cut to half its CDR bytes."""
     from rosbags.rosbag2 import Reader, Writer
-    from gs_core.rosmsg import typestore
+    from gs_conversions.rosmsg import typestore
     full = tmp_path / "full"
     write_bag(full, rig, synthetic_frames(rig, frames))
     damaged = tmp_path / "damaged"

@@ -40,7 +40,8 @@ def udp_sockets(pid: int) -> list[str]:
 
 def test_a_node_with_the_default_profile_binds_udp_to_loopback_only(tmp_path):
     # The session's environment (tests/conftest.py) is what `rigsplat launch` gives its nodes.
-    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE), os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]
+    profile = os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]
+    assert profile == str(FASTDDS_PROFILE), profile
     probe = Process("probe", [sys.executable, str(REPO / "tests" / "dds_probe.py"), "--out", str(tmp_path / "p.json"),
                               "--duration", "30", "/rig/frame=gs_interfaces/msg/RigFrame"], tmp_path)
     try:
@@ -73,11 +74,13 @@ def test_the_environment_picks_the_profile_and_the_discovery_range():
     assert local["FASTRTPS_DEFAULT_PROFILES_FILE"] == local["FASTDDS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
     # LOCALHOST would make rmw add a 0.0.0.0 discovery locator over the profile's loopback one.
     assert local["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
-    live = ros_environment(domain_id=7, localhost_only=False, base={"FASTRTPS_DEFAULT_PROFILES_FILE": str(FASTDDS_PROFILE)})
+    live = ros_environment(domain_id=7, localhost_only=False,
+                           base={"FASTRTPS_DEFAULT_PROFILES_FILE": str(FASTDDS_PROFILE)})
     assert live["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_LIVE_PROFILE)
     assert live["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
     own = ros_environment(localhost_only=True, base={"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"})
-    assert own["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml" and own["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert own["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml"
+    assert own["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
 
 
 def test_the_live_exposure_notice_names_domain_interfaces_ports_and_who_can_do_what():

@@ -43,7 +43,8 @@ def test_add_from_depth_back_projects_valid_pixels():
                                 radius_factor=1.5, opacity=0.3)
     assert added == len(gmap) == CAM.width * CAM.height - 2
     # Every centre reprojects onto its pixel at the measured depth.
-    p = (torch.as_tensor(invert(T_WORLD_CAM)).float() @ torch.cat([gmap.means.detach(), torch.ones(len(gmap), 1)], 1).T).T
+    homogeneous = torch.cat([gmap.means.detach(), torch.ones(len(gmap), 1)], 1)
+    p = (torch.as_tensor(invert(T_WORLD_CAM)).float() @ homogeneous.T).T
     u = CAM.fx * p[:, 0] / p[:, 2] + CAM.cx
     v = CAM.fy * p[:, 1] / p[:, 2] + CAM.cy
     torch.testing.assert_close(p[:, 2], torch.full_like(p[:, 2], 2.0))
@@ -108,7 +109,8 @@ def test_novel_set_renders_without_copying_the_map():
     depth, rgb = _wall()
     gmap = GaussianMap()
     gmap.add_from_depth(depth, rgb, CAM, T_WORLD_CAM, 0, 0.0, mask=np.arange(depth.size).reshape(depth.shape) % 2 == 0)
-    gmap.add_from_depth(depth, rgb, CAM, T_WORLD_CAM, 100, 3.3, mask=np.arange(depth.size).reshape(depth.shape) % 2 == 1)
+    odd = np.arange(depth.size).reshape(depth.shape) % 2 == 1
+    gmap.add_from_depth(depth, rgb, CAM, T_WORLD_CAM, 100, 3.3, mask=odd)
     T_world_rig = T_WORLD_CAM @ invert(CAM.T_base_cam)
     novel = gmap.novel_mask(current_frame=110)
     masked = render(gmap, [CAM], T_world_rig, mask=novel, backend="cpu")[0]
@@ -131,7 +133,8 @@ def test_anchor_corrections_move_each_frames_gaussians_rigidly():
              5: np.eye(4)}
     T_new = {3: make_transform(rotation_about_axis(np.array([0, 1.0, 0]), -0.2), np.array([0.5, 2.0, 0])),
              5: make_transform(np.eye(3), np.array([0.0, 0.0, 1.0]))}
-    gmap.correct_anchor_frames(T_old, T_new)
+    assert gmap.correct_anchor_frames(T_old, T_new) == 12          # frames 3 and 5 moved, 4 did not
+    assert gmap.correct_anchor_frames(T_new, T_new) == 0
     after = gmap.means.detach().double()
     for frame in (3, 5):
         rows = gmap.anchor_frame == frame

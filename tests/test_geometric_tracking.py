@@ -100,3 +100,23 @@ def test_unknown_method_is_refused():
     config.tracking.method = "icp"
     with pytest.raises(ValueError, match="tracking.method"):
         FrameTracker(simulated("room", 3.0, None, 1, 64, 48, 0).rig, config, torch.device("cpu"))
+
+
+def test_novel_references_leave_out_frames_older_than_tau_t():
+    """`icp_references: novel` (the paper's timestamp split): a frame a turn later aligns only
+    to frames within tau_t of it; "all" lets it reach back to the first turn."""
+    from gs_core.geometric_tracking import ReferenceSet, RigDepthFrame
+    from gs_core.geometry import make_transform, rotation_about_axis
+
+    def pose(deg):
+        return make_transform(rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.radians(deg)), np.zeros(3))
+
+    config = SlamConfig().tracking
+    chosen = {}
+    for max_age in (0, 60):
+        references = ReferenceSet(config, max_age)
+        for index in range(0, 125):
+            references.add(RigDepthFrame(index, pose(3.0 * index), {}, config))
+        chosen[max_age] = [k.index for k in references.select(pose(3.0 * 125), 125)]
+    assert min(chosen[0]) < 10                        # 375 degrees = the first turn's 15 degrees
+    assert all(125 - index <= 60 for index in chosen[60])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from gs_core import rosmsg, rosmsg_map
+from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.geometry import rotation_about_axis
 from gs_core.loop import LoopClosureResult
 from gs_core.loop.plausibility import implausible_correction
@@ -22,7 +22,7 @@ def _pose(x=0.0, yaw_deg=0.0):
 def _parsed_pose(mutate):
     msg = rosmsg.pose_msg(_pose(1.0))
     mutate(msg)
-    return rosmsg.pose_from_msg(rosmsg.deserialize(rosmsg.serialize(msg, "geometry_msgs/msg/Pose"),
+    return rosmsg.pose_from_msg(rosmsg.deserialize(rosmsg.serialize(msg),
                                                     "geometry_msgs/msg/Pose"))
 
 
@@ -50,8 +50,8 @@ def _block(n=3, means=0.0, ids=None):
 
 
 def _roundtrip(delta: MapDelta):
-    return rosmsg.deserialize(rosmsg.serialize(rosmsg_map.map_update(delta, 1), rosmsg_map.MAP_UPDATE),
-                              rosmsg_map.MAP_UPDATE)
+    return rosmsg.deserialize(rosmsg.serialize(rosmsg_map.map_update(delta, 1)),
+                              names.MAP_UPDATE_TYPE)
 
 
 def test_map_update_ids_and_versions_that_would_wrap_are_refused():
@@ -114,7 +114,7 @@ def test_a_calibration_with_huge_cameras_or_deep_nesting_is_refused():
 
 
 def test_images_and_camera_info_beyond_any_sensor_are_refused():
-    huge = rosmsg.msg_class(rosmsg.IMAGE)(header=rosmsg.header(1, "cam"), height=10 ** 6, width=10 ** 6,
+    huge = rosmsg.msg_class(names.IMAGE_TYPE)(header=rosmsg.header(1, "cam"), height=10 ** 6, width=10 ** 6,
                                            encoding="rgb8", is_bigendian=0, step=3 * 10 ** 6,
                                            data=np.zeros(3, np.uint8))
     with pytest.raises(rosmsg.MessageError, match="bad_size"):
@@ -129,8 +129,8 @@ def test_a_loop_closure_message_with_wrapping_frame_indices_is_refused():
     msg = rosmsg_map.loop_closure(LoopClosureResult(frame=3, partner=0, accepted=True, poses={1: _pose()}), 1)
     msg.frame_indices = np.array([2 ** 63 + 1], dtype=np.uint64)
     with pytest.raises(rosmsg.MessageError, match="below 2"):
-        rosmsg_map.loop_closure_from_msg(rosmsg.deserialize(rosmsg.serialize(msg, rosmsg_map.LOOP_CLOSURE),
-                                                            rosmsg_map.LOOP_CLOSURE))
+        rosmsg_map.loop_closure_from_msg(rosmsg.deserialize(rosmsg.serialize(msg),
+                                                            names.LOOP_CLOSURE_TYPE))
 
 
 def test_an_acknowledgement_of_a_frame_not_yet_sent_does_not_advance_a_lockstep_replay():

@@ -124,21 +124,44 @@ def _run_turn(degrees: float):
     config = SlamConfig.from_dict({"loop": {"tau_t": 12, "min_history_hits": 200},
                                    "mapping": {"iterations": 3, "iterations_keyframe": 5}})
     run = SequenceRun(source.rig, config)
+    builder, before = run.slam.builder, []
+    apply_loop = builder.apply_loop
+
+    def keeping_the_poses_before(proposal):
+        before.append(dict(builder.poses))
+        return apply_loop(proposal)
+
+    builder.apply_loop = keeping_the_poses_before
     for frame in source.frames():
         run.step(frame)
     run.slam.finish()
-    return run.slam
+    return run.slam, run.truth, list(source.frames()), before
 
 
 def test_a_full_turn_closes_a_loop_and_half_a_turn_does_not():
-    slam = _run_turn(370.0)
+    from tests.helpers import anchor_depth_errors_m
+    slam, truth, frames, before = _run_turn(370.0)
     accepted = [loop for loop in slam.loops if loop.accepted]
     assert accepted, [loop.reason for loop in slam.loops]
-    loop = accepted[0]
-    assert loop.frame >= 20 and loop.partner <= 3          # at 300+ degrees, back to the start
+    loop, j = accepted[0], accepted[0].frame
+    assert j >= 20 and loop.partner <= 3          # at 300+ degrees, back to the start
     assert loop.loop_edge.i == loop.partner and loop.seconds["pose_graph"] < 1.0
-    assert slam.poses[loop.frame] is not None and len(loop.graph) == 2     # pose graph, BA, pose graph
-    half = _run_turn(180.0)
+    assert len(loop.graph) == 1                   # the pose graph (no bundle adjustment by default)
+    # The closure is the trajectory: every pose it returned, and F_j moved by its correction...
+    assert len(before) == 1 and loop.poses.keys() == before[0].keys()
+    for k, T in loop.poses.items():
+        np.testing.assert_array_equal(slam.poses[k], T)
+    moved = np.linalg.norm(slam.poses[j][:3, 3] - before[0][j][:3, 3])
+    assert moved == pytest.approx(loop.correction_m, abs=1e-9) and moved > 1e-3
+    # ... towards the truth (measured: 0.99 cm off before, 0.14 cm after) ...
+    off = [np.linalg.norm(poses[j][:3, 3] - truth[j][:3, 3]) for poses in (before[0], slam.poses)]
+    assert off[1] < 0.5 * off[0], off
+    # ... and the Gaussians moved with their anchor frames: the tracking map still lies on the
+    # depth each frame measured, seen from the corrected poses (measured p90 3 mm; left
+    # behind by its poses, 15 mm).
+    errors = anchor_depth_errors_m(slam.tracking_map, slam.rig, frames, slam.poses)
+    assert np.isfinite(errors).mean() > 0.95 and np.percentile(errors, 90) < 0.005, np.percentile(errors, 90)
+    half, *_ = _run_turn(180.0)
     assert half.loops == [] and half.loop_detector.pending == []
 
 
@@ -204,7 +227,7 @@ def _drifted(at_the_loop, deg_per_frame: float = 0.05, **loop):
 def _close(run, candidate):
     builder, server = run.slam.builder, run.slam.loop_server
     before = dict(builder.poses)
-    proposal = server.closer.propose(candidate, server.poses, builder.tracking_map)
+    proposal = server.closer.propose(candidate, server.poses, builder.tracking_map, server.edge_references)
     assert proposal.accepted, proposal.reason
     return before, builder.apply_loop(proposal)
 
@@ -214,18 +237,22 @@ def _yaw_deg(a: np.ndarray, b: np.ndarray) -> float:
     return abs(float(np.degrees(np.arctan2(R[1, 0], R[0, 0]))))
 
 
-def test_a_loop_closure_removes_most_of_an_injected_drift_and_keeps_the_first_pose(at_the_loop):
-    run, candidate = _drifted(at_the_loop)
+@pytest.mark.parametrize("bundle_adjustment", [False, True])
+def test_a_loop_closure_removes_most_of_an_injected_drift_and_keeps_the_first_pose(at_the_loop,
+                                                                                    bundle_adjustment):
+    run, candidate = _drifted(at_the_loop, bundle_adjustment=bundle_adjustment)
     before, result = _close(run, candidate)
     truth, after, j = run.truth, run.slam.builder.poses, candidate.frame_index
     drift_before = _yaw_deg(truth[j], before[j])
     assert drift_before > 1.0
-    # Measured 1.12 -> 0.26 degrees; BA pulled to the (0.5 % scaled) encoder poses left 0.45.
+    # Measured 1.12 -> 0.26 degrees with the rendered edge and BA; BA pulled to the (0.5 %
+    # scaled) encoder poses left 0.45.
     assert _yaw_deg(truth[j], after[j]) < 0.35 * drift_before
-    assert [g.error_before for g in result.graph][1] < 1e4      # the last pass starts where BA left off
     assert np.abs(after[0] - before[0]).max() <= 1e-9            # the gauge: through PG, BA and the last PG
-    for key in ("relative_pose", "pose_graph", "bundle_adjustment", "pose_graph_2"):
-        assert key in result.summary()["seconds"]
+    if bundle_adjustment:
+        assert [g.error_before for g in result.graph][1] < 1e4  # the last pass starts where BA left off
+        for key in ("relative_pose", "pose_graph", "bundle_adjustment", "pose_graph_2"):
+            assert key in result.summary()["seconds"]
 
 
 def test_the_bin_size_changes_the_bundle_adjustment(at_the_loop):
@@ -238,3 +265,33 @@ def test_the_bin_size_changes_the_bundle_adjustment(at_the_loop):
     assert adjusted[0].keys() == adjusted[1].keys()
     moved = max(np.linalg.norm(adjusted[0][k][:3, 3] - adjusted[1][k][:3, 3]) for k in adjusted[0])
     assert moved > 1e-5      # one bin of five couples its neighbours; bins of one are each alone
+
+
+def test_the_geometric_loop_edge_measures_the_true_relative_pose_under_an_injected_drift(at_the_loop):
+    def error_deg(method):
+        run, candidate = _drifted(at_the_loop, edge_method=method)
+        builder, server = run.slam.builder, run.slam.loop_server
+        edge = server.closer.loop_edge(candidate, server.poses, builder.tracking_map, server.edge_references)
+        true_edge = invert(run.truth[edge.i]) @ run.truth[edge.j]
+        odometry_edge = invert(server.poses[edge.i]) @ server.poses[edge.j]
+        assert _yaw_deg(true_edge, odometry_edge) > 1.0          # the injected drift
+        return candidate.frame_index - edge.i, _yaw_deg(true_edge, edge.T_ij)
+
+    age, geometric = error_deg("geometric")
+    assert age >= 12                           # a stored frame tau_t frames older at least
+    _, rendered = error_deg("render")
+    # Measured at 80x60: geometric 0.03 degrees, the paper's render edge 0.31.
+    assert geometric < 0.05 and geometric < 0.5 * rendered
+
+
+def test_a_loop_that_agrees_with_the_odometry_is_not_closed(at_the_loop):
+    import copy
+    from gs_core.loop.closure import NOTHING_TO_CORRECT
+    run, candidate = copy.deepcopy(at_the_loop)
+    builder, server = run.slam.builder, run.slam.loop_server
+    first = min(server.poses)
+    exact = {k: server.poses[first] @ invert(run.truth[first]) @ run.truth[k] for k in server.poses}
+    proposal = server.closer.propose(candidate, exact, builder.tracking_map, server.edge_references)
+    assert not proposal.accepted and proposal.reason == NOTHING_TO_CORRECT, proposal.reason
+    run.config.loop.min_correction_sigmas = 0.0
+    assert server.closer.propose(candidate, exact, builder.tracking_map, server.edge_references).accepted

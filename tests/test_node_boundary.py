@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from gs_core import rosmsg
+from gs_conversions import names, rosmsg
 from gs_core.rig import default_rig
 from rigsplat.rosutil import RELIABLE_QOS, message_type
 
@@ -13,7 +13,8 @@ TRIGGER = "std_srvs/srv/Trigger"
 
 
 def test_a_raising_callback_service_or_timer_is_counted_and_the_node_goes_on(ros):
-    from rigsplat.node_base import CountingNode, Param
+    from rigsplat.node_base import CountingNode
+    from rigsplat.parameters import Param
     ros()
     node = CountingNode("boundary_test", {"max_message_mb": Param(1.0, "a small limit to cross")})
     try:
@@ -22,7 +23,7 @@ def test_a_raising_callback_service_or_timer_is_counted_and_the_node_goes_on(ros
         def decoder_that_fails(data: bytes):
             handled.append(len(data))
             raise RuntimeError("unpack_from requires a buffer of at least 4 bytes")
-        sub = node.create_subscription(message_type(rosmsg.STRING), "boundary_in", decoder_that_fails,
+        sub = node.create_subscription(message_type(names.STRING_TYPE), "boundary_in", decoder_that_fails,
                                        RELIABLE_QOS, raw=True)
         sub.callback(b"abc")
         sub.callback(bytes(2 * 2 ** 20))            # over max_message_mb: never reaches the decoder
@@ -47,7 +48,7 @@ def test_the_first_calibration_is_latched_and_a_rival_or_a_deeply_nested_one_is_
         first, rival = default_rig(64, 48), default_rig(80, 60)
 
         def send(text: str):
-            node._on_calibration(rosmsg.serialize(rosmsg.string_msg(text), rosmsg.STRING))
+            node._on_calibration(rosmsg.serialize(rosmsg.string_msg(text)))
         send(first.to_yaml())
         send(rival.to_yaml())
         send("[" * 50_000 + "]" * 50_000)

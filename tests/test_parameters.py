@@ -13,18 +13,12 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 
-from rigsplat.node_base import CountingNode, Param, ParameterError, SlamNode
+from rigsplat.node_base import CountingNode, ParameterError, SlamNode
+from tests.helpers import load_script
 from tests.ros_processes import REPO
 
 
-def _load_tables():
-    spec = importlib.util.spec_from_file_location("parameter_tables", REPO / "scripts" / "parameter_tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-TABLES = _load_tables()
+TABLES = load_script("parameter_tables")
 NODES = sorted(TABLES.NODES)
 
 

@@ -59,9 +59,11 @@ def make_scene(name: str, dtype=torch.float64, seed: int = 0):
         scales = torch.cat([0.002 + 0.05 * rand(len(z)), 0.02 + 0.1 * rand(40)])
     elif name == "image_border":
         # Centres on, just inside and up to a few sigma outside the image edges.
-        u = torch.cat([torch.tensor([-6.0, -2.5, -0.5, 0.0, 0.4]), INTR.width - 1 + torch.tensor([-0.4, 0.0, 0.5, 2.5, 6.0])])
+        u = torch.cat([torch.tensor([-6.0, -2.5, -0.5, 0.0, 0.4]),
+                       INTR.width - 1 + torch.tensor([-0.4, 0.0, 0.5, 2.5, 6.0])])
         v = INTR.height * rand(10)
-        uv = torch.cat([torch.stack([u, v], 1), torch.stack([v * INTR.width / INTR.height, u * INTR.height / INTR.width], 1)])
+        uv = torch.cat([torch.stack([u, v], 1),
+                        torch.stack([v * INTR.width / INTR.height, u * INTR.height / INTR.width], 1)])
         z = 2.0 + rand(20)
         p = torch.stack([(uv[:, 0] - INTR.cx) / INTR.fx * z, (uv[:, 1] - INTR.cy) / INTR.fy * z, z], 1)
         scales = 0.02 + 0.06 * rand(20)
@@ -400,14 +402,77 @@ def test_gsplat_failure_falls_back_with_a_message(monkeypatch):
         assert select_backend("auto", torch.device("cuda")) == "reference"
 
 
-@pytest.mark.skipif(not torch.cuda.is_available() or cuda_backend.gsplat_status()[0] is None,
-                    reason="needs CUDA and gsplat")
-def test_gsplat_matches_reference_on_cuda():
-    rig = default_rig(40, 30)
-    gaussians = Gaussians(*(t.float().cuda() for t in _rig_scene(rig, T_WORLD_RIG)))
-    fast = render(gaussians, rig.cameras, T_WORLD_RIG, backend="gsplat")
-    ref = render(gaussians, rig.cameras, T_WORLD_RIG, backend="reference")
-    for a, b in zip(fast, ref):
-        # gsplat's own rules (alpha clamp 0.999, tile-cut footprint) differ at the edges only.
-        assert (a.color - b.color).abs().mean() < 5e-3
-        assert (a.silhouette - b.silhouette).abs().mean() < 5e-3
+def _gsplat_skip_reason() -> str | None:
+    if not torch.cuda.is_available():
+        return "needs CUDA (torch.cuda.is_available() is False) and gsplat"
+    module, reason = cuda_backend.gsplat_status()
+    return None if module is not None else f"needs gsplat on CUDA: {reason}"
+
+
+def _agreeable_scene(rig, T_world_rig, count_per_camera=20, seed=3):
+    """Gaussians where gsplat's rules and ours coincide: centres well inside every image
+    (no footprint cut at a border), opacities at most 0.3 (so alpha >= 1/255 already lies
+    within the 3-sigma ellipse and neither alpha clamp, 0.99 nor 0.999, is reached) and few
+    enough overlaps that no pixel's transmittance reaches 1e-4."""
+    gen = torch.Generator().manual_seed(seed)
+    rand = lambda n: torch.rand(n, generator=gen, dtype=torch.float64)  # noqa: E731
+    means = []
+    for cam in rig.cameras:
+        z = 1.0 + 2.0 * rand(count_per_camera)
+        u, v = cam.width * (0.2 + 0.6 * rand(count_per_camera)), cam.height * (0.2 + 0.6 * rand(count_per_camera))
+        p = torch.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z, torch.ones_like(z)], 1)
+        means.append((p @ torch.as_tensor(T_world_rig @ cam.T_base_cam).T)[:, :3])
+    n = count_per_camera * len(rig.cameras)
+    return Gaussians(torch.cat(means), 0.03 + 0.05 * rand(n), rand(n * 3).reshape(n, 3), 0.05 + 0.25 * rand(n))
+
+
+def renders_and_gradients(backend: str, gaussians: Gaussians, rig, T_world_rig, cotangents, dtype):
+    """Every camera's colour, depth and silhouette, and the gradients of sum(output x
+    cotangent) with respect to the means, scales, colours, opacities and the rig pose delta."""
+    leaves = [t.detach().to(dtype).clone().requires_grad_(True) for t in gaussians]
+    xi = torch.zeros(6, dtype=leaves[0].dtype, device=leaves[0].device, requires_grad=True)
+    outputs = render(Gaussians(*leaves), rig.cameras, T_world_rig, xi, backend=backend)
+    rendered = [t for o in outputs for t in (o.color, o.depth, o.silhouette)]
+    loss = sum((t * w.to(dtype)).sum() for t, w in zip(rendered, cotangents))
+    grads = torch.autograd.grad(loss, [*leaves, xi], allow_unused=True)
+    return [t.detach() for t in rendered], [torch.zeros_like(t) if g is None else g
+                                            for t, g in zip([*leaves, xi], grads)]
+
+
+def compare_with_reference(backend: str, device: torch.device, dtype=torch.float32, seed: int = 0):
+    """`backend` (in `dtype`) against the reference in float64 on an agreeable scene: values pixel by
+    pixel, and gradients through both backends' backward passes under the same random
+    cotangents (as gsplat's own tests check its kernels against its PyTorch reference)."""
+    rig = default_rig(64, 48)
+    gaussians = Gaussians(*(t.to(device) for t in _agreeable_scene(rig, T_WORLD_RIG)))
+    gen = torch.Generator().manual_seed(seed)
+    cotangents = [torch.randn(shape, generator=gen, dtype=torch.float64).to(device)
+                  for _ in rig.cameras for shape in ((48, 64, 3), (48, 64), (48, 64))]
+    ref_out, ref_grads = renders_and_gradients("reference", gaussians, rig, T_WORLD_RIG, cotangents, torch.float64)
+    out, grads = renders_and_gradients(backend, gaussians, rig, T_WORLD_RIG, cotangents, dtype)
+    names = [f"{cam.name} {what}" for cam in rig.cameras for what in ("color", "depth", "silhouette")]
+    assert all(o.abs().max() > 0.1 for o in ref_out), "every camera sees the scene"
+    for a, b, what in zip(out, ref_out, names):
+        # float32 against float64: a pixel whose alpha lies at 1/255 within rounding may be
+        # covered by one and not the other, which moves that pixel by at most 1/255 of a value.
+        err = (a.to(b.dtype) - b).abs()
+        scale = b.abs().max().item()
+        assert err.max() <= 5e-3 * scale and err.mean() <= 1e-5 * scale, \
+            f"{backend} {what}: max error {err.max():.3g}, mean {err.mean():.3g} (values up to {scale:.3g})"
+    for a, b, what in zip(grads, ref_grads, ("means", "scales", "colors", "opacities", "pose delta")):
+        err = (a.to(b.dtype) - b).norm().item()
+        assert b.norm() > 0 and err <= 1e-3 * b.norm().item(), \
+            f"{backend} d/d{what}: |error| {err:.3g} against |gradient| {b.norm():.3g}"
+
+
+@pytest.mark.skipif(_gsplat_skip_reason() is not None, reason=_gsplat_skip_reason() or "")
+@pytest.mark.parametrize("seed", [0, 1])
+def test_gsplat_matches_reference_in_values_and_gradients_on_cuda(seed):
+    compare_with_reference("gsplat", torch.device("cuda"), seed=seed)
+
+
+def test_the_gsplat_comparison_passes_the_cpu_kernel():
+    """The comparison above, run where CI can run it: the CPU kernel in float32 (gsplat's
+    precision) against the float64 reference. test_kernel_matches_reference_in_float64 is the
+    exact kernel-level check; this one keeps the gsplat test's own code and bounds honest."""
+    compare_with_reference("cpu", torch.device("cpu"))

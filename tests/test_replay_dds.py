@@ -3,7 +3,7 @@ import json
 import subprocess
 import sys
 
-from gs_core.bagio import RigBag
+from gs_conversions.bagio import RigBag
 from tests.ros_processes import REPO, Process, start_node
 
 SAMPLE_BAG = REPO / "bags" / "sample_room3_160x120"

@@ -1,7 +1,7 @@
 """rig_driver over DDS, between separate processes."""
 import sys
 
-from tests.ros_processes import Process, read_probe, start_node, start_probe, REPO
+from tests.ros_processes import Process, REPO, drive_into_probe, read_probe, start_node, start_probe
 
 IMAGE = "sensor_msgs/msg/Image"
 RIG_FRAME = "gs_interfaces/msg/RigFrame"
@@ -19,23 +19,17 @@ def image_topics():
 
 def test_sim_source_delivers_95_percent_of_frames_at_30hz_320x240(tmp_path):
     frames = 60
-    probe, out = start_probe(tmp_path, {**image_topics(), "/rig/frame": RIG_FRAME}, duration=40, until=frames)
-    assert probe.wait_for_log("probe ready", 20), probe.log()
-    driver = start_node("rig_driver.node", tmp_path, {
+    result, log = drive_into_probe(tmp_path, {**image_topics(), "/rig/frame": RIG_FRAME}, {
         "source": "sim", "sim_frames": frames, "sim_width": 320, "sim_height": 240, "rate": 1.0,
-        "wait_for_subscribers": 1})
-    try:
-        result = read_probe(probe, out, timeout=60)
-        assert driver.wait(30) == 0, driver.log()
-    finally:
-        driver.stop()
+        "wait_for_subscribers": 1}, until=frames)
     for topic in image_topics():
-        assert result["counts"][topic] >= 0.95 * frames, (topic, result["counts"], driver.log())
+        assert result["counts"][topic] >= 0.95 * frames, (topic, result["counts"], log)
     assert result["counts"]["/rig/frame"] >= 0.95 * frames, result["counts"]
     assert result["last"]["/rig/frame"]["cameras"] == list(CAMERAS)
 
 
 def test_live_source_synchronises_camera_topics_into_rig_frames(tmp_path):
+    """Without a calibration file: the extrinsics come from the sim driver's /tf_static."""
     frames = 40
     live = start_node("rig_driver.node", tmp_path, {"source": "live", "stats_period_s": 1.0}, name="live")
     assert live.wait_for_log("live: synchronising", 30), live.log()
@@ -61,8 +55,12 @@ def test_live_source_synchronises_camera_topics_into_rig_frames(tmp_path):
 
 
 def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path):
+    from gs_core.rig import default_rig
+    calibration = tmp_path / "rig.yaml"      # live mode needs the extrinsics (no /tf_static here)
+    default_rig().save(calibration)
     live = start_node("rig_driver.node", tmp_path, {"source": "live", "stats_period_s": 0.5,
-                                                    "reliable_frames": True}, name="live")
+                                                    "reliable_frames": True, "calibration": str(calibration)},
+                      name="live")
     assert live.wait_for_log("live: synchronising", 30), live.log()
     probe, out = start_probe(tmp_path, {"/rig/frame": RIG_FRAME, "/diagnostics": DIAGNOSTICS}, duration=25,
                              reliable=True)

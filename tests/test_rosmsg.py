@@ -1,15 +1,15 @@
 import numpy as np
 import pytest
 
-from gs_core import rosmsg
+from gs_conversions import names, rosmsg
 from tests.helpers import small_rig, synthetic_frames
 
 
 def test_rig_frame_round_trip_through_cdr():
     rig = small_rig()
     frame = synthetic_frames(rig, 2)[1]
-    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig), rosmsg.RIG_FRAME_MSG)
-    back, back_rig = rosmsg.rig_frame_from_msg(rosmsg.deserialize(data, rosmsg.RIG_FRAME_MSG), rig)
+    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig))
+    back, back_rig = rosmsg.rig_frame_from_msg(rosmsg.deserialize(data, names.RIG_FRAME_TYPE), rig)
     assert back.index == 1 and back.timestamp == pytest.approx(frame.timestamp, abs=1e-6)
     np.testing.assert_allclose(back.T_world_rig_gt, frame.T_world_rig_gt, atol=1e-12)
     for cam in rig.cameras:
@@ -23,12 +23,12 @@ def test_cdr_is_understood_by_rclpy_both_ways():
     from gs_interfaces.msg import RigFrame
     rig = small_rig()
     frame = synthetic_frames(rig, 2)[1]
-    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig), rosmsg.RIG_FRAME_MSG)
+    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig))
     theirs = deserialize_message(data, RigFrame)
     assert theirs.frame_index == 1 and [c.name for c in theirs.cameras] == list(rig.camera_names)
     assert bytes(theirs.cameras[2].color.data) == frame.images["down"].rgb.tobytes()
     assert theirs.cameras[0].depth.encoding == "16UC1"
-    back, _ = rosmsg.rig_frame_from_msg(rosmsg.deserialize(serialize_message(theirs), rosmsg.RIG_FRAME_MSG), rig)
+    back, _ = rosmsg.rig_frame_from_msg(rosmsg.deserialize(serialize_message(theirs), names.RIG_FRAME_TYPE), rig)
     assert np.array_equal(back.images["mid"].rgb, frame.images["mid"].rgb)
     np.testing.assert_allclose(back.T_world_rig_gt, frame.T_world_rig_gt, atol=1e-12)
 
@@ -37,7 +37,7 @@ def _image(encoding, width=4, height=3, step=None, payload=None, big_endian=0):
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "16UC1": 2, "32FC1": 4, "mono8": 1}[encoding]
     step = step or width * channels
     data = np.arange(step * height, dtype=np.uint8) if payload is None else payload
-    return rosmsg.msg_class(rosmsg.IMAGE)(header=rosmsg.header(0, "x"), height=height, width=width,
+    return rosmsg.msg_class(names.IMAGE_TYPE)(header=rosmsg.header(0, "x"), height=height, width=width,
                                           encoding=encoding, is_bigendian=big_endian, step=step, data=data)
 
 

@@ -372,7 +372,7 @@ def test_default_sequences_are_unchanged_bit_for_bit(config, digests):
 
 
 def test_the_committed_bag_is_still_what_the_simulator_makes():
-    from gs_core.bagio import RigBag
+    from gs_conversions.bagio import RigBag
     bag_path = Path(__file__).resolve().parents[1] / "bags" / "sample_room3_160x120"
     with RigBag(bag_path) as bag, RigSimulator(SimConfig(width=160, height=120, frames=40)) as sim:
         count = 0
@@ -575,7 +575,8 @@ def test_rig_geometry_options_place_the_cameras():
         assert math.degrees(math.asin(down[2, 2])) == pytest.approx(-42.0)
         frame = sim.frame(1)
         for cam in sim.rig.cameras:
-            assert np.array_equal(sim.render(cam, frame.T_world_rig_gt @ cam.T_base_cam).rgb, frame.images[cam.name].rgb)
+            rendered = sim.render(cam, frame.T_world_rig_gt @ cam.T_base_cam)
+            assert np.array_equal(rendered.rgb, frame.images[cam.name].rgb)
     with RigSimulator(SimConfig(width=DRIFT_W, height=DRIFT_H, frames=1)) as default:
         for a, b in zip(default.rig.cameras, default_rig(DRIFT_W, DRIFT_H).cameras):
             np.testing.assert_array_equal(a.T_base_cam, b.T_base_cam)
@@ -590,7 +591,9 @@ def test_the_workshop_is_another_room():
 
 
 def test_cli_names_match_the_simulators():
-    from rigsplat.cli import SIM_DEPTH_NOISE, SIM_NOISE, SIM_SCENES, build_parser
+    from gs_core.sim.choices import DEPTH_NOISE_NAMES as SIM_DEPTH_NOISE, NOISE_NAMES as SIM_NOISE, \
+        SCENE_NAMES as SIM_SCENES
+    from rigsplat.cli import build_parser
     assert SIM_SCENES == tuple(SCENES)
     assert (None,) + SIM_NOISE == NOISE_MODELS
     assert SIM_DEPTH_NOISE == DEPTH_NOISE_MODELS
@@ -601,7 +604,7 @@ def test_cli_names_match_the_simulators():
 
 
 def test_dataset_and_bag_carry_the_encoder_reading_and_the_ground_truth(tmp_path):
-    from gs_core.bagio import RigBag, write_bag
+    from gs_conversions.bagio import RigBag, write_bag
     from gs_core.dataset import Dataset
     from rigsplat.cli import main
     out = tmp_path / "seq"

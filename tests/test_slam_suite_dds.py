@@ -12,7 +12,7 @@ import pytest
 
 from gs_core.config import SlamConfig
 from gs_core.runner import camera_ate_cm, run_sequence
-from gs_core.sources import from_path
+from gs_conversions.sources import from_path
 from rigsplat.launch import launch
 from tests.helpers import FAST_SLAM, assert_same_map
 from tests.test_cli_run import BAG
@@ -85,8 +85,9 @@ def test_another_stack_gets_tf_odometry_path_and_the_map_cloud_with_standard_typ
     assert all(seen["seen"][key] > 0 for key in ("tf", "tf_static", "odometry", "path", "pose", "cloud")), seen["seen"]
     assert seen["path_poses"] == 40
     assert seen["cloud_fields"][:4] == ["x", "y", "z", "rgb"] and seen["cloud_points"] > 1000
-    # map -> odom -> rig_base -> cam_mid from /tf and /tf_static is the last pose times the extrinsic.
-    expected = np.array(seen["pose"]) @ np.array(seen["rig_base_to_cam_mid"])
+    # map -> odom -> rig_mount -> rig_base -> cam_mid from /tf and /tf_static is the last pose (the
+    # mount's) times the motor turn and the extrinsic.
+    expected = np.array(seen["pose"]) @ np.array(seen["mount_to_cam_mid"])
     np.testing.assert_allclose(np.array(seen["map_to_cam_mid"]), expected, atol=1e-6)
 
 
@@ -110,7 +111,7 @@ def _call(node, client, request, timeout=120.0):
 def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load(suite_run, tmp_path):
     """The state the mapper saved at the end of the run, loaded by a new mapper process."""
     import rclpy
-    from gs_core import rosmsg
+    from gs_conversions import rosmsg
     from rigsplat.rosutil import from_rclpy, message_type, to_rclpy
     from tests.ros_processes import start_node
     root, _, _ = suite_run
@@ -128,13 +129,13 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
         reset = node.create_client(message_type("std_srvs/srv/Trigger"), "/gs_mapper/reset")
         render = node.create_client(message_type("gs_interfaces/srv/RenderView"), "/gs_mapper/render")
         view = message_type("gs_interfaces/srv/RenderView").Request(
-            camera="mid", pose=to_rclpy(rosmsg.pose_msg(frame.T_world_rig_gt), "geometry_msgs/msg/Pose"))
+            camera="mid", pose=to_rclpy(rosmsg.pose_msg(frame.T_world_rig_gt)))
 
         def rendered():
             answer = _call(node, render, view)
             assert answer.success, answer.message
-            return (rosmsg.color_to_numpy(from_rclpy(answer.color, rosmsg.IMAGE)),
-                    rosmsg.depth_to_numpy(from_rclpy(answer.depth, rosmsg.IMAGE)))
+            return (rosmsg.color_to_numpy(from_rclpy(answer.color)),
+                    rosmsg.depth_to_numpy(from_rclpy(answer.depth)))
 
         color, depth = rendered()
         observed = frame.images["mid"]

@@ -35,11 +35,11 @@ def test_a_resumed_builder_goes_on_exactly_as_the_one_that_saved(run, tmp_path):
     frames = run[1]
     builder = _builder(run, 3)
     publisher = MapPublisher()
-    publisher.delta(builder.tracked_map)
+    publisher.delta(builder.map_for_tracking)
     save_state(tmp_path, builder, publisher)
     resumed, resumed_publisher = load_state(tmp_path)
     assert resumed_publisher.version == publisher.version == 1
-    assert resumed_publisher.delta(resumed.tracked_map) is None        # it knows what replicas hold
+    assert resumed_publisher.delta(resumed.map_for_tracking) is None        # it knows what replicas hold
     assert sorted(resumed.poses) == [0, 1, 2] and len(resumed.keyframes.keyframes) == len(builder.keyframes.keyframes)
     for b in (builder, resumed):
         b.add(frames[3], frames[3].T_world_rig_gt)

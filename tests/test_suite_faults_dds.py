@@ -5,15 +5,17 @@ import os
 import signal
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gs_core.config import SlamConfig
 from gs_core.dataset import read_trajectory
 from gs_core.gaussian_map import GaussianMap
 from gs_core.runner import camera_ate_cm, run_sequence
-from gs_core.sources import from_path
+from gs_core.sources import simulated
+from gs_conversions.sources import from_path
 from rigsplat.launch import launch
-from tests.helpers import FAST_SLAM, assert_same_map
+from tests.helpers import FAST_SLAM, anchor_depth_errors_m, assert_same_map
 from tests.test_cli_run import BAG
 
 FRAMES = 40
@@ -100,9 +102,13 @@ def test_real_time_replay_drops_frames_it_cannot_take_counts_them_and_goes_on(re
 # --- a loop closed through the nodes ----------------------------------------------------------
 @pytest.fixture(scope="module")
 def loop_run(tmp_path_factory, ros_domain_id):
-    """A simulated 375-degree turn at 15 degrees a frame (80x60), tau_t half a turn."""
+    """A simulated 375-degree turn at 15 degrees a frame (80x60), tau_t half a turn. The loop
+    edge is the paper's rendered one and every loop is closed: on this clean turn geometric
+    tracking leaves nothing for a geometric edge to correct (the loop would rightly not be
+    closed), and what is tested here is that a correction travels through the nodes."""
     root = tmp_path_factory.mktemp("loop")
-    config = _config(root, {"loop": {"tau_t": 12, "min_history_hits": 200},
+    config = _config(root, {"loop": {"tau_t": 12, "min_history_hits": 200, "edge_method": "render",
+                                     "min_correction_sigmas": 0.0},
                             "mapping": {"iterations": 3, "iterations_keyframe": 5}})
     source = {"source": "sim", "sim_deg": 15.0, "sim_frames": 26, "sim_width": 80, "sim_height": 60}
     result = launch(source, root / "dds", lockstep=True, config=config, expected_frames=26, progress=False,
@@ -116,6 +122,19 @@ def test_a_full_turn_closes_a_loop_over_dds_and_the_mappers_gaussians_move(loop_
     assert result["loops_applied"], (result["final_optimisation"], result["counts"]["gs_loop"])
     loop = result["loops_applied"][0]
     assert loop["frame_j"] >= 20 and loop["frame_i"] <= 3, loop        # 300+ degrees back to the start
-    assert result["counts"]["gs_mapper"]["gaussians_moved"] > 0
+    assert loop["correction_m"] > 1e-3 and result["counts"]["gs_mapper"]["loops_applied"] >= 1, loop
+    # The mapper's Gaussians moved with the corrected poses: its tracking map still lies on the
+    # depth each frame measured, seen from the final trajectory. A map left behind by its poses
+    # is off by the correction (the same run offline: 90th percentile 3 mm; 15 mm with the
+    # Gaussian updating switched off).
+    source = simulated("room", 15.0, None, 26, 80, 60)
+    frames = list(source.frames())
+    stamps, poses = read_trajectory(root / "dds" / "trajectory.txt")
+    frame_stamps = np.array([frame.timestamp for frame in frames])      # 1/30 s apart
+    nearest = [int(np.abs(frame_stamps - t).argmin()) for t in stamps]
+    assert all(abs(frame_stamps[k] - t) < 1e-3 for k, t in zip(nearest, stamps))
+    final = {frames[k].index: T for k, T in zip(nearest, poses)}
+    errors = anchor_depth_errors_m(GaussianMap.load_ply(root / "dds" / "tracking_map.ply"), source.rig, frames, final)
+    assert np.isfinite(errors).mean() > 0.95 and np.percentile(errors, 90) < 0.005, np.percentile(errors, 90)
     assert result["counts"]["gs_tracker"]["loops_applied"] >= 1        # re-based its pose
     assert_same_map(root / "dds" / "tracker_replica.ply", root / "dds" / "tracking_map.ply", min_gaussians=100)

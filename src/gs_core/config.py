@@ -121,6 +121,14 @@ class TrackingConfig:
     icp_reference_max_deg: float = 25.0
     icp_reference_count: int = 3
     icp_reference_last: bool = True
+    # Which kept references a frame may align to: "novel", only frames within loop.tau_t
+    # frames of it (the paper's timestamp split carried over to the geometric method), or
+    # "all": a rig that has turned once then aligns to the first turn's frames, which closes
+    # the loop in tracking but snaps only the last frames onto the first. MEASURED (room3n2,
+    # whole turn, 160x120, mid camera, ATE cm / rotation RMSE deg / last frame deg): all, no
+    # loop closure 0.190 / 0.067 / 0.034; novel, no loop closure 0.191 / 0.074 / 0.117;
+    # novel + loop closure (geometric edge, no BA) 0.132 / 0.023 / 0.015.
+    icp_references: str = "novel"
     # The encoder in the geometric method: "absolute" is a prior on T_world_base Rot(axis, s a),
     # "increment" on the last pose times the encoder's turn since the last frame (blind to a
     # creeping base), "none" only starts from it. All start from the increment. Measured on
@@ -205,6 +213,15 @@ class LoopConfig:
     render_downsample: int = 2            # the SSIM renders are made at 1/2 resolution
     window: int = 5                       # close on the best of at most this many consecutive candidates
     min_interval: int = 10                # frames between two loop closures
+    # The loop edge: "geometric" aligns the candidate's three cameras (point-to-plane, as
+    # geometric tracking) to the stored frame nearest its pose among those at least tau_t
+    # frames older; "render" is the paper's: tracking against the history Gaussians.
+    edge_method: str = "geometric"
+    edge_reference_spacing_deg: float = 10.0   # the loop server keeps a frame every this many degrees
+    # A loop edge within this many loop sigmas of the odometry (translation and rotation) has
+    # nothing to correct: closing it would only add the edge's and the bundle adjustment's
+    # noise (measured on a drift-free turn: 0.49 -> 1.23 mm). 0 closes every loop.
+    min_correction_sigmas: float = 0.5
     odometry_sigma_rotation: float = 0.002     # rad, per odometry edge
     odometry_sigma_translation: float = 0.002  # m
     loop_sigma_rotation: float = 0.001         # rad, per loop edge
@@ -213,7 +230,12 @@ class LoopConfig:
     reject_sigma: float = 5.0             # a loop edge this many sigmas off the odometry is dropped
     gaussian_update: bool = True          # mu* = T_opt T_origin^-1 mu after the pose graph
     refine_iterations: int = 0            # ablation: map refinement after the pose graph (paper: 3000)
-    bundle_adjustment: bool = True        # bin-wise pose refinement, then a last pose graph
+    # Bin-wise pose refinement against the map, then a last pose graph (the paper). MEASURED
+    # (room3n2, 160x120, novel references, geometric edge): with it 0.169 cm / 0.123 deg /
+    # 27.57 dB keyframe PSNR, without 0.132 cm / 0.023 deg / 27.92 dB (no loop: 0.191 /
+    # 0.074 / 27.87): rendering the middle camera against the map measures a pose less well
+    # than the geometric edge and odometry it then overrides, so it is off by default.
+    bundle_adjustment: bool = False
     bin_size: int = 5                     # N: frames per bin, optimised as one batch
     # Coarse to fine: per level the resolution and the most iterations of the bin's Adam.
     # MEASURED (room n2 320x240, loop 108-0, 44 stored frames, 2 loaded cores): [10, 5] BA
@@ -273,10 +295,13 @@ class SlamConfig:
 
 def baseline_splatam_like() -> SlamConfig:
     """The comparison baseline: the middle camera only (tracked, densified and mapped),
-    constant velocity of the pose, the whole map rendered (no timestamps), no loop."""
+    render-and-compare tracking at constant velocity of the pose, the whole map rendered (no
+    timestamps), no loop."""
+    from .rig import MIDDLE_CAMERA
     config = SlamConfig()
-    config.tracking.cameras = ["mid"]
-    config.mapping.cameras = ["mid"]
+    config.tracking.method = "render"
+    config.tracking.cameras = [MIDDLE_CAMERA]
+    config.mapping.cameras = [MIDDLE_CAMERA]
     config.tracking.use_motor_prior = False
     config.loop.enabled = False
     config.loop.timestamps = False
@@ -364,6 +389,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "tracking.encoder_sigma_floor_translation": _SIGMA, "tracking.encoder_sigma_floor_rotation": _SIGMA,
     "loop.bundle_scales": (1e-3, 1.0), "loop.bundle_odometry_weight": (0.0, 1e6),
     "loop.bundle_sigma_rotation": _SIGMA, "loop.bundle_sigma_translation": _SIGMA,
+    "loop.edge_reference_spacing_deg": (0.0, 360.0), "loop.min_correction_sigmas": (0.0, 1e3),
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "device": ("auto", "cpu", "cuda"), "backend": ("auto", "cpu", "reference", "gsplat"),
@@ -371,7 +397,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "tracking.prior": ("none", "last", "velocity"), "mapping.forgetting_render": ("novel", "all"),
     "loop.bundle_prior": ("pose_graph", "encoder", "none"),
     "tracking.method": ("geometric", "render"), "tracking.encoder_prior": ("increment", "absolute", "none"),
-    "tracking.icp_association": ("bilinear", "nearest"),
+    "tracking.icp_association": ("bilinear", "nearest"), "tracking.icp_references": ("all", "novel"),
+    "loop.edge_method": ("geometric", "render"),
 }
 
 

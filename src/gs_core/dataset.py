@@ -24,7 +24,7 @@ import numpy as np
 from .durable import atomic_write_text
 from .frames import CameraImage, RigFrameData
 from .geometry import invert, pose_to_transform, transform_to_pose
-from .rig import CalibrationError, CameraModel, Rig
+from .rig import MIDDLE_CAMERA, CalibrationError, CameraModel, Rig
 
 RIG_FILE = "rig.yaml"
 MOTOR_FILE = "motor.txt"
@@ -267,7 +267,7 @@ def _associate(reference: list[float], others: list[float], max_difference: floa
 
 
 def import_tum(tum_root: str | Path, out_root: str | Path, K: np.ndarray = TUM_DEFAULT_K,
-               depth_scale: float = TUM_DEPTH_SCALE, camera_name: str = "mid",
+               depth_scale: float = TUM_DEPTH_SCALE, camera_name: str = MIDDLE_CAMERA,
                max_difference: float = 0.02) -> Dataset:
     """Convert a plain TUM RGB-D sequence into a one-camera rig sequence (no motor).
 

@@ -198,8 +198,9 @@ class GaussianMap:
         return ~self.history_mask(current_frame, tau)
 
     def correct_anchor_frames(self, old_poses: Mapping[int, np.ndarray],
-                              new_poses: Mapping[int, np.ndarray]) -> None:
-        """Move every Gaussian rigidly with its anchor frame: mu* = T_new T_old^-1 mu.
+                              new_poses: Mapping[int, np.ndarray]) -> int:
+        """Move every Gaussian rigidly with its anchor frame: mu* = T_new T_old^-1 mu; returns
+        how many Gaussians moved (those whose anchor frame's pose changed).
 
         old_poses / new_poses map anchor frame indices to the frame's pose (4x4, e.g. the rig
         pose) before and after optimisation; frames absent from them stay put. Scales are
@@ -208,19 +209,23 @@ class GaussianMap:
         if set(old_poses) != set(new_poses):
             raise ValueError("old_poses and new_poses must cover the same anchor frames")
         if not old_poses or not len(self):
-            return
+            return 0
         frames, inverse = torch.unique(self.anchor_frame, return_inverse=True)
         corrections = torch.eye(4, dtype=torch.float64).repeat(len(frames), 1, 1)
+        changed = torch.zeros(len(frames), dtype=torch.bool)
         for row, frame in enumerate(frames.tolist()):
             if frame in old_poses:
                 T_old = np.asarray(old_poses[frame], dtype=np.float64)
                 T_new = np.asarray(new_poses[frame], dtype=np.float64)
                 corrections[row] = torch.as_tensor(T_new @ np.linalg.inv(T_old))
+                changed[row] = not np.array_equal(T_old, T_new)
+        moved_count = int(changed.to(inverse.device)[inverse].sum())
         corrections = corrections.to(self.device)[inverse]
         with torch.no_grad():
             means = self.means.to(torch.float64)
             moved = (corrections[:, :3, :3] @ means[:, :, None]).squeeze(2) + corrections[:, :3, 3]
             self.means.copy_(moved.to(self.dtype))
+        return moved_count
 
     # --- files ----------------------------------------------------------------------------
     def save_ply(self, path: str | Path) -> None:

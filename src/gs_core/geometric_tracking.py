@@ -36,6 +36,12 @@ from .tracking import TrackingResult, rotation_vector, tracked_cameras
 from .views import View, downsample
 
 
+# A pyramid level with fewer correspondences is skipped: measured, a 20x15 level of an 80x60
+# frame left 62 pairs for a reference 15 degrees away, and its steps threw an edge 24 degrees
+# off (the full-resolution level alone: 0.03 degrees).
+MIN_LEVEL_PAIRS = 200
+
+
 @dataclass
 class CameraGeometry:
     """One camera's depth at one pyramid level as points and normals in the camera frame."""
@@ -124,25 +130,29 @@ class ReferenceSet:
     while the rig turns (a turning rig comes back to them, so the set stops growing after a
     turn), and optionally the last tracked frame."""
 
-    def __init__(self, config: TrackingConfig):
+    def __init__(self, config: TrackingConfig, max_age: int = 0, spacing_deg: float | None = None):
+        """max_age > 0: only frames at most that many frames older are selected."""
         self.config = config
+        self.max_age = max_age
+        self.spacing = np.deg2rad(config.icp_reference_spacing_deg if spacing_deg is None else spacing_deg)
         self.keyframes: list[RigDepthFrame] = []
         self.last: RigDepthFrame | None = None
 
     def add(self, frame: RigDepthFrame) -> None:
         c = self.config
-        spacing = np.deg2rad(c.icp_reference_spacing_deg)
         nearest = min((_angle(k.T_world_rig, frame.T_world_rig) for k in self.keyframes), default=np.inf)
         far = min((np.linalg.norm(k.T_world_rig[:3, 3] - frame.T_world_rig[:3, 3]) for k in self.keyframes),
                   default=np.inf)
-        if nearest >= spacing or far >= c.icp_reference_spacing_m:
+        if nearest >= self.spacing or far >= c.icp_reference_spacing_m:
             self.keyframes.append(frame)
         self.last = frame
 
-    def select(self, T_world_rig: np.ndarray) -> list[RigDepthFrame]:
+    def select(self, T_world_rig: np.ndarray, index: int | None = None) -> list[RigDepthFrame]:
+        """The references for a frame at this pose (and index, which max_age needs)."""
         c = self.config
         reach = np.deg2rad(c.icp_reference_max_deg)
-        ranked = sorted(((_angle(k.T_world_rig, T_world_rig), k) for k in self.keyframes), key=lambda p: p[0])
+        young = [k for k in self.keyframes if not self.max_age or index is None or index - k.index <= self.max_age]
+        ranked = sorted(((_angle(k.T_world_rig, T_world_rig), k) for k in young), key=lambda p: p[0])
         chosen = [k for angle, k in ranked if angle <= reach][: c.icp_reference_count]
         if c.icp_reference_last and self.last is not None and self.last not in chosen:
             chosen.append(self.last)
@@ -154,6 +164,18 @@ class ReferenceSet:
         """A loop closure moved the trajectory: move the references with it (world frame)."""
         for frame in set(self.keyframes) | ({self.last} if self.last is not None else set()):
             frame.T_world_rig = correction @ frame.T_world_rig
+
+    def nearest_older(self, poses: dict[int, np.ndarray], index: int, min_age: int) -> RigDepthFrame | None:
+        """The kept frame nearest frame `index` in rotation among those at least min_age older
+        and within tracking's reach (icp_reference_max_deg), posed as `poses` has them now (a
+        loop closure may have moved them since)."""
+        reach = np.deg2rad(self.config.icp_reference_max_deg)
+        old = [k for k in self.keyframes if index - k.index >= min_age and k.index in poses
+               and _angle(poses[k.index], poses[index]) <= reach]
+        best = min(old, key=lambda k: _angle(poses[k.index], poses[index]), default=None)
+        if best is not None:
+            best.T_world_rig = np.asarray(poses[best.index], dtype=np.float64).copy()
+        return best
 
 
 def _angle(A: np.ndarray, B: np.ndarray) -> float:
@@ -204,7 +226,7 @@ class GeometricTracker:
             converged = False
             for _ in range(iterations):
                 normal = self._normal_equations(now, refs, references, T)
-                if normal.pixels < 6:
+                if normal.pixels < MIN_LEVEL_PAIRS:
                     break
                 H, g = normal.H, normal.g
                 if prior is not None:

@@ -18,8 +18,6 @@ from .frames import RigFrameData
 from .geometry import invert
 from .rig import Rig
 
-MIDDLE_CAMERA = "mid"
-
 
 @dataclass
 class StoredFrame:
@@ -36,7 +34,7 @@ class KeyframeDatabase:
         self.config = config
         self.keyframes: list[StoredFrame] = []
         self.rand_list: list[StoredFrame] = []
-        self.middle = MIDDLE_CAMERA if MIDDLE_CAMERA in rig.camera_names else rig.camera_names[0]
+        self.middle = rig.middle_camera
         self._rng = np.random.default_rng(seed)
 
     def is_keyframe(self, index: int) -> bool:

@@ -62,7 +62,7 @@ class GaussianBlock:
             raise ValueError(f"{n} Gaussians (at most {MAX_GAUSSIANS})")
         if n and (self.ids.min() < 0 or self.ids.max() >= MAX_ID or self.anchor_frame.min() < 0
                   or self.anchor_frame.max() >= MAX_ID):
-            raise ValueError(f"ids and anchor frames must lie in [0, 2^62)")
+            raise ValueError("ids and anchor frames must lie in [0, 2^62)")
         if n and (np.abs(self.means).max() > MAX_ABS_MEAN_M or self.log_scales.min() < LOG_SCALE_RANGE[0]
                   or self.log_scales.max() > LOG_SCALE_RANGE[1]):
             raise ValueError(f"means beyond {MAX_ABS_MEAN_M:g} m or log scales outside {LOG_SCALE_RANGE}")

@@ -30,6 +30,9 @@ class Pacer:
         self._clock, self._sleep = clock, sleep
         self._first_stamp: float | None = None
         self._start_wall = 0.0
+        self._last_stamp: float | None = None
+        self._period_s = 0.0          # the last gap between two stamps: a loop's next pass is due after it
+        self._new_pass = False
         self._acked: int | None = None
         self._newest_sent: int | None = None
         self._ack_changed = threading.Condition()
@@ -38,6 +41,13 @@ class Pacer:
         """Sleep until a message stamped `stamp_s` is due; returns how late it is (s)."""
         if self._first_stamp is None:
             self._first_stamp, self._start_wall = stamp_s, self._clock()
+        elif self._new_pass:          # the sequence again: its first stamp is due a period after the last
+            if self.rate > 0:
+                self._start_wall += (self._last_stamp - self._first_stamp + self._period_s) / self.rate
+            self._first_stamp, self._new_pass = stamp_s, False
+        elif stamp_s > self._last_stamp:
+            self._period_s = stamp_s - self._last_stamp
+        self._last_stamp = stamp_s
         if self.rate == 0 or self.lockstep:
             return 0.0
         due = self._start_wall + (stamp_s - self._first_stamp) / self.rate
@@ -46,6 +56,14 @@ class Pacer:
             self._sleep(delay)
             return 0.0
         return -delay
+
+    def next_pass(self) -> None:
+        """A looped replay starts the sequence again: its stamps go back to the first, and
+        its frames are paced from where the last pass ended (not replayed at once)."""
+        if self._first_stamp is not None:
+            self._new_pass = True
+        with self._ack_changed:          # acknowledgements are by stamp, and the stamps start again
+            self._acked, self._newest_sent = None, None
 
     def sending(self, stamp_ns: int) -> None:
         """The frame stamped `stamp_ns` is about to go out: from now on, acknowledgements up

@@ -26,10 +26,11 @@ from .gaussian_map import GaussianMap
 from .geometric_tracking import GeometricTracker, Prior, ReferenceSet, RigDepthFrame
 from .keyframes import KeyframeDatabase
 from .loop import LoopCandidate, LoopCloser, LoopClosureResult, LoopDetector
+from .loop.closure import NO_PARTNER, NOTHING_TO_CORRECT
 from .mapping import Mapper, MappingTarget, camera_weight, frame_target, observation_splats
 from .rig import Rig
 from .tracking import PosePredictor, RigTracker, TrackingResult
-from .views import View, view_of
+from .views import View, frame_views, view_of
 
 log = logging.getLogger("rigsplat.slam")
 MIN_VALID_DEPTH_FRACTION = 0.01
@@ -58,12 +59,6 @@ def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
-
-
-def frame_views(rig: Rig, frame: RigFrameData, device: torch.device, max_depth: float,
-                names: list[str] | None = None) -> dict[str, View]:
-    return {name: view_of(rig.camera(name), image, device, max_depth)
-            for name, image in frame.images.items() if names is None or name in names}
 
 
 def mapping_cameras(rig: Rig, config: SlamConfig) -> list[str]:
@@ -104,7 +99,10 @@ class FrameTracker:
             raise ValueError(f"tracking.encoder_prior must be absolute, increment or none, got {c.encoder_prior!r}")
         self.tracker = RigTracker(rig, c, config.backend)
         self.geometric = GeometricTracker(rig, c) if c.method == "geometric" else None
-        self.references = ReferenceSet(c)         # the geometric method's local reference
+        if c.icp_references not in ("all", "novel"):
+            raise ValueError(f"tracking.icp_references must be all or novel, got {c.icp_references!r}")
+        # the geometric method's local reference
+        self.references = ReferenceSet(c, config.loop.tau_t if c.icp_references == "novel" else 0)
         self.encoder_agreement = EncoderAgreement(c)
         self.predictor = PosePredictor(rig, c, estimate_scale=self.geometric is not None and c.encoder_scale_estimate)
         self.last_index: int | None = None
@@ -161,7 +159,7 @@ class FrameTracker:
             T_prior = T_init if c.encoder_prior == "increment" else self.predictor.prior(frame.motor_angle)
             prior = Prior(T_prior, *self.encoder_agreement.sigmas())
         current = RigDepthFrame(frame.index, T_init, views, c)
-        result = self.geometric.track(current, self.references.select(T_init), T_init, prior)
+        result = self.geometric.track(current, self.references.select(T_init, frame.index), T_init, prior)
         if prior is not None:
             self.encoder_agreement.observe(prior.residual(result.T_world_rig))
         current.T_world_rig = result.T_world_rig
@@ -193,20 +191,21 @@ class MapBuilder:
         self.mapper.bind(self.map)
         self.keyframes = KeyframeDatabase(rig, config.keyframes)
         self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
-        self.closer = LoopCloser(rig, config, self.mapper, self.keyframes.middle, self.encoder_pose)
+        self.closer = LoopCloser(rig, config, self.keyframes.middle, self.encoder_pose)
         self.poses: dict[int, np.ndarray] = {}
         self.timestamps: dict[int, float] = {}
         self.motor_angles: dict[int, float] = {}
 
     @property
-    def tracked_map(self) -> GaussianMap:
+    def map_for_tracking(self) -> GaussianMap:
         """The map tracking renders (and a tracker's replica copies)."""
         mode = self.config.tracking.map
         if mode not in ("fresh", "optimised"):
             raise ValueError(f"tracking.map must be fresh or optimised, got {mode!r}")
         return self.tracking_map if mode == "fresh" else self.map
 
-    def add(self, frame: RigFrameData, T: np.ndarray, views: dict[str, View] | None = None) -> tuple[int, str | None, list[float]]:
+    def add(self, frame: RigFrameData, T: np.ndarray,
+            views: dict[str, View] | None = None) -> tuple[int, str | None, list[float]]:
         """Densify, store, map and prune for one tracked frame: (added, kind, mapping losses)."""
         if not self.poses:
             self.encoder.start(T, frame.motor_angle)
@@ -233,7 +232,7 @@ class MapBuilder:
     def apply_loop(self, proposal: LoopClosureResult) -> LoopClosureResult:
         """Gaussian updating, bundle adjustment, last pose graph; then every pose follows."""
         before = dict(self.poses)
-        result = self.closer.apply(proposal, before, self.tracking_map, self.map, self.keyframes, self.device)
+        result = self.closer.apply(proposal, before, self.tracking_map, self.map, self.keyframes, self.mapper)
         self.poses.update(result.poses)
         self.keyframes.update_poses(result.poses)
         return result
@@ -287,6 +286,8 @@ class LoopServer:
         self.poses: dict[int, np.ndarray] = {}
         self.proposals: list[LoopClosureResult] = []
         self.refused: Counter[str] = Counter()
+        # The frames geometric loop edges align to: one every few degrees, with their views.
+        self.edge_references = ReferenceSet(config.tracking, spacing_deg=config.loop.edge_reference_spacing_deg)
 
     def observe(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
                 gmap: GaussianMap) -> LoopClosureResult | None:
@@ -294,6 +295,8 @@ class LoopServer:
         self.poses[index] = T
         if not self.config.loop.enabled:
             return None
+        if self.config.loop.edge_method == "geometric":
+            self.edge_references.add(RigDepthFrame(index, T, views, self.config.tracking))
         candidate = self.detector.evaluate(gmap, views, T, index, motor_angle)
         chosen = self.detector.offer(candidate, index)
         return self._propose(chosen, gmap) if chosen is not None else None
@@ -311,9 +314,20 @@ class LoopServer:
             self.closer.edges.append(result.loop_edge)
 
     def _propose(self, candidate: LoopCandidate, gmap: GaussianMap) -> LoopClosureResult:
-        result = self.closer.propose(candidate, self.poses, gmap)
+        result = self.closer.propose(candidate, self.poses, gmap, self.edge_references)
+        for runner_up in self.detector.ranked[1:]:
+            if result.reason != NO_PARTNER:
+                break
+            # The best by SSIM may be too far from every old frame to align to; a later
+            # candidate of the same run may not be.
+            result = self.closer.propose(runner_up, self.poses, gmap, self.edge_references)
+        if result.reason == NO_PARTNER:
+            # Detected before the rig is back within reach of an old frame: keep looking.
+            self.detector.last_closed = None
         self.proposals.append(result)
         if not result.accepted:
             self.refused[result.reason] += 1
-            log.warning("loop at frame %d not closed: %s", candidate.frame_index, result.reason)
+            expected = result.reason in (NOTHING_TO_CORRECT, NO_PARTNER)
+            log.log(logging.INFO if expected else logging.WARNING, "loop at frame %d not closed: %s",
+                    candidate.frame_index, result.reason)
         return result

@@ -19,10 +19,11 @@ import numpy as np
 import yaml
 
 from .durable import atomic_write_text
-from .geometry import (invert, look_at_rotation, matrix_to_quaternion, pose_to_transform,
-                       rotation_about_line)
+from .geometry import look_at_rotation, matrix_to_quaternion, pose_to_transform, rotation_about_line
 
-DEFAULT_CAMERA_NAMES = ("up", "mid", "down")
+# The level camera: keyframe images, loop detection and the report's figures use it.
+MIDDLE_CAMERA = "mid"
+DEFAULT_CAMERA_NAMES = ("up", MIDDLE_CAMERA, "down")
 # Limits a calibration from a file or the domain must stay within: a 1e9 x 1e9 camera would
 # make every render allocate gigabytes, a 50k-deep YAML would exhaust the parser's stack.
 MAX_CALIBRATION_BYTES = 1 << 20
@@ -87,6 +88,11 @@ class Rig:
     def camera_names(self) -> tuple[str, ...]:
         return tuple(cam.name for cam in self.cameras)
 
+    @property
+    def middle_camera(self) -> str:
+        """MIDDLE_CAMERA, or the first camera of a rig that has none by that name."""
+        return MIDDLE_CAMERA if MIDDLE_CAMERA in self.camera_names else self.camera_names[0]
+
     def camera(self, name: str) -> CameraModel:
         for cam in self.cameras:
             if cam.name == name:
@@ -103,9 +109,6 @@ class Rig:
     def camera_pose(self, T_world_rig: np.ndarray, camera: str | CameraModel) -> np.ndarray:
         cam = camera if isinstance(camera, CameraModel) else self.camera(camera)
         return T_world_rig @ cam.T_base_cam
-
-    def camera_poses(self, T_world_rig: np.ndarray) -> dict[str, np.ndarray]:
-        return {cam.name: T_world_rig @ cam.T_base_cam for cam in self.cameras}
 
     def scaled(self, width: int, height: int) -> "Rig":
         return Rig(tuple(c.scaled(width, height) for c in self.cameras), self.axis_point,
@@ -298,8 +301,8 @@ def default_rig(width: int = 320, height: int = 240, spacing: float = DEFAULT_CA
                   [0.0, 481.2 * height / 480.0, (height - 1) / 2.0],
                   [0.0, 0.0, 1.0]])
     cameras = []
-    for name, camera_pitch_deg, height_m in (("up", pitch_deg, spacing), ("mid", 0.0, 0.0),
-                                             ("down", -pitch_deg, -spacing)):
+    for name, camera_pitch_deg, height_m in zip(DEFAULT_CAMERA_NAMES, (pitch_deg, 0.0, -pitch_deg),
+                                                (spacing, 0.0, -spacing)):
         pitch = np.deg2rad(camera_pitch_deg)
         forward = np.array([np.cos(pitch), 0.0, np.sin(pitch)])
         rot = look_at_rotation(forward, np.array([0.0, 0.0, 1.0]))
@@ -309,7 +312,3 @@ def default_rig(width: int = 320, height: int = 240, spacing: float = DEFAULT_CA
         cameras.append(CameraModel(name, width, height, K.copy(), T))
     return Rig(tuple(cameras), np.zeros(3), np.array([0.0, 0.0, 1.0]), np.deg2rad(90.0), 30.0, "sim-rig")
 
-
-def relative_camera_transform(rig: Rig, source: str, target: str) -> np.ndarray:
-    """T_target_source: maps points in camera `source` to camera `target` (same frame)."""
-    return invert(rig.camera(target).T_base_cam) @ rig.camera(source).T_base_cam

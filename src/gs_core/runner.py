@@ -1,10 +1,7 @@
 """`rigsplat run`: the whole SLAM offline on a sequence folder or a bag, with its report.
 
-Writes into the output folder:
-    trajectory.txt            rig poses (TUM, world <- rig base)
-    trajectory_<camera>.txt   each camera's poses (world <- camera optical frame)
-    keyframes.txt             indices of the keyframes
-    map.ply                   the Gaussian map (standard 3DGS layout)
+Writes into the output folder what every run writes (gs_core.outputs: trajectory.txt,
+trajectory_<camera>.txt, keyframes.txt, map.ply), and:
     metrics.json              ATE, rotation error, the encoder-alone poses' errors, PSNR / SSIM /
                               depth L1 on keyframe and other views, timing
     report/*.png              trajectory from above, per-frame translation and rotation error,
@@ -20,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from .config import SlamConfig
-from .dataset import read_trajectory, write_trajectory
-from .durable import atomic_write_text
+from .dataset import read_trajectory
 from .frames import RigFrameData
 from .geometry import invert
+from .outputs import write_map_outputs
 from .report import ViewImages, plot_color_views, plot_depth_errors, plot_rotation_errors, plot_trajectory_xy, \
     plot_translation_errors, write_metrics_json
 from .rig import Rig
@@ -104,13 +101,8 @@ def _progress_bar(total, description, enabled):
 def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict[int, np.ndarray],
                   held_out: list[RigFrameData], frame_seconds: list[float], config: SlamConfig,
                   motor_angles: dict[int, float] | None = None) -> dict[str, Any]:
-    stamps, poses = slam.trajectory()
-    write_trajectory(out_dir / "trajectory.txt", stamps, poses)
-    for cam in source.rig.cameras:
-        write_trajectory(out_dir / f"trajectory_{cam.name}.txt", stamps, [T @ cam.T_base_cam for T in poses])
+    write_map_outputs(slam.builder, out_dir)
     keyframe_indices = [k.index for k in slam.keyframes.keyframes]
-    atomic_write_text(out_dir / "keyframes.txt", "".join(f"{i}\n" for i in keyframe_indices))
-    slam.map.save_ply(out_dir / "map.ply")
     report = out_dir / "report"
     report.mkdir(exist_ok=True)
     metrics: dict[str, Any] = {

@@ -82,7 +82,7 @@ class RigSlam:
             return None
         seconds: dict[str, float] = {}
         clock = time.perf_counter()
-        tracked = self.frontend.track(frame, self.builder.tracked_map, T_world_rig0)
+        tracked = self.frontend.track(frame, self.builder.map_for_tracking, T_world_rig0)
         seconds["tracking"] = time.perf_counter() - clock
         clock = time.perf_counter()
         added, kind, losses = self.builder.add(frame, tracked.T_world_rig, tracked.views)
@@ -110,8 +110,3 @@ class RigSlam:
             last = self.frontend.last_index
             self.frontend.rebase(self.poses[last], self.builder.motor_angles[last])
         return result
-
-    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        indices = sorted(self.poses)
-        return (np.array([self.builder.timestamps[i] for i in indices]),
-                np.stack([self.poses[i] for i in indices]) if indices else np.zeros((0, 4, 4)))

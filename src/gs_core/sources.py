@@ -1,4 +1,4 @@
-"""Open a rig sequence from wherever it lives: the simulator, a dataset folder or a bag."""
+"""Rig sequences as frame sources: the simulator and dataset folders (bags: gs_conversions.sources)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -28,18 +28,8 @@ def simulated(scene: str = "room", deg: float = 3.0, noise: str | None = None, f
     return FrameSource(simulator.rig, simulator.frames, simulator.num_frames, label)
 
 
-def from_path(path: str | Path) -> FrameSource:
-    """A dataset folder (has rig.yaml) or a rosbag2 bag (a folder with metadata.yaml, or a file)."""
-    path = Path(path)
-    if (path / "rig.yaml").exists():
-        from .dataset import Dataset
-        dataset = Dataset(path)
-        return FrameSource(dataset.rig, dataset.__iter__, len(dataset), f"dataset {path}")
-    from .bagio import RigBag
-    bag = RigBag(path)
-
-    def frames() -> Iterator[RigFrameData]:
-        yield from bag.frames()
-
-    count = bag.topic_summary().get(bag.topics.color(bag.rig.camera_names[0]), (None, None))[1]
-    return FrameSource(bag.rig, frames, count, f"bag {path}")
+def dataset_source(path: str | Path) -> FrameSource:
+    """A dataset folder (rig.yaml and per-camera TUM lists); a bag is gs_conversions.sources.from_path's."""
+    from .dataset import Dataset
+    dataset = Dataset(path)
+    return FrameSource(dataset.rig, dataset.__iter__, len(dataset), f"dataset {path}")

@@ -257,7 +257,8 @@ class RigTracker:
             optimiser.step()
             result.iterations += 1
             moved = torch.cat([rho, phi]).detach() - before
-            if moved[:3].norm() < self.config.converged_translation and moved[3:].norm() < self.config.converged_rotation:
+            if (moved[:3].norm() < self.config.converged_translation
+                    and moved[3:].norm() < self.config.converged_rotation):
                 converged = True
                 break
         if np.isfinite(best_loss):

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .frames import CameraImage
-from .rig import CameraModel
+from .frames import CameraImage, RigFrameData
+from .rig import CameraModel, Rig
 
 
 @dataclass
@@ -29,6 +29,13 @@ def view_of(camera: CameraModel, image: CameraImage, device: torch.device, max_d
                             dtype=torch.float32)
     depth = torch.where((depth > 0) & (depth <= max_depth), depth, torch.zeros_like(depth))
     return View(camera, color, depth)
+
+
+def frame_views(rig: Rig, frame: RigFrameData, device: torch.device, max_depth: float,
+                names: list[str] | None = None) -> dict[str, View]:
+    """The frame's cameras (all, or `names`) as views on `device`."""
+    return {name: view_of(rig.camera(name), image, device, max_depth)
+            for name, image in frame.images.items() if names is None or name in names}
 
 
 def downsample(view: View, factor: int, edge_ratio: float = 0.05) -> View:

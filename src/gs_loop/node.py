@@ -1,10 +1,11 @@
 """gs_loop: the loop-closure server.
 
-In:  /slam/tracked_frame gs_interfaces/TrackedFrame; /map/updates gs_interfaces/MapUpdate
-     (its replica of the map); /loop/applied gs_interfaces/LoopClosure (the mapper's result).
-Out: /loop/closure gs_interfaces/LoopClosure: the loop edge (measured against the history
+Topics are relative (in the node's namespace); frame ids are map_frame with frame_prefix.
+In:  slam/tracked_frame gs_interfaces/TrackedFrame; map/updates gs_interfaces/MapUpdate
+     (its replica of the map); loop/applied gs_interfaces/LoopClosure (the mapper's result).
+Out: loop/closure gs_interfaces/LoopClosure: the loop edge (measured against the history
      Gaussians) and the pose graph's corrected poses, or a refusal with its reason;
-     /map/resync std_msgs/String when its replica missed an update.
+     map/resync std_msgs/String when its replica missed an update.
 Action ~/optimise gs_interfaces/GlobalOptimise: finish detection now (the candidates a
 window still holds, as at the end of a sequence) and propose what it closes, with feedback.
 Detection, the loop edge and the GTSAM pose graph are gs_core's LoopServer; the mapper
@@ -14,21 +15,19 @@ from __future__ import annotations
 
 from rclpy.action import ActionServer
 
-from gs_core import rosmsg, rosmsg_map
+from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.loop import LoopCloser
 from gs_core.loop.plausibility import implausible_correction
-from gs_core.mapping import Mapper
 from gs_core.pipeline import LoopServer, frame_views, pick_device
 from gs_core.rig import Rig
-from rigsplat import slam_topics as topics
-from rigsplat.node_base import REPLICA_PARAMETERS, Param, SlamNode
+from rigsplat.node_base import SlamNode
+from rigsplat.parameters import MAP_FRAME_PARAMETER, REPLICA_PARAMETERS
 from rigsplat.rosutil import MAP_QOS, message_type, run_node
 
 PARAMETERS = {
-    "map_frame": Param(rosmsg.WORLD_FRAME, "TF frame of the map"),
+    **MAP_FRAME_PARAMETER,
     **REPLICA_PARAMETERS,
 }
-GLOBAL_OPTIMISE = "gs_interfaces/action/GlobalOptimise"
 
 
 class GsLoop(SlamNode):
@@ -37,18 +36,17 @@ class GsLoop(SlamNode):
         self.device = pick_device(self.config.device)
         self.keep_replica(self.device)
         self.server: LoopServer | None = None
-        self._proposals = self.create_publisher(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_PROPOSAL,
+        self._proposals = self.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_PROPOSAL_TOPIC,
                                                 MAP_QOS)
-        self.subscribe_with_rig(rosmsg_map.TRACKED_FRAME, topics.TRACKED_FRAME, self._on_frame, MAP_QOS)
-        self.subscribe_with_rig(rosmsg_map.LOOP_CLOSURE, topics.LOOP_APPLIED, self._on_applied, MAP_QOS)
+        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS)
+        self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_APPLIED_TOPIC, self._on_applied, MAP_QOS)
         self._stamp = 0
-        self._optimise = ActionServer(self, message_type(GLOBAL_OPTIMISE), "~/optimise", self._optimise_guarded)
+        self._optimise = ActionServer(self, message_type(names.GLOBAL_OPTIMISE_TYPE), "~/optimise",
+                                      self._optimise_guarded)
 
     def on_rig(self, rig: Rig) -> None:
         if self.server is None:
-            mapper = Mapper(rig, self.config.mapping, self.config.densify, self.config.backend)
-            closer = LoopCloser(rig, self.config, mapper, "mid" if "mid" in rig.camera_names else rig.camera_names[0],
-                                lambda index: None)
+            closer = LoopCloser(rig, self.config, rig.middle_camera, lambda index: None)
             self.server = LoopServer(rig, self.config, closer)
 
     def _on_frame(self, data: bytes) -> None:
@@ -71,7 +69,7 @@ class GsLoop(SlamNode):
     def _publish_proposal(self, proposal) -> None:
         self.counts["loops_accepted" if proposal.accepted else "loops_refused"] += 1
         self._proposals.publish(rosmsg.serialize(
-            rosmsg_map.loop_closure(proposal, self._stamp, self.params["map_frame"]), rosmsg_map.LOOP_CLOSURE))
+            rosmsg_map.loop_closure(proposal, self._stamp, self.frame_id(self.params["map_frame"]))))
 
     def _optimise_guarded(self, goal):
         """The action's boundary: whatever fails, the goal is aborted and the server stays up."""
@@ -80,11 +78,11 @@ class GsLoop(SlamNode):
         except Exception as exc:          # noqa: BLE001 - this is the boundary
             self.drop(f"error_{type(exc).__name__}", f"action ~/optimise: {exc!r}")
             goal.abort()
-            return message_type(GLOBAL_OPTIMISE).Result(success=False, message=f"failed: {exc!r}"[:500])
+            return message_type(names.GLOBAL_OPTIMISE_TYPE).Result(success=False, message=f"failed: {exc!r}"[:500])
 
     def _run_optimise(self, goal):
-        result = message_type(GLOBAL_OPTIMISE).Result()
-        feedback = message_type(GLOBAL_OPTIMISE).Feedback(stage="detection: flushing the candidate window",
+        result = message_type(names.GLOBAL_OPTIMISE_TYPE).Result()
+        feedback = message_type(names.GLOBAL_OPTIMISE_TYPE).Feedback(stage="detection: flushing the candidate window",
                                                           progress=0.0)
         goal.publish_feedback(feedback)
         if self.server is None:
@@ -114,7 +112,7 @@ class GsLoop(SlamNode):
 
     def _on_applied(self, data: bytes) -> None:
         try:
-            result = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE))
+            result = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
         except rosmsg.MessageError as exc:
             self.drop(exc.reason, f"loop closure: {exc}")
             return

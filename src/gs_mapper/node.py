@@ -1,12 +1,14 @@
 """gs_mapper: owns the Gaussian map, the keyframe database and the rand-list.
 
-In:  /slam/tracked_frame gs_interfaces/TrackedFrame (reliable); /loop/closure
-     gs_interfaces/LoopClosure proposals from gs_loop; /map/resync std_msgs/String.
-Out: /map/updates gs_interfaces/MapUpdate (reliable; after every frame and loop closure,
-     a snapshot on a resync request), /map/cloud sensor_msgs/PointCloud2 (transient local,
-     every cloud_period_s), /loop/applied gs_interfaces/LoopClosure (the final poses after
-     Gaussian updating and bundle adjustment), /rig/frame_ack gs_interfaces/FrameAck (a frame
-     is acknowledged once mapped: lockstep replay waits for it).
+Topics are relative (in the node's namespace); frame ids are map_frame with frame_prefix.
+In:  slam/tracked_frame gs_interfaces/TrackedFrame (reliable); loop/closure
+     gs_interfaces/LoopClosure proposals from gs_loop; map/resync std_msgs/String.
+Out: map/updates gs_interfaces/MapUpdate (reliable; after every frame and loop closure,
+     a snapshot on a resync request), map/cloud sensor_msgs/PointCloud2 (transient local,
+     every cloud_period_s), loop/applied gs_interfaces/LoopClosure (the final poses after
+     Gaussian updating and bundle adjustment), rig/frame_ack gs_interfaces/FrameAck (a frame
+     is acknowledged once mapped: lockstep replay waits for it). Frame updates carry the
+     frame's stamp; loop and snapshot updates the node's clock (use_sim_time: /clock).
 Services: ~/save and ~/load gs_interfaces/MapFile (the state a restarted mapper resumes
 from, in a folder: empty for state_dir, else a relative name under `state_root`, default
 state_dir; absolute paths and '..' are refused), ~/reset std_srvs/Trigger (an empty map;
@@ -26,25 +28,25 @@ less than max_loop_correction_m / max_loop_correction_deg and the first frame st
 from __future__ import annotations
 
 import time
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 import numpy as np
 
-from gs_core import rosmsg, rosmsg_map
-from gs_core.dataset import write_trajectory
-from gs_core.durable import atomic_write_text, check_writable, remove_partials
+from gs_conversions import names, rosmsg, rosmsg_map
+from gs_core.durable import check_writable, remove_partials
 from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
+from gs_core.outputs import write_map_outputs
 from gs_core.pipeline import MapBuilder, pick_device
 from gs_core.rig import Rig
-from gs_core.state import StateError, load_state, save_state
-from gs_core.view_eval import render_views
-from rigsplat import slam_topics as topics
-from rigsplat.node_base import Param, SlamNode
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, to_rclpy
+from gs_core.state import StateError, save_state
+from gs_mapper.services import MapperServices
+from rigsplat.node_base import SlamNode
+from rigsplat.parameters import MAP_FRAME_PARAMETER, Param
+from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type, run_node
 
 PARAMETERS = {
-    "map_frame": Param(rosmsg.WORLD_FRAME, "TF frame of the map"),
+    **MAP_FRAME_PARAMETER,
     "cloud_period_s": Param(2.0, "publish the map's PointCloud2 at most this often (s; 0: never)", (0.0, None)),
     "out_dir": Param("", "where to write the trajectory and the map on shutdown (empty: nowhere)"),
     "state_dir": Param("", "the saved state (empty: <out_dir>/state, or none without out_dir)"),
@@ -58,14 +60,12 @@ PARAMETERS = {
                                    (0.0, None)),
     "max_loop_correction_deg": Param(10.0, "a loop closure turning any frame more than this is refused (degrees)",
                                      (0.0, 180.0)),
-    "min_resync_interval_s": Param(1.0, "at most one snapshot per this long for /map/resync (s)", (0.0, None)),
+    "min_resync_interval_s": Param(1.0, f"at most one snapshot per this long for {names.MAP_RESYNC_TOPIC} (s)",
+                                   (0.0, None)),
 }
-MAP_FILE = "gs_interfaces/srv/MapFile"
-RENDER_VIEW = "gs_interfaces/srv/RenderView"
-TRIGGER = "std_srvs/srv/Trigger"
 
 
-class GsMapper(SlamNode):
+class GsMapper(MapperServices, SlamNode):
     def __init__(self):
         super().__init__("gs_mapper", PARAMETERS)
         self.device = pick_device(self.config.device)
@@ -73,18 +73,15 @@ class GsMapper(SlamNode):
         self.publisher = MapPublisher()
         self._last_cloud = 0.0
         self._pubs = {
-            "updates": self.create_publisher(message_type(rosmsg_map.MAP_UPDATE), topics.MAP_UPDATES, MAP_QOS),
-            "cloud": self.create_publisher(message_type(rosmsg_map.POINT_CLOUD2), topics.MAP_CLOUD, LATCHED_QOS),
-            "applied": self.create_publisher(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, MAP_QOS),
-            "ack": self.create_publisher(message_type(rosmsg.FRAME_ACK), topics.FRAME_ACK, RELIABLE_QOS),
+            "updates": self.create_publisher(message_type(names.MAP_UPDATE_TYPE), names.MAP_UPDATES_TOPIC, MAP_QOS),
+            "cloud": self.create_publisher(message_type(names.POINT_CLOUD2_TYPE), names.MAP_CLOUD_TOPIC, LATCHED_QOS),
+            "applied": self.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_APPLIED_TOPIC, MAP_QOS),
+            "ack": self.create_publisher(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, RELIABLE_QOS),
         }
-        self.subscribe_with_rig(rosmsg_map.TRACKED_FRAME, topics.TRACKED_FRAME, self._on_frame, MAP_QOS)
-        self.subscribe_with_rig(rosmsg_map.LOOP_CLOSURE, topics.LOOP_PROPOSAL, self._on_proposal, MAP_QOS)
-        self.subscribe_with_rig(rosmsg.STRING, topics.MAP_RESYNC, self._on_resync, RELIABLE_QOS)
-        self.create_service(message_type(MAP_FILE), "~/save", self._save_service)
-        self.create_service(message_type(MAP_FILE), "~/load", self._load_service)
-        self.create_service(message_type(TRIGGER), "~/reset", self._reset_service)
-        self.create_service(message_type(RENDER_VIEW), "~/render", self._render_service)
+        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS)
+        self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_PROPOSAL_TOPIC, self._on_proposal, MAP_QOS)
+        self.subscribe_with_rig(names.STRING_TYPE, names.MAP_RESYNC_TOPIC, self._on_resync, RELIABLE_QOS)
+        self.create_services()
         self.state_dir = self.params["state_dir"] or (str(Path(self.params["out_dir"]) / "state")
                                                       if self.params["out_dir"] else "")
         self._frames_since_save = 0
@@ -149,7 +146,7 @@ class GsMapper(SlamNode):
         self._maybe_publish_cloud(stamp)
 
     def _acknowledge(self, index: int, stamp: int) -> None:
-        self._pubs["ack"].publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, self.get_name()), rosmsg.FRAME_ACK))
+        self._pubs["ack"].publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, self.get_name())))
 
     def _reacknowledge(self) -> None:
         """After a resume: the dead mapper may have saved its last frame but not acknowledged
@@ -163,7 +160,7 @@ class GsMapper(SlamNode):
 
     def _on_proposal(self, data: bytes) -> None:
         try:
-            proposal = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE))
+            proposal = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
         except rosmsg.MessageError as exc:
             self.drop(exc.reason, f"loop closure: {exc}")
             return
@@ -181,10 +178,10 @@ class GsMapper(SlamNode):
         result = self.builder.apply_loop(proposal)
         self.counts["loops_applied"] += 1
         self.counts["gaussians_moved"] += result.gaussians_moved
-        stamp = time.time_ns()
+        stamp = self.now_ns()
         self._publish_update(stamp)
-        self._pubs["applied"].publish(rosmsg.serialize(rosmsg_map.loop_closure(result, stamp, self.params["map_frame"]),
-                                                       rosmsg_map.LOOP_CLOSURE))
+        applied = rosmsg_map.loop_closure(result, stamp, self.frame_id(self.params["map_frame"]))
+        self._pubs["applied"].publish(rosmsg.serialize(applied))
         self.get_logger().info(f"loop {result.partner}-{result.frame} applied: "
                                f"{result.gaussians_moved} Gaussians moved, frame {result.frame} moved "
                                f"{1000 * result.correction_m:.1f} mm")
@@ -200,7 +197,6 @@ class GsMapper(SlamNode):
         self._publish_snapshot()
         self.counts["resyncs"] += 1
 
-    # --- state and services ---------------------------------------------------------------------
     def _save(self, folder: str) -> Path | None:
         """The state to `folder`; a failure (a full disk, a removed folder) is counted and
         logged and leaves the map as it is, and the next save tries again."""
@@ -215,130 +211,28 @@ class GsMapper(SlamNode):
         self.counts["states_saved"] += 1
         return path
 
-    def _service_folder(self, name: str) -> str:
-        """Where ~/save or ~/load may act: state_dir for an empty name, else a relative name
-        inside state_root (default state_dir). Raises ValueError for anything else."""
-        root = self.params["state_root"] or self.state_dir
-        if not name:
-            if not self.state_dir:
-                raise ValueError("no path given and no state_dir")
-            return self.state_dir
-        if not root:
-            raise ValueError("no state_dir or state_root to keep states in")
-        relative = PurePosixPath(name)
-        if relative.is_absolute() or ".." in relative.parts or "\\" in name or "\0" in name:
-            raise ValueError(f"{name!r}: a relative name inside the state root is needed (no '..', not absolute)")
-        folder = (Path(root) / relative).resolve()
-        if not folder.is_relative_to(Path(root).resolve()):
-            raise ValueError(f"{name!r} leads outside the state root {root}")
-        return str(folder)
-
-    def _load(self, folder: str) -> None:
-        """Take over a saved state and send every replica a snapshot of it."""
-        builder, publisher = load_state(folder, self.device)
-        if self.rig is not None and builder.rig.to_yaml() != self.rig.to_yaml():
-            raise StateError(f"{folder}: the saved state is of another rig than the calibration in use")
-        self.builder, self.publisher = builder, publisher
-        self.rig = self.builder.rig
-        self.counts["states_loaded"] += 1
-        self._reacks_left = 10
-        self._publish_snapshot()
-        last = max(self.builder.poses) if self.builder.poses else None
-        self.get_logger().info(f"state loaded from {folder}: {len(self.builder.poses)} frames (last {last}), "
-                               f"{len(self.builder.map)} Gaussians, map version {self.publisher.version}")
-
-    def _save_service(self, request, response):
-        try:
-            folder = self._service_folder(request.path)
-        except ValueError as exc:
-            self.counts["service_refused"] += 1
-            response.success, response.message = False, f"save refused: {exc}"
-            return response
-        if self.builder is None:
-            response.success, response.message = False, "nothing to save yet"
-            return response
-        path = self._save(folder)
-        response.success = path is not None
-        response.path = str(path or "")
-        response.message = (f"{len(self.builder.poses)} frames saved" if path is not None
-                            else f"cannot save to {folder}: see the mapper's log")
-        return response
-
-    def _load_service(self, request, response):
-        if not self.params["allow_load"]:
-            self.counts["service_refused"] += 1
-            response.success, response.message = False, "load is switched off (parameter allow_load)"
-            return response
-        try:
-            folder = self._service_folder(request.path)
-            self._load(folder)
-            response.success, response.path = True, folder
-            response.message = f"{len(self.builder.poses)} frames, {len(self.builder.map)} Gaussians"
-        except (StateError, ValueError) as exc:
-            self.counts["service_refused"] += 1
-            response.success, response.message = False, str(exc)
-        return response
-
-    def _reset_service(self, _request, response):
-        if not self.params["allow_reset"]:
-            self.counts["service_refused"] += 1
-            response.success, response.message = False, "reset is switched off (parameter allow_reset)"
-            return response
-        if self.rig is None:
-            response.success, response.message = False, "no rig calibration yet"
-            return response
-        self.builder = MapBuilder(self.rig, self.config, self.device)
-        self._publish_snapshot()
-        self.counts["resets"] += 1
-        response.success, response.message = True, "map, keyframes and poses cleared"
-        self.get_logger().info("reset: the map is empty")
-        return response
-
-    def _render_service(self, request, response):
-        if self.builder is None:
-            response.success, response.message = False, "no map yet"
-            return response
-        name = request.camera or self.builder.keyframes.middle
-        if name not in self.rig.camera_names:
-            response.success, response.message = False, f"no camera {name!r}; the rig has {self.rig.camera_names}"
-            return response
-        try:
-            T = rosmsg.pose_from_msg(from_rclpy(request.pose, "geometry_msgs/msg/Pose"))
-        except rosmsg.MessageError as exc:
-            response.success, response.message = False, f"pose: {exc}"
-            return response
-        out = render_views(self.builder.map, self.rig, T, [name], self.config.backend)[name]
-        silhouette = out.silhouette.cpu().numpy()
-        depth = np.where(silhouette >= 0.5, out.depth.cpu().numpy() / np.maximum(silhouette, 1e-6), 0.0)
-        rgb = (out.color.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
-        stamp, frame_id = time.time_ns(), rosmsg.camera_frame(name)
-        response.color = to_rclpy(rosmsg.color_image(rgb, stamp, frame_id), rosmsg.IMAGE)
-        response.depth = to_rclpy(rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id), rosmsg.IMAGE)
-        response.success, response.message = True, f"{name}, {len(self.builder.map)} Gaussians"
-        return response
-
     def _publish_snapshot(self) -> None:
-        self._publish_update(time.time_ns())          # bring the version up to date first
-        snapshot = self.publisher.snapshot(self.builder.tracked_map)
-        self._pubs["updates"].publish(rosmsg.serialize(rosmsg_map.map_update(snapshot, time.time_ns(),
-                                                                             self.params["map_frame"]),
-                                                       rosmsg_map.MAP_UPDATE))
+        self._publish_update(self.now_ns())          # bring the version up to date first
+        self._send(self.publisher.snapshot(self.builder.map_for_tracking), self.now_ns())
 
     def _publish_update(self, stamp: int) -> None:
-        delta = self.publisher.delta(self.builder.tracked_map)
+        delta = self.publisher.delta(self.builder.map_for_tracking)
         if delta is None:
             # Nothing changed: still tell replicas this frame is mapped (lockstep trackers wait for it).
             delta = MapDelta(self.publisher.version, self.publisher.version)
-        self._pubs["updates"].publish(rosmsg.serialize(rosmsg_map.map_update(delta, stamp, self.params["map_frame"]),
-                                                       rosmsg_map.MAP_UPDATE))
+        self._send(delta, stamp)
+
+    def _send(self, delta: MapDelta, stamp: int) -> None:
+        self._pubs["updates"].publish(rosmsg.serialize(rosmsg_map.map_update(delta, stamp,
+                                                                          self.frame_id(self.params["map_frame"]))))
 
     def _maybe_publish_cloud(self, stamp: int) -> None:
         period = float(self.params["cloud_period_s"])
         if period <= 0 or time.monotonic() - self._last_cloud < period:
             return
         self._last_cloud = time.monotonic()
-        cloud = rosmsg_map.map_cloud(GaussianBlock.of(self.builder.map), stamp, self.params["map_frame"])
-        self._pubs["cloud"].publish(rosmsg.serialize(cloud, rosmsg_map.POINT_CLOUD2))
+        cloud = rosmsg_map.map_cloud(GaussianBlock.of(self.builder.map), stamp, self.frame_id(self.params["map_frame"]))
+        self._pubs["cloud"].publish(rosmsg.serialize(cloud))
 
     def close(self) -> None:
         """The outputs first, then the state: either may fail (a full disk) without costing the other."""
@@ -347,26 +241,14 @@ class GsMapper(SlamNode):
         if not out or self.builder is None or not self.builder.poses:
             return
         try:
-            save_outputs(self.builder, Path(out))
+            write_map_outputs(self.builder, out)
+            self.builder.map_for_tracking.save_ply(Path(out) / "tracking_map.ply")     # what the replicas copy
             self.get_logger().info(f"trajectory and map of {len(self.builder.poses)} frames written to {out}")
         except Exception as exc:          # noqa: BLE001 - the state below may still be saved
             self.counts["outputs_failed"] += 1
             self.get_logger().error(f"writing the outputs to {out} failed: {exc!r}")
         if self.state_dir:
             self._save(self.state_dir)
-
-
-def save_outputs(builder: MapBuilder, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    indices = sorted(builder.poses)
-    stamps = [builder.timestamps[i] for i in indices]
-    poses = [builder.poses[i] for i in indices]
-    write_trajectory(out / "trajectory.txt", stamps, poses)
-    for cam in builder.rig.cameras:
-        write_trajectory(out / f"trajectory_{cam.name}.txt", stamps, [T @ cam.T_base_cam for T in poses])
-    atomic_write_text(out / "keyframes.txt", "".join(f"{k.index}\n" for k in builder.keyframes.keyframes))
-    builder.map.save_ply(out / "map.ply")
-    builder.tracked_map.save_ply(out / "tracking_map.ply")     # what the replicas copy
 
 
 def main(args=None) -> int:

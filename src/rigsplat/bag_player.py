@@ -3,15 +3,17 @@
 Messages go out as their recorded CDR bytes under their recorded types. In lockstep the
 player treats messages logged within `group_tolerance_s` of each other as one rig frame
 and, after each frame that carried images, waits for a `gs_interfaces/FrameAck` stamped
-with that frame's image stamp (or a later one) from the consumer.
+with that frame's image stamp (or a later one) from the consumer. With `clock`, each
+message's recorded (log) time goes out on /clock before it, for nodes with use_sim_time;
+`loop` replays at the rate too, the stamps and /clock starting again.
 """
 from __future__ import annotations
 
 import threading
 import time
 
-from gs_core import rosmsg
-from gs_core.bagio import TF_STATIC_TOPIC, BagError, RigBag
+from gs_conversions import names, rosmsg
+from gs_conversions.bagio import BagError, RigBag
 from gs_core.pacing import Pacer
 from rigsplat.node_base import CountingNode
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type
@@ -21,10 +23,12 @@ LATCHED_TOPICS_SUFFIXES = ("/calibration",)
 
 class BagPlayer(CountingNode):
     def __init__(self, bag_path: str, rate: float = 1.0, lockstep: bool = False, loop: bool = False,
-                 ack_topic: str = "/rig/frame_ack", ack_timeout_s: float = 30.0, group_tolerance_s: float = 0.005,
-                 reliable: bool | None = None, wait_for_subscribers: int = 0, wait_timeout_s: float = 30.0):
+                 ack_topic: str = names.FRAME_ACK_TOPIC, ack_timeout_s: float = 30.0,
+                 group_tolerance_s: float = 0.005,
+                 reliable: bool | None = None, wait_for_subscribers: int = 0, wait_timeout_s: float = 30.0,
+                 clock: bool = False):
         super().__init__("rigsplat_bag_player", {})
-        self.bag = RigBag(bag_path)
+        self.bag = RigBag(bag_path, require_rig=False)     # raw messages only: a bag without a rig plays too
         self.loop = loop
         self.group_tolerance_ns = int(group_tolerance_s * 1e9)
         self.pacer = Pacer(rate=rate, lockstep=lockstep, ack_timeout_s=ack_timeout_s)
@@ -33,11 +37,13 @@ class BagPlayer(CountingNode):
         stream_qos = RELIABLE_QOS if (lockstep if reliable is None else reliable) else SENSOR_QOS
         self._topic_publishers = {}
         for topic, (typename, _) in self.bag.topic_summary().items():
-            latched = topic == TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES)
+            latched = topic == names.TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES)
             self._topic_publishers[topic] = self.create_publisher(message_type(typename), topic,
                                                             LATCHED_QOS if latched else stream_qos)
+        self._clock = self.create_publisher(message_type(names.CLOCK_TYPE), names.CLOCK_TOPIC, RELIABLE_QOS) \
+            if clock else None
         if lockstep:
-            self.create_subscription(message_type(rosmsg.FRAME_ACK), ack_topic, self._on_ack, RELIABLE_QOS,
+            self.create_subscription(message_type(names.FRAME_ACK_TYPE), ack_topic, self._on_ack, RELIABLE_QOS,
                                      raw=True)
         self._thread = threading.Thread(target=self._play, daemon=True)
 
@@ -45,7 +51,7 @@ class BagPlayer(CountingNode):
         self._thread.start()
 
     def _on_ack(self, data: bytes) -> None:
-        self.pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, rosmsg.FRAME_ACK).header))
+        self.pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).header))
 
     def _wait_for_subscribers(self) -> None:
         """Hold the first message until every image topic has that many subscribers: what is
@@ -75,6 +81,8 @@ class BagPlayer(CountingNode):
                     if group_start is None:
                         group_start = log_ns
                     self.pacer.wait_until_due(log_ns * 1e-9)
+                    if self._clock is not None:
+                        self._clock.publish(rosmsg.serialize(rosmsg.clock_msg(log_ns)))
                     self._topic_publishers[topic].publish(bytes(data))
                     self.counts["messages"] += 1
                     if topic.endswith("/image_raw") or topic.endswith("/image_rect_raw"):
@@ -83,6 +91,7 @@ class BagPlayer(CountingNode):
                     frame_index = self._end_group(image_stamp, frame_index)
                 if not self.loop:
                     break
+                self.pacer.next_pass()
         except Exception as exc:
             self.get_logger().error(f"playback stopped: {exc}")
             self.exit_code = 1

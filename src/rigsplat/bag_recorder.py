@@ -3,7 +3,7 @@
 Messages are stored as received (raw CDR) under the publisher's type, so nothing is lost
 to a conversion. Topics are matched once they appear in the graph. The bag is closed (its
 mcap summary and metadata.yaml written) on SIGINT/SIGTERM; what a recorder killed harder
-leaves is made readable again by `rigsplat bag reindex` (gs_core.bag_repair).
+leaves is made readable again by `rigsplat bag reindex` (gs_conversions.bag_repair).
 """
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import threading
 import time
 from pathlib import Path
 
-from gs_core import rosmsg
-from gs_core.bagio import new_writer
+from gs_conversions import rosmsg
+from gs_conversions.bagio import new_writer
 from rigsplat.node_base import CountingNode
 from rigsplat.rosutil import LATCHED_QOS, SENSOR_QOS, message_type
 

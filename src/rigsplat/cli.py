@@ -8,6 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+# The simulator's names alone: parsing a command does not import the renderer.
+from gs_core.sim.choices import DEPTH_NOISE_NAMES, NOISE_NAMES, SCENE_NAMES
+
 
 class UsageError(SystemExit):
     """A bad argument: exit code 2, the message already on stderr. Its text is the message
@@ -122,11 +125,6 @@ def _pair(kind: type, names: str):
     return parse
 
 
-# The simulator's names, spelled out so that parsing a command does not import the renderer
-# (tests/test_sim.py checks them against gs_core.sim).
-SIM_SCENES = ("room", "office", "workshop")
-SIM_NOISE = ("n1", "n2")
-SIM_DEPTH_NOISE = ("none", "n1", "kinect-disparity")
 # `rigsplat sim` flag -> SimConfig field; a flag left out leaves the field at its default.
 SIM_OPTIONS = {"depth_noise": "depth_noise", "encoder_scale": "encoder_scale", "encoder_slip": "encoder_slip",
                "base_creep": "base_creep", "rig_spacing": "rig_spacing", "rig_pitch": "rig_pitch_deg",
@@ -180,10 +178,27 @@ def _clear_output(args, path: Path) -> None:
         path.unlink()
 
 
+def _open_sequence(args, path: Path):
+    """A dataset or bag, with the bag's --calibration and --topics."""
+    from gs_conversions.sources import from_path
+    return from_path(path, calibration=getattr(args, "calibration", None), topics=getattr(args, "topics", None))
+
+
 def cmd_bag_convert(args) -> int:
-    from gs_core.bagio import write_bag
-    from gs_core.sources import from_path
-    source = from_path(args.sequence)
+    if (args.bag is None) == (args.out is None):
+        args.command_parser.error("give either BAG (write a bag) or --out DIR (write a dataset folder)")
+    source = _open_sequence(args, args.sequence)
+    if args.out is not None:
+        from gs_core.dataset import DatasetWriter
+        _clear_output(args, args.out)
+        count = 0
+        with DatasetWriter(args.out, source.rig) as writer:
+            for frame in _progress(source.frames(), source.length, "convert"):
+                writer.write(frame)
+                count += 1
+        print(f"wrote {count} frames x {len(source.rig.cameras)} cameras to {args.out} (a dataset folder)")
+        return 0
+    from gs_conversions.bagio import write_bag
     _clear_output(args, args.bag)
     count = write_bag(args.bag, source.rig, _progress(source.frames(), source.length, "convert"),
                       storage=args.storage)
@@ -193,13 +208,23 @@ def cmd_bag_convert(args) -> int:
 
 
 def cmd_bag_info(args) -> int:
-    from gs_core.bagio import RigBag
-    with RigBag(args.bag) as bag:
+    from gs_conversions.bagio import RigBag
+    from gs_conversions.topic_map import TopicMap
+    from gs_core.rig import Rig
+    calibration = Rig.load(args.calibration) if args.calibration else None
+    topic_map = TopicMap.load(args.topics) if args.topics else None
+    with RigBag(args.bag, calibration=calibration, topic_map=topic_map, require_rig=args.check) as bag:
         print(f"bag:      {args.bag}")
         print(f"duration: {bag.duration_s:.3f} s, {bag.message_count} messages")
-        print(f"rig:      {bag.rig.name}: cameras {', '.join(bag.rig.camera_names)}")
-        for cam in bag.rig.cameras:
-            print(f"  {cam.name}: {cam.width}x{cam.height} fx={cam.fx:.1f} fy={cam.fy:.1f}")
+        if bag.rig is None:
+            print(f"rig:      unknown: {bag.rig_error}")
+        else:
+            print(f"rig:      {bag.rig.name}: cameras {', '.join(bag.rig.camera_names)} "
+                  f"({bag.topic_map.layout} topics, motor {bag.topic_map.motor or 'none'})")
+            for cam in bag.rig.cameras:
+                topics = bag.topic_map.cameras[cam.name]
+                print(f"  {cam.name}: {cam.width}x{cam.height} fx={cam.fx:.1f} fy={cam.fy:.1f}  "
+                      f"{topics.color}  {topics.depth}")
         print("topics:")
         for topic, (typename, count) in sorted(bag.topic_summary().items()):
             print(f"  {topic:<40} {typename:<32} {count}")
@@ -215,11 +240,19 @@ def _spin(node_factory) -> int:
     return run_node(node_factory, on_ready=lambda node: getattr(node, "start", lambda: None)())
 
 
+def _namespace(text: str) -> str:
+    from rigsplat.launch import namespaced
+    try:
+        return namespaced(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 def cmd_bag_play(args) -> int:
     from rigsplat.bag_player import BagPlayer
     return _spin(lambda: BagPlayer(args.bag, rate=args.rate, lockstep=args.lockstep, loop=args.loop,
                                    ack_topic=args.ack_topic, ack_timeout_s=args.ack_timeout,
-                                   wait_for_subscribers=args.wait_for_subscribers))
+                                   wait_for_subscribers=args.wait_for_subscribers, clock=args.clock))
 
 
 def cmd_bag_record(args) -> int:
@@ -229,7 +262,7 @@ def cmd_bag_record(args) -> int:
 
 
 def cmd_bag_reindex(args) -> int:
-    from gs_core.bag_repair import reindex
+    from gs_conversions.bag_repair import reindex
     try:
         report = reindex(args.bag, args.output)
     except OSError as exc:           # a folder it may not rename or write: say so in one line
@@ -254,7 +287,6 @@ def cmd_run(args) -> int:
     import logging
     from gs_core.config import SlamConfig, baseline_splatam_like
     from gs_core.runner import run_sequence
-    from gs_core.sources import from_path
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     config = baseline_splatam_like() if args.baseline else SlamConfig()
     if args.config is not None:
@@ -263,7 +295,7 @@ def cmd_run(args) -> int:
         config.loop.enabled = False
     if args.frames:
         config.max_frames = args.frames
-    source = from_path(args.sequence)
+    source = _open_sequence(args, args.sequence)
     _clear_output(args, args.out)
     metrics = run_sequence(source, args.out, config)
     trajectory = metrics.get("trajectory") or {}
@@ -301,8 +333,8 @@ def cmd_launch(args) -> int:
     import json
     from gs_core.dataset import DatasetWriter
     from gs_core.report import evaluate_run
+    from gs_core.rig import MIDDLE_CAMERA
     from gs_core.runner import camera_ate_cm
-    from gs_core.sources import from_path
     from rigsplat.launch import LaunchError, launch
     from rigsplat.ros_env import DomainLockError
     chosen = [flag for flag, given in (("--bag", args.bag is not None), ("--sim", args.sim), ("--live", args.live))
@@ -311,13 +343,19 @@ def cmd_launch(args) -> int:
         args.command_parser.error("give exactly one source: --bag B, --sim or --live")
     if args.live and args.calibration is None:
         args.command_parser.error("--live needs --calibration rig.yaml (extrinsics and motor axis)")
+    if args.sim and (args.calibration is not None or args.topics is not None):
+        args.command_parser.error("--calibration and --topics are for --bag and --live")
     domain_id = args.domain_id          # given, or $ROS_DOMAIN_ID
     if domain_id is None and args.live:          # ROS's default, where a robot's camera drivers are
         domain_id = 0
     source = None
     if args.bag is not None:
-        source = from_path(args.bag)
+        source = _open_sequence(args, args.bag)
         parameters = {"source": "bag", "path": str(args.bag)}
+        if args.calibration is not None:
+            parameters["calibration"] = str(Path(args.calibration).resolve())
+        if args.topics is not None:
+            parameters["topic_map"] = str(Path(args.topics).resolve())
     elif args.sim:
         width, height = args.size
         source = _simulated(args, args.scene, args.deg, args.noise, args.frames or None, width, height)
@@ -325,6 +363,8 @@ def cmd_launch(args) -> int:
                       "sim_frames": args.frames, "sim_width": width, "sim_height": height}
     else:
         parameters = {"source": "live", "calibration": str(args.calibration)}
+        if args.topics is not None:
+            parameters["topic_map"] = str(Path(args.topics).resolve())
         print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C")
     _clear_output(args, args.out)
     try:
@@ -334,7 +374,7 @@ def cmd_launch(args) -> int:
                         expected_frames=source.length if source is not None else None,
                         domain_id=domain_id, localhost_only=not args.live,
                         allow_remote_reset=args.allow_remote_reset or not args.live,
-                        stop_grace_s=args.stop_grace)
+                        stop_grace_s=args.stop_grace, namespace=args.namespace)
     except (LaunchError, DomainLockError) as exc:
         print(f"rigsplat launch: error: {exc}", file=sys.stderr)
         return 2
@@ -351,7 +391,7 @@ def cmd_launch(args) -> int:
                 writer.write(frame)
         keyframes = [int(v) for v in (args.out / "keyframes.txt").read_text().split()]
         metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes)
-        result["ate_cm_mid_first_pose_known"] = camera_ate_cm(source, trajectory, "mid")
+        result["ate_cm_mid_first_pose_known"] = camera_ate_cm(source, trajectory, MIDDLE_CAMERA)
         summary = metrics["views"]["summary"]
         if result["ate_cm_mid_first_pose_known"] is not None:
             print(f"ATE (mid camera, first pose known): {result['ate_cm_mid_first_pose_known']:.3f} cm")
@@ -367,19 +407,29 @@ def _overwrite_option(command: argparse.ArgumentParser, output: str = "--out") -
                               f"files would mix)")
 
 
+def _bag_input_options(command: argparse.ArgumentParser) -> None:
+    command.add_argument("--calibration", type=_existing_file, default=None, metavar="RIG_YAML",
+                         help="a bag's rig calibration (extrinsics and motor axis) where the bag has none, as "
+                              "a real rig's recording")
+    command.add_argument("--topics", type=_existing_file, default=None, metavar="FILE",
+                         help="which topic is which camera (a rig_driver parameters file; default: rigsplat's "
+                              "or realsense2_camera's layout, found in the bag)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from importlib.metadata import version
+    from gs_conversions.names import FRAME_ACK_TOPIC
     parser = _Parser(prog="rigsplat", description=__doc__)
     parser.add_argument("--version", action="version", version=f"rigsplat {version('rigsplat')}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="render a simulated rig sequence into a dataset folder")
-    sim.add_argument("--scene", choices=SIM_SCENES, default="room")
+    sim.add_argument("--scene", choices=SCENE_NAMES, default="room")
     sim.add_argument("--deg", type=float, default=3.0, help="motor turn per frame (degrees)")
-    sim.add_argument("--noise", choices=SIM_NOISE, default=None,
+    sim.add_argument("--noise", choices=NOISE_NAMES, default=None,
                      help="n1: the paper's noisy variant; n2: n1 + 0.5%% encoder scale error + 5 mm / 0.2 deg "
                           "base creep per turn")
-    sim.add_argument("--depth-noise", choices=SIM_DEPTH_NOISE, default=None,
+    sim.add_argument("--depth-noise", choices=DEPTH_NOISE_NAMES, default=None,
                      help="depth model (default: the --noise variant's; n1 and n2 use n1's)")
     sim.add_argument("--encoder-scale", type=float, default=None, metavar="K",
                      help="the encoder reports K x the angle turned (e.g. 1.005)")
@@ -402,22 +452,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     bag = sub.add_parser("bag", help="rosbag2 bags: convert, info, play, record, reindex")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
-    convert = bag_sub.add_parser("convert", help="a sequence folder (or bag) into a rosbag2 bag")
+    convert = bag_sub.add_parser("convert", help="a sequence folder or bag into a rosbag2 bag (BAG) or a "
+                                 "dataset folder (--out DIR)")
     convert.add_argument("sequence", type=_sequence)
-    convert.add_argument("bag", type=Path)
-    _overwrite_option(convert, "BAG")
+    convert.add_argument("bag", type=Path, nargs="?", default=None, help="write a rosbag2 bag here")
+    convert.add_argument("--out", type=Path, default=None, help="write a dataset folder here instead")
+    _overwrite_option(convert, "BAG or --out")
     convert.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    _bag_input_options(convert)
     convert.set_defaults(func=cmd_bag_convert)
     info = bag_sub.add_parser("info", help="what a bag holds")
     info.add_argument("bag", type=_bag)
     info.add_argument("--check", action="store_true", help="also assemble every frame")
+    _bag_input_options(info)
     info.set_defaults(func=cmd_bag_info)
     play = bag_sub.add_parser("play", help="publish a bag over DDS")
     play.add_argument("bag", type=_bag)
     play.add_argument("--rate", type=_seconds, default=1.0, help="1 = real time, 0 = as fast as possible")
     play.add_argument("--lockstep", action="store_true", help="wait for a FrameAck after each frame")
     play.add_argument("--loop", action="store_true")
-    play.add_argument("--ack-topic", default="/rig/frame_ack")
+    play.add_argument("--clock", action="store_true", help="publish the messages' recorded times on /clock "
+                      "(for nodes with use_sim_time)")
+    play.add_argument("--ack-topic", default=FRAME_ACK_TOPIC)
     play.add_argument("--ack-timeout", type=_positive, default=30.0, help="seconds to wait for an ack")
     play.add_argument("--wait-for-subscribers", type=_count, default=0, metavar="N",
                       help="start once every image topic has N subscribers (at most 30 s)")
@@ -442,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     _overwrite_option(run)
     run.add_argument("--config", type=_existing_file, help="YAML overriding any SLAM parameter")
     run.add_argument("--no-loop", action="store_true", help="without loop closure")
+    _bag_input_options(run)
     launch = sub.add_parser("launch", help="the node suite (rig_driver, gs_tracker, gs_mapper, gs_loop) "
                                            "as separate processes over DDS")
     launch.add_argument("--bag", type=_bag, help="replay this bag through rig_driver")
@@ -449,12 +506,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "(--scene, --deg, --noise, --frames, --size)")
     launch.add_argument("--live", action="store_true", help="rig_driver synchronises the rig's camera topics "
                         "(needs --calibration); runs until Ctrl-C")
-    launch.add_argument("--scene", choices=SIM_SCENES, default="room")
+    launch.add_argument("--scene", choices=SCENE_NAMES, default="room")
     launch.add_argument("--deg", type=float, default=3.0, help="--sim: motor turn per frame (degrees)")
-    launch.add_argument("--noise", choices=SIM_NOISE, default=None, help="--sim: noise model (default: none)")
+    launch.add_argument("--noise", choices=NOISE_NAMES, default=None, help="--sim: noise model (default: none)")
     launch.add_argument("--frames", type=_count, default=0, help="--sim: frame count (0: a little over a turn)")
     launch.add_argument("--size", type=_size, default=(320, 240), help="--sim: WIDTHxHEIGHT (default 320x240)")
-    launch.add_argument("--calibration", type=_existing_file, help="--live: rig.yaml")
+    launch.add_argument("--calibration", type=_existing_file, help="--live, --bag: rig.yaml (extrinsics and motor "
+                        "axis; for a bag whose /tf_static lacks them)")
+    launch.add_argument("--topics", type=_existing_file, help="--live, --bag: a topic map (rig_driver parameters "
+                        "file: camera_names, camera_namespaces, ...)")
     # A string default goes through `type`: a bad $ROS_DOMAIN_ID is refused as the flag would be.
     launch.add_argument("--domain-id", type=_number(int, 0, MAX_DOMAIN_ID), default=os.environ.get("ROS_DOMAIN_ID"),
                         help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID where set, else a private one; --live: "
@@ -465,6 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--allow-remote-reset", action="store_true",
                         help="--live: leave gs_mapper's reset and load services open to everyone on the domain "
                              "(default: allow_reset:=false allow_load:=false)")
+    launch.add_argument("--namespace", type=_namespace, metavar="NS",
+                        help="run the nodes in /NS (-r __ns:=/NS) with their TF frames prefixed NS/, so that "
+                             "several rigs share a domain")
     launch.add_argument("--stop-grace", type=_seconds, default=60.0, metavar="S",
                         help="at the end, SIGKILL a node only after S seconds without progress in its log or "
                              "(the mapper) its outputs (default 60; a large map takes longer to save)")
@@ -497,15 +560,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from gs_core.bagio import BagError
+    from gs_conversions.bagio import BagError
     from gs_core.dataset import DatasetError
     from gs_core.config import ConfigError
     from gs_core.rig import CalibrationError
+    from gs_conversions.topic_map import TopicMapError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     # OSError: an output it may not write, a disk full: the user's to fix, not a traceback.
-    except (BagError, DatasetError, CalibrationError, ConfigError, OSError) as exc:
+    except (BagError, DatasetError, CalibrationError, ConfigError, TopicMapError, OSError) as exc:
         print(f"rigsplat: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,8 +1,12 @@
 """`rigsplat launch`: the node suite as separate processes, on a private DDS domain.
 
-    rig_driver (bag | sim) --/rig/frame--> gs_tracker --/slam/tracked_frame--> gs_mapper, gs_loop
-    gs_mapper --/map/updates--> gs_tracker, gs_loop;  gs_loop --/loop/closure--> gs_mapper
-    gs_mapper --/loop/applied--> gs_tracker, gs_loop; gs_mapper --/rig/frame_ack--> rig_driver
+    rig_driver (bag | sim) --rig/frame--> gs_tracker --slam/tracked_frame--> gs_mapper, gs_loop
+    gs_mapper --map/updates--> gs_tracker, gs_loop;  gs_loop --loop/closure--> gs_mapper
+    gs_mapper --loop/applied--> gs_tracker, gs_loop; gs_mapper --rig/frame_ack--> rig_driver
+
+The topics are relative: `namespace` NS puts every node in /NS (`-r __ns:=/NS`), so its
+topics are /NS/rig/frame, ..., and prefixes every TF frame id with `NS/` (frame_prefix);
+/tf, /tf_static, /clock and /diagnostics stay global.
 
 The launcher starts the SLAM nodes, waits until each has subscribed to what it needs,
 then starts rig_driver; it follows the mapper's acknowledgements for progress. A mapper or
@@ -37,21 +41,41 @@ from pathlib import Path
 from typing import Any, Callable
 
 from gs_core.state import STATE_FILE
-from rigsplat import slam_topics as topics
+from gs_conversions import names
 from rigsplat.ros_env import claim_domain_id, exposure_notice, ros_environment
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
-READY = {"/rig/frame": 1, topics.TRACKED_FRAME: 2, topics.MAP_UPDATES: 2, topics.LOOP_PROPOSAL: 1}
+READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC: 2, names.MAP_UPDATES_TOPIC: 2,
+         names.LOOP_PROPOSAL_TOPIC: 1}
 
 
-def node_command(module: str, parameters: dict[str, Any], params_file: str | None) -> list[str]:
+def node_command(module: str, parameters: dict[str, Any], params_file: str | None,
+                 namespace: str | None = None) -> list[str]:
     command = [sys.executable, "-m", f"{module}.node", "--ros-args"]
+    if namespace:
+        command += ["-r", f"__ns:={namespaced(namespace)}"]
     if params_file:
         command += ["--params-file", params_file]
     for key, value in parameters.items():
         text = str(value).lower() if isinstance(value, bool) else str(value)
         command += ["-p", f"{key}:={text or repr('')}"]      # rcl refuses a bare "key:="
     return command
+
+
+def namespaced(namespace: str) -> str:
+    """'/robot1' of 'robot1', '/robot1', 'robot1/'; ValueError for what ROS refuses as a namespace."""
+    name = "/" + namespace.strip("/")
+    parts = name[1:].split("/")
+    if not name[1:] or not all(part and (part[0].isalpha() or part[0] == "_") and
+                               all(c.isalnum() or c == "_" for c in part) for part in parts):
+        raise ValueError(f"namespace {namespace!r}: letters, digits and '_' in '/'-separated words, "
+                         "each not starting with a digit")
+    return name
+
+
+def frame_prefix(namespace: str | None) -> str:
+    """The TF frame prefix of a namespace: 'robot1/' for /robot1."""
+    return namespaced(namespace)[1:] + "/" if namespace else ""
 
 
 RESTARTABLE = ("gs_mapper", "gs_loop")
@@ -95,18 +119,22 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            node_parameters: dict[str, dict[str, Any]] | None = None, max_restarts: int = 3,
            on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
            localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
-           stop_limit_s: float = 3600.0, restart_window_s: float = 20.0) -> dict[str, Any]:
+           stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
+           namespace: str | None = None) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
     while the source plays (tests use it to kill nodes). localhost_only False lets a live
     rig's camera drivers on other hosts be seen. allow_remote_reset (default: localhost_only)
     leaves gs_mapper's reset and load services open. stop_grace_s, stop_limit_s and
-    restart_window_s: see the module. A run that cannot go on raises LaunchError."""
+    restart_window_s: see the module. namespace: every node in /NAMESPACE, its TF frames
+    prefixed NAMESPACE/. A run that cannot go on raises LaunchError."""
+    if namespace:
+        namespace = namespaced(namespace)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id, localhost_only=localhost_only,
-                          ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"))
+    env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id,
+                          localhost_only=localhost_only, ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"))
     # Node logs go to files: unbuffered, so a stalled run's log says where it stands.
     env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
     print(f"launch: {watch_notice(env)}", file=sys.stderr, flush=True)
@@ -114,6 +142,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     if not localhost_only:
         print(f"launch: {exposure}", file=sys.stderr, flush=True)
     common = {"config": config} if config else {}
+    if namespace:
+        common["frame_prefix"] = frame_prefix(namespace)
     overrides = {**(node_parameters or {})}
     overrides["gs_mapper"] = {**live_mapper_parameters(localhost_only, allow_remote_reset),
                               **overrides.get("gs_mapper", {})}
@@ -136,7 +166,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
 
     def start(name: str, parameters: dict) -> None:
         parameters = {**parameters, **overrides.get(name, {})}
-        processes[name] = subprocess.Popen(node_command(name, parameters, params_file), env=env,
+        processes[name] = subprocess.Popen(node_command(name, parameters, params_file, namespace), env=env,
                                            stdout=logs[name], stderr=subprocess.STDOUT)
         started_at[name] = time.monotonic()
         acked_at_start[name] = watcher.acked
@@ -170,7 +200,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         logs[name].flush()
         start_slam_node(name, resume)
 
-    watcher = _Watcher(env)
+    watcher = _Watcher(env, namespace)
     acked = 0
     loops = {}
     try:
@@ -181,7 +211,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         # volatile frame sent before that is lost, and lockstep would wait out its timeout) and
         # every SLAM node has matched its latched calibration (a short replay can be over
         # before a slow discovery completes, and the calibration leaves with the driver).
-        start("rig_driver", {**source_parameters, "lockstep": lockstep, "reliable_frames": True,
+        start("rig_driver", {**source_parameters, **({"frame_prefix": common["frame_prefix"]} if namespace else {}),
+                             "lockstep": lockstep, "reliable_frames": True,
                              "publish_camera_topics": False, "ack_timeout_s": 120.0, "wait_for_subscribers": 1,
                              "wait_for_calibration_subscribers": len(SLAM_NODES), "wait_timeout_s": 60.0})
         try:
@@ -263,43 +294,43 @@ def stop_processes(processes: dict[str, subprocess.Popen], progress: Callable[[s
 class _Watcher:
     """A plain rclpy node in the launcher: readiness checks and progress from the acks."""
 
-    def __init__(self, env: dict[str, str]):
+    def __init__(self, env: dict[str, str], namespace: str | None = None):
         # rclpy reads the DDS settings from this process's environment; they are put back on close.
         dds = {k: v for k, v in env.items() if k.startswith(("ROS_", "FASTRTPS", "FASTDDS", "RMW"))}
         self._saved = {k: os.environ.get(k) for k in dds}
         os.environ.update(dds)
         import rclpy
-        from gs_core import rosmsg, rosmsg_map
-        from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, message_type
+        from rigsplat.rosutil import MAP_QOS, message_type
         self.rclpy = rclpy
         rclpy.init()
-        self.node = rclpy.create_node("rigsplat_launch")
+        # In the nodes' namespace: the relative topics below are theirs.
+        self.node = rclpy.create_node("rigsplat_launch", namespace=namespace or "")
         self.acked = 0
         self._acked_frames: set[int] = set()
         self.applied = 0
         self.loops: list[dict] = []          # the loop closures the mapper applied
         # Deep: acks queue up while the launcher is busy (a supervisor hook, an optimise call).
-        self.node.create_subscription(message_type(rosmsg.FRAME_ACK), topics.FRAME_ACK, self._on_ack, MAP_QOS,
-                                      raw=True)
-        self.node.create_subscription(message_type(rosmsg_map.LOOP_CLOSURE), topics.LOOP_APPLIED, self._on_applied,
+        self.node.create_subscription(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, self._on_ack,
                                       MAP_QOS, raw=True)
+        self.node.create_subscription(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_APPLIED_TOPIC,
+                                      self._on_applied, MAP_QOS, raw=True)
         from rclpy.action import ActionClient
-        self.GlobalOptimise = message_type("gs_interfaces/action/GlobalOptimise")
-        self.optimise_client = ActionClient(self.node, self.GlobalOptimise, "/gs_loop/optimise")
+        self.GlobalOptimise = message_type(names.GLOBAL_OPTIMISE_TYPE)
+        self.optimise_client = ActionClient(self.node, self.GlobalOptimise, "gs_loop/optimise")
 
     def _on_ack(self, data: bytes) -> None:
         """Progress is the set of frames acknowledged: a repeated, foreign or garbled ack is no progress."""
-        from gs_core import rosmsg
+        from gs_conversions import rosmsg
         try:
-            self._acked_frames.add(int(rosmsg.deserialize(data, rosmsg.FRAME_ACK).frame_index))
+            self._acked_frames.add(int(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).frame_index))
         except Exception:          # noqa: BLE001 - anyone on the domain can publish here
             return
         self.acked = len(self._acked_frames)
 
     def _on_applied(self, data: bytes) -> None:
-        from gs_core import rosmsg, rosmsg_map
+        from gs_conversions import rosmsg
         try:
-            msg = rosmsg.deserialize(data, rosmsg_map.LOOP_CLOSURE)
+            msg = rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE)
         except Exception:          # noqa: BLE001 - anyone on the domain can publish here
             return
         self.applied += 1

@@ -6,155 +6,17 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter, deque
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
-from gs_core import rosmsg, rosmsg_map
+from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.config import ConfigError, SlamConfig
 from gs_core.durable import atomic_write_text
 from gs_core.map_sync import MapGap, MapReplica
 from gs_core.pipeline import apply_threads
 from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
-from rigsplat import slam_topics as topics
+from rigsplat.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
 from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
-
-
-# --- parameters ---------------------------------------------------------------------------------
-class ParameterError(ValueError):
-    """An override the node refuses (unknown name, wrong type, out of range): one line for the user."""
-
-
-@dataclass(frozen=True)
-class Param:
-    """A node parameter: its default (which fixes its type), what it means, and the values it
-    takes: `range` (low, high) inclusive, None for an open end; or `choices`."""
-    default: Any
-    description: str
-    range: tuple[float | None, float | None] | None = None
-    choices: tuple[str, ...] | None = None
-
-    @property
-    def type(self) -> Parameter.Type:
-        return Parameter.Type.from_parameter_value(self.default)
-
-    def limits(self) -> str:
-        """The accepted values, in words ('' when any value of the type is)."""
-        if self.choices is not None:
-            return "one of " + ", ".join(repr(c) for c in self.choices)
-        if self.range is None:
-            return ""
-        low, high = self.range
-        if high is None:
-            return f">= {low}"
-        if low is None:
-            return f"<= {high}"
-        return f"{low} .. {high}"
-
-    def descriptor(self) -> ParameterDescriptor:
-        # read_only: every node reads its parameters once, into self.params, when it starts;
-        # a later `set_parameters` would change nothing but what describe_parameters says.
-        limits = self.limits()
-        descriptor = ParameterDescriptor(description=self.description, read_only=True,
-                                         additional_constraints=limits)
-        if self.range is not None:
-            low, high = self.range
-            if self.type == Parameter.Type.INTEGER:
-                descriptor.integer_range = [IntegerRange(from_value=-2 ** 63 if low is None else int(low),
-                                                         to_value=2 ** 63 - 1 if high is None else int(high),
-                                                         step=0)]
-            else:
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=-float("inf") if low is None else float(low),
-                    to_value=float("inf") if high is None else float(high), step=0.0)]
-        return descriptor
-
-    def resolve(self, name: str, override: Parameter | None) -> Any:
-        """The value of the parameter given `override` (None: the default); ParameterError if
-        it is refused. An integer for a double is taken (`-p rate:=2`): YAML reads 2 as one."""
-        if override is None:
-            return self.default
-        value, given = override.value, override.type_
-        if given == Parameter.Type.INTEGER and self.type == Parameter.Type.DOUBLE:
-            value, given = float(value), Parameter.Type.DOUBLE
-        if given != self.type:
-            raise ParameterError(f"parameter {name!r} must be {_a(type_name(self.type))} (default "
-                                 f"{self.default!r}), got {_a(type_name(given))} {value!r}")
-        if self.choices is not None and value not in self.choices:
-            raise ParameterError(f"parameter {name!r} must be {self.limits()}, got {value!r}")
-        if self.range is not None:
-            low, high = self.range
-            if (low is not None and value < low) or (high is not None and value > high):
-                raise ParameterError(f"parameter {name!r} must be {self.limits()}, got {value!r}")
-        return value
-
-
-def type_name(kind: Parameter.Type) -> str:
-    """'integer', 'string array', ...: the ROS type in the words of ros2 param."""
-    return kind.name.lower().replace("_", " ")
-
-
-def _a(noun: str) -> str:
-    return ("an " if noun[0] in "aeiou" else "a ") + noun
-
-
-def resolve_parameters(declared: dict[str, Param], overrides: dict[str, Parameter],
-                       also_known: set[str] = frozenset()) -> dict[str, Any]:
-    """The value of every declared parameter under `overrides`; ParameterError for an override
-    the node would otherwise ignore (a typo'd name) or refuse. `also_known`: names rclpy
-    declares itself (use_sim_time, ...)."""
-    unknown = sorted(set(overrides) - set(declared) - set(also_known))
-    if unknown:
-        raise ParameterError(f"unknown parameter{'s' if len(unknown) > 1 else ''} "
-                             f"{', '.join(repr(n) for n in unknown)}; this node's parameters are: "
-                             f"{', '.join(sorted(declared))}")
-    return {name: param.resolve(name, overrides.get(name)) for name, param in declared.items()}
-
-
-def _shown(value: Any) -> str:
-    return repr(value) if isinstance(value, str) else json.dumps(value)
-
-
-def parameter_help(usage: str, declared: dict[str, Param]) -> str:
-    """`--help` of a node: how to set parameters, then each with its type, default and meaning."""
-    lines = [f"usage: {usage} [--ros-args -p NAME:=VALUE ... --params-file FILE]", "", "parameters:"]
-    for name, param in declared.items():
-        limits = param.limits()
-        lines.append(f"  {name} ({type_name(param.type)}, default {_shown(param.default)}"
-                     f"{'; ' + limits if limits else ''})")
-        lines.append(f"      {param.description}")
-    return "\n".join(lines) + "\n"
-
-
-def parameter_table(declared: dict[str, Param]) -> str:
-    """The README's table of a node's parameters (Markdown)."""
-    rows = ["| parameter | type | default | values | meaning |", "|---|---|---|---|---|"]
-    for name, param in declared.items():
-        cells = (f"`{name}`", type_name(param.type), f"`{_shown(param.default)}`",
-                 param.limits(), param.description)
-        rows.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
-    return "\n".join(rows) + "\n"
-
-
-COUNTING_PARAMETERS = {
-    "stats_period_s": Param(5.0, "period of the counts on /diagnostics and in the log (s)", (0.01, None)),
-    "counts_out": Param("", "on shutdown, write the counts here (JSON; empty: nowhere)"),
-    "max_message_mb": Param(256.0, "raw messages larger than this are dropped unread (MiB)", (0.0, None)),
-}
-SLAM_PARAMETERS = {
-    "config": Param("", "SLAM configuration file (YAML; empty: the defaults)"),
-    "calibration_topic": Param("/rig/calibration", "where rig_driver latches the rig's calibration"),
-    "max_held_before_calibration": Param(200, "inputs held until the calibration arrives; more are dropped",
-                                         (0, None)),
-}
-# For the nodes that follow the map with SlamNode.keep_replica.
-REPLICA_PARAMETERS = {
-    "replica_out": Param("", "on shutdown, write the map replica here (PLY; empty: nowhere), for checks"),
-}
 
 
 class CountingNode(Node):
@@ -182,7 +44,8 @@ class CountingNode(Node):
         declared = self.parameters(parameters)
         try:
             # rclpy would ignore an override nobody declares and raise a traceback on an
-            # integer for a double: both are checked here first, in the user's words.
+            # integer for a double: both are checked here first, in the user's words. What
+            # rclpy declares itself (use_sim_time, by its TimeSource) is known too.
             values = resolve_parameters(declared, self._parameter_overrides, also_known=set(self._parameters))
         except ParameterError:
             self.destroy_node()
@@ -194,9 +57,18 @@ class CountingNode(Node):
         self._last_logged: dict[str, float] = {}
         self.finished = False
         self.exit_code = 0
-        self._diagnostics = self.create_publisher(message_type(rosmsg.DIAGNOSTIC_ARRAY), "/diagnostics",
+        self._diagnostics = self.create_publisher(message_type(names.DIAGNOSTIC_ARRAY_TYPE), names.DIAGNOSTICS_TOPIC,
                                                   RELIABLE_QOS)
         self.create_timer(float(self.params["stats_period_s"]), self.log_counts)
+
+    # --- names and time ---------------------------------------------------------------------------
+    def frame_id(self, name: str) -> str:
+        """A TF frame id as this node publishes it: with its frame_prefix."""
+        return self.params["frame_prefix"] + name
+
+    def now_ns(self) -> int:
+        """The node's clock (ROS time: /clock under use_sim_time), for stamps of what is not data."""
+        return self.get_clock().now().nanoseconds
 
     # --- the boundary -------------------------------------------------------------------------
     def guarded(self, callback, where: str):
@@ -267,8 +139,7 @@ class CountingNode(Node):
         dropped = sum(v for k, v in self.counts.items() if k.startswith("dropped_"))
         status = rosmsg.diagnostic_status(self.get_fully_qualified_name(), dict(self.counts), warn=dropped > 0,
                                           message=f"{dropped} inputs dropped")
-        self._diagnostics.publish(rosmsg.serialize(rosmsg.diagnostic_array([status], time.time_ns()),
-                                                   rosmsg.DIAGNOSTIC_ARRAY))
+        self._diagnostics.publish(rosmsg.serialize(rosmsg.diagnostic_array([status], self.now_ns())))
 
 
 class SlamNode(CountingNode):
@@ -292,7 +163,7 @@ class SlamNode(CountingNode):
         self.torch_threads = apply_threads(self.config, sharing=2)
         self.rig: Rig | None = None
         self._held: deque = deque()
-        self.create_subscription(message_type(rosmsg.STRING), self.params["calibration_topic"],
+        self.create_subscription(message_type(names.STRING_TYPE), self.params["calibration_topic"],
                                  self._on_calibration, LATCHED_QOS, raw=True)
 
     def _on_calibration(self, data: bytes) -> None:
@@ -302,7 +173,7 @@ class SlamNode(CountingNode):
             self.drop("bad_calibration", f"{len(data)} bytes (at most {MAX_CALIBRATION_BYTES})")
             return
         try:
-            rig = Rig.from_yaml(rosmsg.deserialize(data, rosmsg.STRING).data, "calibration topic")
+            rig = Rig.from_yaml(rosmsg.deserialize(data, names.STRING_TYPE).data, "calibration topic")
         except (CalibrationError, ValueError) as exc:
             self.drop("bad_calibration", str(exc))
             return
@@ -339,7 +210,7 @@ class SlamNode(CountingNode):
         """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable
         or not newer than every frame in `handled` (by index: a resend, or out of order)."""
         try:
-            msg = rosmsg.deserialize(data, rosmsg_map.TRACKED_FRAME)
+            msg = rosmsg.deserialize(data, names.TRACKED_FRAME_TYPE)
             frame, _ = rosmsg.rig_frame_from_msg(msg.frame, self.rig)
             T = rosmsg.pose_from_msg(msg.pose)
             if handled and frame.index <= max(handled):
@@ -359,22 +230,22 @@ class SlamNode(CountingNode):
         REPLICA_PARAMETERS, so that it is known when the overrides are checked."""
         self.replica = MapReplica(device)
         self._resync_requested = False
-        self._resync = self.create_publisher(message_type(rosmsg.STRING), topics.MAP_RESYNC, RELIABLE_QOS)
+        self._resync = self.create_publisher(message_type(names.STRING_TYPE), names.MAP_RESYNC_TOPIC, RELIABLE_QOS)
         self._on_replica_update = on_update
-        self.create_subscription(message_type(rosmsg_map.MAP_UPDATE), topics.MAP_UPDATES, self._on_map_update,
+        self.create_subscription(message_type(names.MAP_UPDATE_TYPE), names.MAP_UPDATES_TOPIC, self._on_map_update,
                                  MAP_QOS, raw=True)
         return self.replica
 
     def request_resync(self, why: str) -> None:
         """Ask the mapper for a full snapshot of the map."""
         self.get_logger().warning(f"{why}; asking the mapper for a resync")
-        self._resync.publish(rosmsg.serialize(rosmsg.string_msg(self.get_name()), rosmsg.STRING))
+        self._resync.publish(rosmsg.serialize(rosmsg.string_msg(self.get_name())))
         self._resync_requested = True
         self.counts["resyncs_requested"] += 1
 
     def _on_map_update(self, data: bytes) -> None:
         try:
-            msg = rosmsg.deserialize(data, rosmsg_map.MAP_UPDATE)
+            msg = rosmsg.deserialize(data, names.MAP_UPDATE_TYPE)
             self.replica.apply(rosmsg_map.map_delta_from_msg(msg))
         except MapGap as exc:
             self.counts["map_gaps"] += 1

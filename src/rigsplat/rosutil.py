@@ -34,18 +34,24 @@ def message_type(typename: str):
     return getattr(module, name)
 
 
-def to_rclpy(message, typename: str):
-    """A gs_core.rosmsg (rosbags) message as the rclpy object services and actions need."""
+def rclpy_typename(message) -> str:
+    """'pkg/msg/Name' of an rclpy message (its class lives in module pkg.msg._name)."""
+    package, kind = type(message).__module__.split(".")[:2]
+    return f"{package}/{kind}/{type(message).__name__}"
+
+
+def to_rclpy(message):
+    """A gs_conversions.rosmsg (rosbags) message as the rclpy object services and actions need."""
     from rclpy.serialization import deserialize_message
-    from gs_core import rosmsg
-    return deserialize_message(rosmsg.serialize(message, typename), message_type(typename))
+    from gs_conversions import rosmsg
+    return deserialize_message(rosmsg.serialize(message), message_type(message.__msgtype__))
 
 
-def from_rclpy(message, typename: str):
-    """An rclpy message as a gs_core.rosmsg (rosbags) message, for the parsers there."""
+def from_rclpy(message):
+    """An rclpy message as a gs_conversions.rosmsg (rosbags) message, for the parsers there."""
     from rclpy.serialization import serialize_message
-    from gs_core import rosmsg
-    return rosmsg.deserialize(serialize_message(message), typename)
+    from gs_conversions import rosmsg
+    return rosmsg.deserialize(serialize_message(message), rclpy_typename(message))
 
 
 def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None = None,
@@ -55,7 +61,7 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     parameters (name -> node_base.Param): what `--help` lists; it is answered before rclpy
     starts, so asking a node what it takes joins no DDS domain. A parameter the node refuses
     is one line on stderr and exit code 2."""
-    from rigsplat.node_base import ParameterError, parameter_help
+    from rigsplat.parameters import ParameterError, parameter_help
     argv = list(sys.argv if args is None else args)
     own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     module = make_node.__module__

@@ -1,8 +1,11 @@
 """Closing a detected loop (the paper's Pose Graph Optimization, Gaussian Updating and
 Bundle Adjusting), as one sequence of steps over explicit inputs:
 
-1. loop edge: track the candidate frame against the history Gaussians only (the same
-   three-camera tracking loss), T_ij = T_i^-1 T_j^hist with F_i the dominant anchor;
+1. loop edge: align the candidate frame's three cameras to the stored frame F_i nearest its
+   pose among those tau_t frames older (point-to-plane, as geometric tracking), or, the
+   paper's way (`edge_method: render`), track it against the history Gaussians only with F_i
+   the dominant anchor; T_ij = T_i^-1 T_j. An edge that agrees with the odometry within
+   `min_correction_*` has nothing to correct and is not closed;
 2. pose graph over every frame (odometry + loop edges), see pose_graph.py;
 3. Gaussian updating: every Gaussian moves with its anchor frame, mu* = T_opt T_origin^-1 mu;
    or, for the ablation, `refine_iterations` of map refinement instead;
@@ -15,7 +18,7 @@ Bundle Adjusting), as one sequence of steps over explicit inputs:
 5. a last pose graph, started from the adjusted poses and holding them with priors of
    `bundle_sigma_*`, moves every other frame.
 
-The core owns no ROS; RigSlam calls close() and applies the returned poses.
+The core owns no ROS: the loop server calls propose(), the map's owner apply() (RigSlam both).
 """
 from __future__ import annotations
 
@@ -31,16 +34,19 @@ import torch
 from ..config import SlamConfig
 from ..gaussian_map import GaussianMap
 from ..geometry import invert
+from ..geometric_tracking import GeometricTracker, ReferenceSet, RigDepthFrame
 from ..keyframes import KeyframeDatabase, StoredFrame
-from ..mapping import Mapper, frame_target
+from ..mapping import Mapper, frame_target, observation_splats
 from ..raster import Gaussians, render, se3_exp
 from ..rig import Rig
 from ..tracking import RigTracker, tracking_loss
-from ..views import View, downsample, view_of
+from ..views import View, downsample, frame_views
 from .detection import LoopCandidate
 from .pose_graph import Edge, PoseGraph, PoseGraphResult, odometry_edges
 
 log = logging.getLogger("rigsplat.loop")
+NOTHING_TO_CORRECT = "loop edge agrees with the odometry: nothing to correct"
+NO_PARTNER = "no earlier frame to measure the loop edge against (none stored within reach, or no pose)"
 
 
 @dataclass
@@ -64,12 +70,10 @@ class LoopClosureResult:
 
 
 class LoopCloser:
-    def __init__(self, rig: Rig, config: SlamConfig, mapper: Mapper, middle: str,
-                 prior: Callable[[int], np.ndarray | None]):
+    def __init__(self, rig: Rig, config: SlamConfig, middle: str, prior: Callable[[int], np.ndarray | None]):
         """prior(frame index) gives that frame's encoder pose (tracking's prior term)."""
         self.rig = rig
         self.config = config
-        self.mapper = mapper
         self.middle = middle
         self.prior = prior
         c = config.loop
@@ -78,6 +82,9 @@ class LoopCloser:
         edge_config = copy.deepcopy(config.tracking)
         edge_config.prior_weight = 0.0          # the loop edge measures the map, not the encoder
         self.edge_tracker = RigTracker(rig, edge_config, config.backend)
+        if c.edge_method not in ("geometric", "render"):
+            raise ValueError(f"loop.edge_method must be geometric or render, got {c.edge_method!r}")
+        self.edge_aligner = GeometricTracker(rig, config.tracking)
         ba_config = copy.deepcopy(config.tracking)
         ba_config.cameras = [middle]
         if len(c.bundle_iterations) != len(c.bundle_scales):
@@ -89,27 +96,31 @@ class LoopCloser:
         self.ba_tracker = RigTracker(rig, ba_config, config.backend)
         self.edges: list[Edge] = []             # loop edges accepted so far
 
-    def close(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
-              gmap: GaussianMap, keyframes: KeyframeDatabase, device: torch.device) -> LoopClosureResult:
-        """Both halves in one process (what `rigsplat run` does)."""
-        result = self.propose(candidate, poses, tracking_map)
-        if not result.accepted:
-            return result
-        return self.apply(result, poses, tracking_map, gmap, keyframes, device)
-
-    def propose(self, candidate: LoopCandidate, poses: dict[int, np.ndarray],
-                tracking_map: GaussianMap) -> LoopClosureResult:
+    def propose(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
+                references: ReferenceSet | None = None) -> LoopClosureResult:
         """The loop server's half: the loop edge and the pose graph. `accepted` with the
-        optimised poses, or refused with a reason; nothing is changed."""
+        optimised poses, or refused with a reason; nothing is changed. `references`: the
+        stored frames a geometric loop edge aligns to."""
         seconds: dict[str, float] = {}
         result = LoopClosureResult(candidate.frame_index, candidate.partner, False, seconds=seconds)
-        if candidate.partner not in poses:
-            result.reason = f"partner frame {candidate.partner} has no pose"
-            return result
         clock = time.perf_counter()
-        edge = self.loop_edge(candidate, poses, tracking_map)
+        edge = self.loop_edge(candidate, poses, tracking_map, references)
         seconds["relative_pose"] = time.perf_counter() - clock
+        if edge is None:
+            result.reason = NO_PARTNER
+            return result
+        result.partner = edge.i
         result.loop_edge = edge
+        translation, rotation = _disagreement(edge, poses)
+        c = self.config.loop
+        if translation < c.min_correction_sigmas * c.loop_sigma_translation and \
+                rotation < c.min_correction_sigmas * c.loop_sigma_rotation:
+            result.reason = NOTHING_TO_CORRECT
+            log.info("loop %d-%d agrees with the odometry (%.2f mm, %.4f deg): not closed", edge.i, edge.j,
+                     1000 * translation, np.degrees(rotation))
+            return result
+        log.info("loop %d-%d: the edge is %.2f mm, %.4f deg from the odometry", edge.i, edge.j,
+                 1000 * translation, np.degrees(rotation))
         clock = time.perf_counter()
         first = self.graph.optimise(poses, odometry_edges(poses) + self.edges + [edge])
         seconds["pose_graph"] = time.perf_counter() - clock
@@ -123,9 +134,11 @@ class LoopCloser:
         return result
 
     def apply(self, proposal: LoopClosureResult, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
-              gmap: GaussianMap, keyframes: KeyframeDatabase, device: torch.device) -> LoopClosureResult:
+              gmap: GaussianMap, keyframes: KeyframeDatabase, mapper: Mapper) -> LoopClosureResult:
         """The mapper's half, on an accepted proposal: Gaussian updating (or map refinement),
-        bundle adjustment and the last pose graph. `poses` are the poses before the loop."""
+        bundle adjustment and the last pose graph. `poses` are the poses before the loop;
+        `mapper` optimises `gmap` (map refinement only)."""
+        device = gmap.device
         c = self.config.loop
         result = proposal
         seconds = result.seconds
@@ -137,7 +150,7 @@ class LoopCloser:
         seconds["gaussian_update"] = time.perf_counter() - clock
         if c.refine_iterations > 0:
             clock = time.perf_counter()
-            self.refine_map(gmap, keyframes, new_poses, device)
+            self.refine_map(mapper, gmap, keyframes, new_poses)
             seconds["refine_map"] = time.perf_counter() - clock
         if c.bundle_adjustment:
             clock = time.perf_counter()
@@ -162,32 +175,39 @@ class LoopCloser:
         return result
 
     # --- the steps ---------------------------------------------------------------------------
-    def loop_edge(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap) -> Edge:
-        history = tracking_map.history_mask(candidate.frame_index, self.config.loop.tau_t)
-        splats = self._splats(candidate.views)
-        tracked = self.edge_tracker.track(tracking_map, candidate.views, poses[candidate.frame_index], history,
-                                          splats)
-        T_j = tracked.T_world_rig
-        return Edge(candidate.partner, candidate.frame_index, invert(poses[candidate.partner]) @ T_j, "loop")
+    def loop_edge(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
+                  references: ReferenceSet | None = None) -> Edge | None:
+        """The measured relative pose F_i -> F_j, or None without an F_i to measure against."""
+        c, j = self.config.loop, candidate.frame_index
+        if c.edge_method == "geometric":
+            partner = references.nearest_older(poses, j, c.tau_t) if references is not None else None
+            if partner is None or not set(partner.views) >= set(self.edge_aligner.camera_names):
+                return None
+            current = RigDepthFrame(j, poses[j], candidate.views, self.config.tracking)
+            T_j = self.edge_aligner.track(current, [partner], poses[j]).T_world_rig
+            return Edge(partner.index, j, invert(poses[partner.index]) @ T_j, "loop")
+        if candidate.partner not in poses:
+            return None
+        history = tracking_map.history_mask(j, c.tau_t)
+        splats = self._splats(candidate.views, tracking_map.device)
+        tracked = self.edge_tracker.track(tracking_map, candidate.views, poses[j], history, splats)
+        return Edge(candidate.partner, j, invert(poses[candidate.partner]) @ tracked.T_world_rig, "loop")
 
     @staticmethod
     def update_gaussians(maps: list[GaussianMap], old: dict[int, np.ndarray], new: dict[int, np.ndarray]) -> int:
-        moved = 0
-        for gmap in maps:
-            gmap.correct_anchor_frames(old, new)
-            moved = max(moved, len(gmap))
-        return moved
+        """Every map's Gaussians follow their anchor frames; how many moved in the largest map."""
+        return max((gmap.correct_anchor_frames(old, new) for gmap in maps), default=0)
 
-    def refine_map(self, gmap: GaussianMap, keyframes: KeyframeDatabase, poses: dict[int, np.ndarray],
-                   device: torch.device) -> None:
+    def refine_map(self, mapper: Mapper, gmap: GaussianMap, keyframes: KeyframeDatabase,
+                   poses: dict[int, np.ndarray]) -> None:
         """The ablation's "iterative optimisation": map refinement over random keyframes."""
         rng = np.random.default_rng(0)
         stored = keyframes.keyframes
         lambda_side = self.config.mapping.lambda_side
         for _ in range(self.config.loop.refine_iterations):
             frame = stored[int(rng.integers(len(stored)))]
-            views = self._views(frame, device)
-            self.mapper.optimise(gmap, [frame_target(views, poses[frame.index], lambda_side)], 1)
+            views = self._views(frame, gmap.device)
+            mapper.optimise(gmap, [frame_target(views, poses[frame.index], lambda_side)], 1)
 
     def bundle_adjust(self, tracking_map: GaussianMap, keyframes: KeyframeDatabase, poses: dict[int, np.ndarray],
                       device: torch.device, seconds: dict[str, float] | None = None) -> dict[int, np.ndarray]:
@@ -218,7 +238,7 @@ class LoopCloser:
         # odometry chain between them can have drifted.
         measured = [invert(poses[a]) @ poses[b] for a, b in zip(members, members[1:])]
         links = [sum(1 for k in poses if a < k <= b) for a, b in zip(members, members[1:])]
-        splats = {i: self._splats({self.middle: views[i]}) for i in members}
+        splats = {i: self._splats({self.middle: views[i]}, map_splats.means.device) for i in members}
         # Each frame renders only the Gaussians around its view: the cost of a render at these
         # sizes is mostly per Gaussian, and one camera sees a fraction of a turn's map.
         seen = {i: _around_view(map_splats, views[i].camera, T[k]) for k, i in enumerate(members)}
@@ -289,13 +309,20 @@ class LoopCloser:
             return [T[k] @ se3_exp(best[k]).numpy() for k in range(n)]
 
     # --- helpers -----------------------------------------------------------------------------
-    def _splats(self, views: dict[str, View]) -> Gaussians | None:
-        return self.mapper.observation_splats(views) if self.config.tracking.target == "splatted" else None
+    def _splats(self, views: dict[str, View], device: torch.device) -> Gaussians | None:
+        if self.config.tracking.target != "splatted":
+            return None
+        return observation_splats(views, self.config.densify, device)
 
     def _views(self, stored: StoredFrame, device: torch.device, names: list[str] | None = None) -> dict[str, View]:
-        max_depth = self.config.densify.max_depth
-        return {name: view_of(self.rig.camera(name), image, device, max_depth)
-                for name, image in stored.frame.images.items() if names is None or name in names}
+        return frame_views(self.rig, stored.frame, device, self.config.densify.max_depth, names)
+
+
+def _disagreement(edge: Edge, poses: dict[int, np.ndarray]) -> tuple[float, float]:
+    """(m, rad) between the loop edge and the relative pose the current poses give."""
+    E = invert(invert(poses[edge.i]) @ poses[edge.j]) @ edge.T_ij
+    angle = np.arccos(np.clip((np.trace(E[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+    return float(np.linalg.norm(E[:3, 3])), float(angle)
 
 
 def _moved(before: dict[int, np.ndarray], after: dict[int, np.ndarray], index: int) -> float:

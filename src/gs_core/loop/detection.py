@@ -76,6 +76,7 @@ class LoopDetector:
         self.config = config
         self.backend = backend
         self.pending: list[LoopCandidate] = []
+        self.ranked: list[LoopCandidate] = []        # the last run handed over, best first
         self.last_closed: int | None = None
         self.evaluated = 0
 
@@ -154,7 +155,8 @@ class LoopDetector:
         return self._take(frame_index) if self.pending else None
 
     def _take(self, frame_index: int) -> LoopCandidate:
-        best = max(self.pending, key=lambda cand: cand.ssim)
+        # The run best first: if the best cannot be closed, the next may (see LoopServer).
+        self.ranked = sorted(self.pending, key=lambda cand: cand.ssim, reverse=True)
         self.pending = []
         self.last_closed = frame_index
-        return best
+        return self.ranked[0]

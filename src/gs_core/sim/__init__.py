@@ -27,12 +27,12 @@ Public API::
         .timestamp(index) -> float (s)
         .close()
 
-    SCENES, NOISE_MODELS, DEPTH_NOISE_MODELS     # the accepted names
+    SCENES, NOISE_MODELS, DEPTH_NOISE_MODELS     # the accepted names (choices: the names alone)
 
 Each `RigFrameData` carries index, timestamp (1700000000.0 + index / 30), the encoder
-angle (index * deg_per_frame in rad, times encoder_scale, plus a slip from its frame on), one `CameraImage` per camera (rgb uint8,
-depth float32 metres, 0 = missing) and `T_world_rig_gt`, the true rig pose: rendering
-each camera at `T_world_rig_gt @ cam.T_base_cam` gives the clean images exactly.
+angle (index * deg_per_frame in rad, times encoder_scale, plus a slip from its frame on), one
+`CameraImage` per camera (rgb uint8, depth float32 metres, 0 = missing) and `T_world_rig_gt`,
+the true rig pose: rendering each camera at `T_world_rig_gt @ cam.T_base_cam` gives the clean images exactly.
 With `noise="n1"` (see `noise`) the true pose wobbles about the nominal one and depth
 and colour carry Kinect-like noise; `noise="n2"` adds a 0.5 % encoder scale error and a
 base creeping 5 mm / 0.2 deg per turn (`drift`); `depth_noise="kinect-disparity"` swaps
@@ -43,7 +43,16 @@ what it was before the options existed.
 All simulators share one GL context, made current for each call under a lock, so they
 may be used from any thread (calls are serialised).
 """
-from .scenes import SCENES
-from .simulator import DEPTH_NOISE_MODELS, NOISE_MODELS, NOISE_VARIANTS, RigSimulator, SimConfig
+import importlib
 
-__all__ = ["DEPTH_NOISE_MODELS", "NOISE_MODELS", "NOISE_VARIANTS", "SCENES", "RigSimulator", "SimConfig"]
+# Loaded on first use: the renderer and the scenes' textures take a while to import, and the
+# names alone (gs_core.sim.choices) are wanted where no sequence is rendered (the CLI's parser).
+_EXPORTS = {"SCENES": "scenes", "DEPTH_NOISE_MODELS": "simulator", "NOISE_MODELS": "simulator",
+            "NOISE_VARIANTS": "simulator", "RigSimulator": "simulator", "SimConfig": "simulator"}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,12 +13,13 @@ from ..rig import DEFAULT_CAMERA_ARM_M, DEFAULT_CAMERA_PITCH_DEG, DEFAULT_CAMERA
 from . import disparity, noise
 from .drift import BaseCreep, CreepingBase, EncoderSlip, reported_angle
 from .renderer import SceneRenderer
+from .choices import DEPTH_NOISE_NAMES
 from .scenes import SCENES, load_scene
 
 START_TIME_S = 1700000000.0
 # A default sequence turns a little past a full circle, so it closes its own loop.
 DEFAULT_TURN_DEG = 370.0
-DEPTH_NOISE_MODELS = ("none", "n1", "kinect-disparity")
+DEPTH_NOISE_MODELS = DEPTH_NOISE_NAMES
 
 
 @dataclasses.dataclass(frozen=True)

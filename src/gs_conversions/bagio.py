@@ -14,7 +14,7 @@ A bag holds what a real rig's drivers publish, under the standard type names, so
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -22,47 +22,20 @@ import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 
-from . import rosmsg
-from .frames import RigFrameData
-from .rig import CalibrationError, Rig
-from .sync import FrameAssembler
+from gs_core.frames import RigFrameData
+from gs_core.rig import CalibrationError, Rig
+from gs_core.sources import FrameSource
+from gs_core.sync import FrameAssembler
 
-DEFAULT_PREFIX = "/rig"
-TF_STATIC_TOPIC = "/tf_static"
+from . import rosmsg
+from .image_transport import image_to_numpy
+from .names import CAMERA_INFO_TYPE, RIG_FRAME, STRING_TYPE, TF_STATIC_TOPIC, RigTopics, camera_frame
+from .topic_map import TopicMap, TopicMapError
+from .undistort import DistortionError, undistorter_for
 
 
 class BagError(ValueError):
     """A bag that cannot be read or written; the message names the bag."""
-
-
-@dataclass(frozen=True)
-class RigTopics:
-    prefix: str = DEFAULT_PREFIX
-
-    def color(self, camera: str) -> str:
-        return f"{self.prefix}/{camera}/color/image_raw"
-
-    def depth(self, camera: str) -> str:
-        return f"{self.prefix}/{camera}/depth/image_rect_raw"
-
-    def info(self, camera: str) -> str:
-        return f"{self.prefix}/{camera}/color/camera_info"
-
-    @property
-    def motor(self) -> str:
-        return f"{self.prefix}/motor/joint_states"
-
-    @property
-    def calibration(self) -> str:
-        return f"{self.prefix}/calibration"
-
-    @property
-    def ground_truth(self) -> str:
-        return f"{self.prefix}/ground_truth"
-
-    @property
-    def frame(self) -> str:
-        return f"{self.prefix}/frame"
 
 
 def _latched_qos() -> list:
@@ -98,33 +71,17 @@ def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storag
         def connect(topic, typename, latched=False):
             return writer.add_connection(topic, typename, typestore=store,
                                          offered_qos_profiles=_latched_qos() if latched else ())
-        tf_static = connect(TF_STATIC_TOPIC, rosmsg.TF_MESSAGE, latched=True)
-        calibration = connect(topics.calibration, rosmsg.STRING, latched=True)
-        motor = connect(topics.motor, rosmsg.JOINT_STATE)
-        truth = connect(topics.ground_truth, rosmsg.POSE_STAMPED)
-        cams = {cam.name: (connect(topics.info(cam.name), rosmsg.CAMERA_INFO),
-                           connect(topics.color(cam.name), rosmsg.IMAGE),
-                           connect(topics.depth(cam.name), rosmsg.IMAGE)) for cam in rig.cameras}
+        description = rosmsg.rig_description(rig, 0, topics)
+        connections = {topic: connect(topic, message.__msgtype__, latched=True) for topic, message in description}
+        connections.update({topic: connect(topic, typename)
+                            for topic, typename in rosmsg.sensor_topic_types(rig, topics).items()})
         for frame in frames:
             stamp = rosmsg.stamp_to_ns(frame.timestamp)
+            messages = rosmsg.sensor_messages(frame, rig, topics)
             if count == 0:
-                writer.write(tf_static, stamp, rosmsg.serialize(rosmsg.rig_static_tf(rig, stamp), rosmsg.TF_MESSAGE))
-                writer.write(calibration, stamp, rosmsg.serialize(rosmsg.string_msg(rig.to_yaml()), rosmsg.STRING))
-            writer.write(motor, stamp, rosmsg.serialize(rosmsg.joint_state(frame.motor_angle, stamp),
-                                                        rosmsg.JOINT_STATE))
-            if frame.T_world_rig_gt is not None:
-                writer.write(truth, stamp, rosmsg.serialize(rosmsg.pose_stamped(frame.T_world_rig_gt, stamp),
-                                                            rosmsg.POSE_STAMPED))
-            for cam in rig.cameras:
-                info_conn, color_conn, depth_conn = cams[cam.name]
-                frame_id = rosmsg.camera_frame(cam.name)
-                image = frame.images[cam.name]
-                writer.write(info_conn, stamp, rosmsg.serialize(rosmsg.camera_info(cam, stamp, frame_id),
-                                                                rosmsg.CAMERA_INFO))
-                writer.write(color_conn, stamp, rosmsg.serialize(rosmsg.color_image(image.rgb, stamp, frame_id),
-                                                                 rosmsg.IMAGE))
-                writer.write(depth_conn, stamp, rosmsg.serialize(rosmsg.depth_image(image.depth, stamp, frame_id),
-                                                                 rosmsg.IMAGE))
+                messages = rosmsg.rig_description(rig, stamp, topics) + messages
+            for topic, message in messages:
+                writer.write(connections[topic], stamp, rosmsg.serialize(message))
             count += 1
     return count
 
@@ -152,9 +109,18 @@ def unfinished_recording(path: Path) -> str | None:
 
 
 class RigBag:
-    """A recorded rig sequence: its rig, its frames, and its raw messages for replay."""
+    """A recorded rig sequence: its rig, its frames, and its raw messages for replay.
 
-    def __init__(self, path: str | Path, topics: RigTopics = RigTopics(), tolerance_s: float = 0.005):
+    The rig: `calibration` (a rig.yaml's Rig: extrinsics and motor axis; intrinsics from the
+    bag's camera_info where it has them), else the bag's own <prefix>/calibration, else
+    camera_info and /tf_static (rig_base -> each camera_info's frame, through any chain of
+    static transforms). Which topic is which camera: `topic_map`, else the layout found
+    (gs_conversions.topic_map). Cameras whose camera_info has a non-zero distortion are
+    undistorted (gs_conversions.undistort); their model in `rig` is then pinhole.
+    `require_rig=False` opens a bag whose rig cannot be made (`rig` None, `rig_error` why)."""
+
+    def __init__(self, path: str | Path, topics: RigTopics = RigTopics(), tolerance_s: float = 0.005,
+                 calibration: Rig | None = None, topic_map: TopicMap | None = None, require_rig: bool = True):
         self.path = Path(path)
         self.topics = topics
         self.tolerance_s = tolerance_s
@@ -169,7 +135,15 @@ class RigBag:
         except Exception as exc:   # rosbags raises several types for damaged files
             raise BagError(f"{self.path}: not a readable rosbag2 bag ({type(exc).__name__}: {exc})") from exc
         self.drops: Counter[str] = Counter()
-        self.rig = self._read_rig()
+        self._undistorters: dict = {}
+        self.topic_map: TopicMap | None = None
+        self.rig_error = ""
+        try:
+            self.rig = self._read_rig(calibration, topic_map)
+        except BagError as exc:
+            if require_rig:
+                raise
+            self.rig, self.rig_error = None, str(exc)
 
     def close(self) -> None:
         self._reader.close()
@@ -222,68 +196,118 @@ class RigBag:
             return self.decode(topic, typename, log_ns, data)
         return None
 
-    def _read_rig(self) -> Rig:
-        calibration = self._first(self.topics.calibration, rosmsg.STRING)
-        if calibration is not None:
-            try:
-                return Rig.from_yaml(calibration.data, source=f"{self.path}:{self.topics.calibration}")
-            except CalibrationError as exc:
-                raise BagError(str(exc)) from exc
-        return self._rig_from_camera_topics()
-
-    def _rig_from_camera_topics(self) -> Rig:
-        """A bag recorded from a real rig without our calibration topic: intrinsics from
-        camera_info, extrinsics from /tf_static, a vertical motor axis through the base origin."""
-        static = self._first(TF_STATIC_TOPIC, rosmsg.TF_MESSAGE)
-        extrinsics = {}
-        if static is not None:
-            for transform in static.transforms:
-                extrinsics[transform.child_frame_id] = rosmsg.transform_from_msg(transform.transform)
+    def _read_rig(self, calibration: Rig | None, topic_map: TopicMap | None) -> Rig:
+        own = None
+        if calibration is None:
+            text = self._first(self.topics.calibration, STRING_TYPE)
+            if text is not None:
+                try:
+                    own = Rig.from_yaml(text.data, source=f"{self.path}:{self.topics.calibration}")
+                except CalibrationError as exc:
+                    raise BagError(str(exc)) from exc
+        names = (calibration or own).camera_names if (calibration or own) is not None else None
+        topic_types = {topic: info.msgtype for topic, info in self._reader.topics.items()}
+        try:
+            self.topic_map = topic_map or TopicMap.discover(topic_types, names, self.topics, str(self.path))
+        except TopicMapError as exc:
+            raise BagError(str(exc)) from exc
+        missing = [t for t in self.topic_map.image_topics() if t not in topic_types]
+        if missing:
+            raise BagError(f"{self.path}: no topic(s) {', '.join(missing)} (the topic map's)")
+        if own is not None and self.topic_map.layout == "rigsplat":
+            return own                      # rigsplat's own bag: its calibration is the rig
+        rig = self._rig_from_camera_topics(calibration or own)
         models = []
-        info_topics = sorted(t for t in self._reader.topics if t.startswith(self.topics.prefix + "/")
-                             and t.endswith("/color/camera_info"))
-        if not info_topics:
-            raise BagError(f"{self.path}: no {self.topics.prefix}/<camera>/color/camera_info topics and no "
-                           f"{self.topics.calibration}: not a rig bag")
-        for topic in info_topics:
-            name = topic[len(self.topics.prefix) + 1:].split("/")[0]
-            info = self._first(topic, rosmsg.CAMERA_INFO)
-            frame = rosmsg.camera_frame(name)
-            if frame not in extrinsics:
-                raise BagError(f"{self.path}: {TF_STATIC_TOPIC} has no transform rig_base -> {frame}")
-            models.append(rosmsg.camera_model_from_info(info, name, extrinsics[frame]))
+        for cam in rig.cameras:
+            try:
+                undistorter = undistorter_for(cam)
+            except DistortionError as exc:
+                raise BagError(f"{self.path}: {exc}") from exc
+            if undistorter is not None:
+                self._undistorters[cam.name] = undistorter
+                cam = undistorter.camera
+            models.append(cam)
+        return replace(rig, cameras=tuple(models))
+
+    def _static_transforms(self) -> dict[str, tuple[str, np.ndarray]]:
+        """child frame -> (parent frame, T_parent_child) of every /tf_static message."""
+        tree = {}
+        for topic, typename, log_ns, data in self.raw_messages([TF_STATIC_TOPIC]):
+            for transform in self.decode(topic, typename, log_ns, data).transforms:
+                try:
+                    tree[transform.child_frame_id] = (transform.header.frame_id,
+                                                      rosmsg.transform_from_msg(transform.transform))
+                except rosmsg.MessageError as exc:
+                    raise BagError(f"{self.path}: {TF_STATIC_TOPIC} {transform.header.frame_id} -> "
+                                   f"{transform.child_frame_id}: {exc}") from exc
+        return tree
+
+    def _rig_from_camera_topics(self, calibration: Rig | None) -> Rig:
+        """Intrinsics from camera_info (the calibration's where the bag has none); extrinsics
+        and motor axis from the calibration, else from /tf_static and a vertical axis through
+        the base origin."""
+        tree = None if calibration is not None else self._static_transforms()
+        models = []
+        for name, cam_topics in self.topic_map.cameras.items():
+            info = self._first(cam_topics.info, CAMERA_INFO_TYPE) if cam_topics.info in self._reader.topics else None
+            if calibration is not None:
+                reference = calibration.camera(name)
+                if info is None:
+                    models.append(reference)
+                    continue
+                extrinsic = reference.T_base_cam
+            else:
+                if info is None:
+                    raise BagError(f"{self.path}: no {cam_topics.info} and no calibration: give --calibration "
+                                   f"rig.yaml")
+                frame = str(info.header.frame_id) or camera_frame(name)
+                extrinsic = lookup_static(tree, RIG_FRAME, frame)
+                if extrinsic is None:
+                    raise BagError(f"{self.path}: {TF_STATIC_TOPIC} has no transform {RIG_FRAME} -> {frame} "
+                                   f"(camera {name}); give --calibration rig.yaml (extrinsics and motor axis)")
+            try:
+                models.append(rosmsg.camera_model_from_info(info, name, extrinsic))
+            except rosmsg.MessageError as exc:
+                raise BagError(f"{self.path}: {cam_topics.info}: {exc}") from exc
+        if calibration is not None:
+            return replace(calibration, cameras=tuple(models))
         return Rig(tuple(models), name=self.path.stem)
 
     def frames(self) -> Iterator[RigFrameData]:
-        """Frames assembled from the camera topics; incomplete ones are counted in `drops`."""
+        """Frames assembled from the camera topics; incomplete ones, and JointStates without the
+        motor joint, are counted in `drops`."""
+        if self.rig is None:
+            raise BagError(self.rig_error)
         names = self.rig.camera_names
         assembler = FrameAssembler(names, tolerance_s=self.tolerance_s)
         for cam in self.rig.cameras:
             assembler.set_camera_size(cam.name, cam.height, cam.width)
-        image_topics = {}
-        for name in names:
-            image_topics[self.topics.color(name)] = (name, "color")
-            image_topics[self.topics.depth(name)] = (name, "depth")
+        image_topics = self.topic_map.image_topics()
+        motor, joint = self.topic_map.motor, self.topic_map.motor_joint
         truth: dict[int, np.ndarray] = {}
         pending: list = []
         index = 0
-        wanted = list(image_topics) + [self.topics.motor, self.topics.ground_truth]
+        wanted = list(image_topics) + [t for t in (motor, self.topics.ground_truth) if t]
         for topic, typename, log_ns, data in self.raw_messages(wanted):
             msg = self.decode(topic, typename, log_ns, data)
-            if topic == self.topics.motor:
-                if rosmsg.MOTOR_JOINT in msg.name:
+            if topic == motor:
+                if joint in msg.name and list(msg.name).index(joint) < len(msg.position):
                     assembler.add_motor(rosmsg.header_ns(msg.header), float(msg.position[list(msg.name).index(
-                        rosmsg.MOTOR_JOINT)]))
+                        joint)]))
+                else:
+                    self.drops["no_motor_joint"] += 1
                 continue
             if topic == self.topics.ground_truth:
                 truth[rosmsg.header_ns(msg.header)] = rosmsg.pose_from_msg(msg.pose)
                 continue
-            camera, kind = image_topics[topic]
+            camera, kind, transport = image_topics[topic]
             try:
-                pixels = rosmsg.color_to_numpy(msg) if kind == "color" else rosmsg.depth_to_numpy(msg)
+                pixels = image_to_numpy(msg, kind, transport)
             except rosmsg.MessageError as exc:
                 self.drops[exc.reason] += 1
                 continue
+            if camera in self._undistorters:
+                pixels = self._undistorters[camera].image(kind, pixels)
             pending += assembler.add_image(camera, kind, rosmsg.header_ns(msg.header), pixels)
             # Ground truth may be logged after its frame's images: hold one frame back.
             while len(pending) > 1:
@@ -297,3 +321,29 @@ class RigBag:
     def _frame(self, assembled, index: int, truth: dict[int, np.ndarray]) -> RigFrameData:
         gt = truth.get(assembled.stamp_ns)
         return RigFrameData(index, assembled.stamp_ns * 1e-9, assembled.motor_angle, assembled.images, gt)
+
+
+def lookup_static(tree: dict[str, tuple[str, np.ndarray]], parent: str, child: str) -> np.ndarray | None:
+    """T_parent_child through the static tree, or None when `child` does not hang below `parent`."""
+    T = np.eye(4)
+    frame, seen = child, set()
+    while frame != parent:
+        if frame not in tree or frame in seen:
+            return None
+        seen.add(frame)
+        up, T_up_frame = tree[frame]
+        T = T_up_frame @ T
+        frame = up
+    return T
+
+
+def bag_source(path: str | Path, calibration: Rig | None = None, topic_map: TopicMap | None = None) -> FrameSource:
+    """A rosbag2 bag of a rig sequence as a frame source."""
+    bag = RigBag(path, calibration=calibration, topic_map=topic_map)
+
+    def frames() -> Iterator[RigFrameData]:
+        yield from bag.frames()
+
+    first = bag.topic_map.cameras[bag.rig.camera_names[0]].color
+    count = bag.topic_summary().get(first, (None, None))[1]
+    return FrameSource(bag.rig, frames, count, f"bag {path}")

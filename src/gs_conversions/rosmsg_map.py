@@ -4,17 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .loop.closure import LoopClosureResult
-from .loop.pose_graph import Edge
-from .map_sync import MAX_GAUSSIANS, MAX_ID, GaussianBlock, MapDelta
-from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg, WORLD_FRAME
+from gs_core.loop.closure import LoopClosureResult
+from gs_core.loop.pose_graph import Edge
+from gs_core.map_sync import MAX_GAUSSIANS, MAX_ID, GaussianBlock, MapDelta
 
-MAP_UPDATE = "gs_interfaces/msg/MapUpdate"
-GAUSSIAN_BLOCK = "gs_interfaces/msg/GaussianBlock"
-TRACKED_FRAME = "gs_interfaces/msg/TrackedFrame"
-LOOP_CLOSURE = "gs_interfaces/msg/LoopClosure"
-POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
-POINT_FIELD = "sensor_msgs/msg/PointField"
+from .names import (GAUSSIAN_BLOCK_TYPE, LOOP_CLOSURE_TYPE, MAP_UPDATE_TYPE, POINT_CLOUD2_TYPE, POINT_FIELD_TYPE,
+                    TRACKED_FRAME_TYPE, WORLD_FRAME)
+from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg
 FLOAT32 = 7                            # sensor_msgs/PointField datatypes
 # x y z, rgb packed as a float (RViz's convention), then what a splat viewer needs.
 CLOUD_FIELDS = ("x", "y", "z", "rgb", "opacity", "scale", "anchor_time")
@@ -22,7 +18,7 @@ CLOUD_FIELDS = ("x", "y", "z", "rgb", "opacity", "scale", "anchor_time")
 
 # --- map updates --------------------------------------------------------------------------
 def gaussian_block(block: GaussianBlock):
-    return msg_class(GAUSSIAN_BLOCK)(
+    return msg_class(GAUSSIAN_BLOCK_TYPE)(
         ids=block.ids.astype(np.uint64), means=block.means.astype(np.float32).reshape(-1),
         log_scales=block.log_scales.astype(np.float32), colors=block.colors.astype(np.float32).reshape(-1),
         opacity_logits=block.opacity_logits.astype(np.float32), anchor_frames=block.anchor_frame.astype(np.int64),
@@ -54,7 +50,7 @@ def gaussian_block_from_msg(msg) -> GaussianBlock:
 
 
 def map_update(delta: MapDelta, stamp_ns: int, frame_id: str = WORLD_FRAME):
-    return msg_class(MAP_UPDATE)(header=header(stamp_ns, frame_id), version=delta.version,
+    return msg_class(MAP_UPDATE_TYPE)(header=header(stamp_ns, frame_id), version=delta.version,
                                  base_version=delta.base_version, full=delta.full,
                                  added=gaussian_block(delta.added), changed=gaussian_block(delta.changed),
                                  removed_ids=delta.removed.astype(np.uint64))
@@ -72,14 +68,14 @@ def map_delta_from_msg(msg) -> MapDelta:
 # --- tracked frames and loop closures ---------------------------------------------------------
 def tracked_frame(rig_frame_msg, T_world_rig: np.ndarray, kind: str | None, stamp_ns: int,
                   frame_id: str = WORLD_FRAME):
-    return msg_class(TRACKED_FRAME)(header=header(stamp_ns, frame_id), frame=rig_frame_msg,
+    return msg_class(TRACKED_FRAME_TYPE)(header=header(stamp_ns, frame_id), frame=rig_frame_msg,
                                     pose=pose_msg(T_world_rig), kind=kind or "")
 
 
 def loop_closure(result: LoopClosureResult, stamp_ns: int, frame_id: str = WORLD_FRAME):
     indices = sorted(result.poses)
     edge = result.loop_edge.T_ij if result.loop_edge is not None else np.eye(4)
-    return msg_class(LOOP_CLOSURE)(header=header(stamp_ns, frame_id), frame_i=max(result.partner, 0),
+    return msg_class(LOOP_CLOSURE_TYPE)(header=header(stamp_ns, frame_id), frame_i=max(result.partner, 0),
                                    frame_j=result.frame, relative_pose=pose_msg(edge), accepted=result.accepted,
                                    reason=result.reason, frame_indices=np.asarray(indices, dtype=np.uint64),
                                    poses=[pose_msg(result.poses[i]) for i in indices],
@@ -114,9 +110,9 @@ def map_cloud(block: GaussianBlock, stamp_ns: int, frame_id: str = WORLD_FRAME):
                1.0 / (1.0 + np.exp(-block.opacity_logits)), np.exp(block.log_scales), block.anchor_time]
     table = np.stack([np.asarray(c, dtype=np.float32) for c in columns], axis=1) if n else \
         np.zeros((0, len(CLOUD_FIELDS)), np.float32)
-    field = msg_class(POINT_FIELD)
+    field = msg_class(POINT_FIELD_TYPE)
     fields = [field(name=name, offset=4 * k, datatype=FLOAT32, count=1) for k, name in enumerate(CLOUD_FIELDS)]
-    return msg_class(POINT_CLOUD2)(header=header(stamp_ns, frame_id), height=1, width=n, fields=fields,
+    return msg_class(POINT_CLOUD2_TYPE)(header=header(stamp_ns, frame_id), height=1, width=n, fields=fields,
                                    is_bigendian=False, point_step=4 * len(CLOUD_FIELDS),
                                    row_step=4 * len(CLOUD_FIELDS) * n,
                                    data=np.ascontiguousarray(table).view(np.uint8).reshape(-1), is_dense=True)

@@ -2,9 +2,10 @@
 
 One message layer serves the bags, the nodes and the tests: nodes publish the CDR bytes
 made here (rclpy publishes bytes as they are) and take raw CDR from their subscriptions,
-so images go from numpy to the wire and back without per-element conversion, and the
-core stays importable where rclpy is not installed. Standard types are used wherever one
-fits (REP-118 depth: 16UC1 millimetres or 32FC1 metres).
+so images go from numpy to the wire and back without per-element conversion, and this
+package (like the ROS-free core it converts) stays importable where rclpy is not installed.
+Standard types are used wherever one fits (REP-118 depth: 16UC1 millimetres or 32FC1
+metres). Names of types, topics and frames: gs_conversions.names.
 """
 from __future__ import annotations
 
@@ -15,24 +16,14 @@ from pathlib import Path
 import numpy as np
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
-from .frames import CameraImage, RigFrameData
-from .geometry import make_transform, quaternion_to_matrix, transform_to_pose
-from .rig import MAX_IMAGE_SIDE, CameraModel, Rig
+from gs_core.frames import CameraImage, RigFrameData
+from gs_core.geometry import make_transform, quaternion_to_matrix, transform_to_pose
+from gs_core.rig import MAX_IMAGE_SIDE, CameraModel, Rig
 
-WORLD_FRAME = "map"
-RIG_FRAME = "rig_base"
-MOTOR_JOINT = "rig_motor"
-
-IMAGE = "sensor_msgs/msg/Image"
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-JOINT_STATE = "sensor_msgs/msg/JointState"
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
-POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
-STRING = "std_msgs/msg/String"
-RIG_FRAME_MSG = "gs_interfaces/msg/RigFrame"
-RIG_CAMERA_MSG = "gs_interfaces/msg/RigCamera"
-FRAME_ACK = "gs_interfaces/msg/FrameAck"
-DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+from .names import (CAMERA_INFO_TYPE, CLOCK_TYPE, DIAGNOSTIC_ARRAY_TYPE, FRAME_ACK_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE,
+                    MOTOR_JOINT, ODOMETRY_TYPE, PATH_TYPE, POSE_STAMPED_TYPE, POSE_TYPE, RIG_CAMERA_TYPE, RIG_FRAME,
+                    RIG_FRAME_TYPE, STRING_TYPE, TF_MESSAGE_TYPE, TF_STATIC_TOPIC, WORLD_FRAME, RigTopics,
+                    camera_frame)
 
 COLOR_ENCODINGS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "bgra8": (4, True)}
 DEPTH_ENCODINGS = {"16UC1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32FC1": np.dtype("<f4")}
@@ -48,11 +39,6 @@ class MessageError(ValueError):
     def __init__(self, reason: str, detail: str):
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
-
-
-def camera_frame(name: str) -> str:
-    """TF frame of a camera's optical frame (x right, y down, z forward)."""
-    return f"cam_{name}"
 
 
 def _interface_dirs() -> list[Path]:
@@ -80,8 +66,9 @@ def msg_class(typename: str):
     return typestore().types[typename]
 
 
-def serialize(message, typename: str) -> bytes:
-    return bytes(typestore().serialize_cdr(message, typename))
+def serialize(message) -> bytes:
+    """CDR bytes of a message built here (its type is the message's own `__msgtype__`)."""
+    return bytes(typestore().serialize_cdr(message, message.__msgtype__))
 
 
 def deserialize(data: bytes | memoryview, typename: str):
@@ -115,7 +102,7 @@ def leading_stamp_ns(cdr: bytes | memoryview) -> int:
 def color_image(rgb: np.ndarray, stamp_ns: int, frame_id: str):
     rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
     height, width = rgb.shape[:2]
-    return msg_class(IMAGE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="rgb8",
+    return msg_class(IMAGE_TYPE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="rgb8",
                             is_bigendian=0, step=width * 3, data=rgb.reshape(-1))
 
 
@@ -125,7 +112,7 @@ def depth_image(depth_m: np.ndarray, stamp_ns: int, frame_id: str):
     millimetres[(millimetres < 0) | (millimetres > 65535)] = 0.0
     data = np.round(millimetres).astype("<u2")
     height, width = data.shape
-    return msg_class(IMAGE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="16UC1",
+    return msg_class(IMAGE_TYPE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="16UC1",
                             is_bigendian=0, step=width * 2, data=data.view(np.uint8).reshape(-1))
 
 
@@ -134,14 +121,14 @@ def camera_info(cam: CameraModel, stamp_ns: int, frame_id: str):
     P[:, :3] = cam.K
     roi = msg_class("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0,
                                                         do_rectify=False)
-    return msg_class(CAMERA_INFO)(header=header(stamp_ns, frame_id), height=cam.height, width=cam.width,
+    return msg_class(CAMERA_INFO_TYPE)(header=header(stamp_ns, frame_id), height=cam.height, width=cam.width,
                                   distortion_model=cam.distortion_model, d=np.array(cam.D, dtype=np.float64),
                                   k=cam.K.reshape(-1).astype(np.float64), r=np.eye(3).reshape(-1),
                                   p=P.reshape(-1), binning_x=0, binning_y=0, roi=roi)
 
 
-def joint_state(angle: float, stamp_ns: int):
-    return msg_class(JOINT_STATE)(header=header(stamp_ns, RIG_FRAME), name=[MOTOR_JOINT],
+def joint_state(angle: float, stamp_ns: int, joint: str = MOTOR_JOINT, frame_id: str = RIG_FRAME):
+    return msg_class(JOINT_STATE_TYPE)(header=header(stamp_ns, frame_id), name=[joint],
                                   position=np.array([angle], dtype=np.float64), velocity=np.zeros(0),
                                   effort=np.zeros(0))
 
@@ -157,11 +144,11 @@ def pose_msg(T: np.ndarray):
     t, q = transform_to_pose(T)
     point = msg_class("geometry_msgs/msg/Point")(x=float(t[0]), y=float(t[1]), z=float(t[2]))
     quat = msg_class("geometry_msgs/msg/Quaternion")(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
-    return msg_class("geometry_msgs/msg/Pose")(position=point, orientation=quat)
+    return msg_class(POSE_TYPE)(position=point, orientation=quat)
 
 
 def pose_stamped(T: np.ndarray, stamp_ns: int, frame_id: str = WORLD_FRAME):
-    return msg_class(POSE_STAMPED)(header=header(stamp_ns, frame_id), pose=pose_msg(T))
+    return msg_class(POSE_STAMPED_TYPE)(header=header(stamp_ns, frame_id), pose=pose_msg(T))
 
 
 def odometry(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: str):
@@ -169,7 +156,7 @@ def odometry(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: str):
     vector = msg_class("geometry_msgs/msg/Vector3")
     twist = msg_class("geometry_msgs/msg/Twist")(linear=vector(x=0.0, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0,
                                                                                                     z=0.0))
-    return msg_class("nav_msgs/msg/Odometry")(
+    return msg_class(ODOMETRY_TYPE)(
         header=header(stamp_ns, frame_id), child_frame_id=child_frame_id,
         pose=msg_class("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(T), covariance=np.zeros(36)),
         twist=msg_class("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=np.zeros(36)))
@@ -180,19 +167,35 @@ def transform_stamped(T: np.ndarray, stamp_ns: int, parent: str, child: str):
                                                            transform=transform_msg(T))
 
 
-def rig_static_tf(rig: Rig, stamp_ns: int):
-    """The extrinsics, rig_base -> cam_<name>, for /tf_static."""
-    return msg_class(TF_MESSAGE)(transforms=[transform_stamped(cam.T_base_cam, stamp_ns, RIG_FRAME,
-                                                               camera_frame(cam.name)) for cam in rig.cameras])
+def tf_message(transforms: list):
+    """A TFMessage of TransformStamped messages (transform_stamped)."""
+    return msg_class(TF_MESSAGE_TYPE)(transforms=transforms)
+
+
+def path(poses: list, stamp_ns: int, frame_id: str = WORLD_FRAME):
+    """A nav_msgs/Path of PoseStamped messages (pose_stamped)."""
+    return msg_class(PATH_TYPE)(header=header(stamp_ns, frame_id), poses=poses)
+
+
+def rig_static_tf(rig: Rig, stamp_ns: int, head_frame: str = RIG_FRAME, frame_prefix: str = ""):
+    """The extrinsics, rig_base (the head) -> cam_<name>, for /tf_static; every frame id
+    prefixed with frame_prefix."""
+    return tf_message([transform_stamped(cam.T_base_cam, stamp_ns, frame_prefix + head_frame,
+                                         frame_prefix + camera_frame(cam.name)) for cam in rig.cameras])
+
+
+def clock_msg(stamp_ns: int):
+    """rosgraph_msgs/Clock: the time of a replay, for nodes with use_sim_time."""
+    return msg_class(CLOCK_TYPE)(clock=time_msg(stamp_ns))
 
 
 def string_msg(text: str):
-    return msg_class(STRING)(data=text)
+    return msg_class(STRING_TYPE)(data=text)
 
 
 def frame_ack(frame_index: int, stamp_ns: int, consumer: str):
     """stamp_ns: the acknowledged frame's own stamp; lockstep players match acks by it."""
-    return msg_class(FRAME_ACK)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer)
+    return msg_class(FRAME_ACK_TYPE)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer)
 
 
 def diagnostic_status(name: str, values: dict, warn: bool = False, message: str = ""):
@@ -203,24 +206,62 @@ def diagnostic_status(name: str, values: dict, warn: bool = False, message: str 
 
 
 def diagnostic_array(statuses: list, stamp_ns: int):
-    return msg_class(DIAGNOSTIC_ARRAY)(header=header(stamp_ns, ""), status=statuses)
+    return msg_class(DIAGNOSTIC_ARRAY_TYPE)(header=header(stamp_ns, ""), status=statuses)
 
 
-def rig_frame(frame: RigFrameData, rig: Rig):
+def camera_messages(cam: CameraModel, image: CameraImage, stamp_ns: int, frame_prefix: str = "") -> tuple:
+    """(CameraInfo, colour Image, depth Image) of one camera's image, in its optical frame."""
+    frame_id = frame_prefix + camera_frame(cam.name)
+    return (camera_info(cam, stamp_ns, frame_id), color_image(image.rgb, stamp_ns, frame_id),
+            depth_image(image.depth, stamp_ns, frame_id))
+
+
+def rig_frame(frame: RigFrameData, rig: Rig, head_frame: str = RIG_FRAME, frame_prefix: str = ""):
     stamp_ns = stamp_to_ns(frame.timestamp)
     cameras = []
     for cam in rig.cameras:
-        image = frame.images[cam.name]
-        frame_id = camera_frame(cam.name)
-        cameras.append(msg_class(RIG_CAMERA_MSG)(
-            name=cam.name, color=color_image(image.rgb, stamp_ns, frame_id),
-            depth=depth_image(image.depth, stamp_ns, frame_id), info=camera_info(cam, stamp_ns, frame_id),
-            extrinsic=transform_msg(cam.T_base_cam)))
+        info, color, depth = camera_messages(cam, frame.images[cam.name], stamp_ns, frame_prefix)
+        cameras.append(msg_class(RIG_CAMERA_TYPE)(name=cam.name, color=color, depth=depth, info=info,
+                                                  extrinsic=transform_msg(cam.T_base_cam)))
     has_gt = frame.T_world_rig_gt is not None
-    return msg_class(RIG_FRAME_MSG)(
-        header=header(stamp_ns, RIG_FRAME), frame_index=frame.index, motor_angle=float(frame.motor_angle),
+    return msg_class(RIG_FRAME_TYPE)(
+        header=header(stamp_ns, frame_prefix + head_frame), frame_index=frame.index,
+        motor_angle=float(frame.motor_angle),
         cameras=cameras, has_ground_truth=has_gt,
         ground_truth=pose_msg(frame.T_world_rig_gt if has_gt else np.eye(4)))
+
+
+# --- a rig as its drivers publish it ----------------------------------------------------------
+def rig_description(rig: Rig, stamp_ns: int, topics: RigTopics = RigTopics(), head_frame: str = RIG_FRAME,
+                    frame_prefix: str = "") -> list[tuple[str, object]]:
+    """(topic, message) of what a rig latches once: the extrinsics on /tf_static, the calibration text."""
+    return [(TF_STATIC_TOPIC, rig_static_tf(rig, stamp_ns, head_frame, frame_prefix)),
+            (topics.calibration, string_msg(rig.to_yaml()))]
+
+
+def sensor_topic_types(rig: Rig, topics: RigTopics = RigTopics()) -> dict[str, str]:
+    """topic -> type of every topic `sensor_messages` fills, in its order (publishers and bag
+    connections are made before the first frame)."""
+    types = {topics.motor: JOINT_STATE_TYPE, topics.ground_truth: POSE_STAMPED_TYPE}
+    for cam in rig.cameras:
+        types.update({topics.info(cam.name): CAMERA_INFO_TYPE, topics.color(cam.name): IMAGE_TYPE,
+                      topics.depth(cam.name): IMAGE_TYPE})
+    return types
+
+
+def sensor_messages(frame: RigFrameData, rig: Rig, topics: RigTopics = RigTopics(), frame_prefix: str = "",
+                    map_frame: str = WORLD_FRAME) -> list[tuple[str, object]]:
+    """(topic, message) of one frame as a real rig's drivers publish it: the motor's
+    JointState, the ground truth (when known), and each camera's CameraInfo, colour (rgb8)
+    and depth (16UC1) images, all stamped with the frame's time."""
+    stamp = stamp_to_ns(frame.timestamp)
+    messages = [(topics.motor, joint_state(frame.motor_angle, stamp))]
+    if frame.T_world_rig_gt is not None:
+        messages.append((topics.ground_truth, pose_stamped(frame.T_world_rig_gt, stamp, frame_prefix + map_frame)))
+    for cam in rig.cameras:
+        info, color, depth = camera_messages(cam, frame.images[cam.name], stamp, frame_prefix)
+        messages += [(topics.info(cam.name), info), (topics.color(cam.name), color), (topics.depth(cam.name), depth)]
+    return messages
 
 
 # --- parsers ----------------------------------------------------------------------------

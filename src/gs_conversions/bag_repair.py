@@ -171,9 +171,10 @@ def scan_mcap(data: memoryview, on_channel: Callable[[int, Channel], None],
                 report.ending, report.cut_at = "cut", len(MCAP_MAGIC) + offset
                 break
     except Truncated as cut:
-        report.ending, report.cut_at = "cut", len(MCAP_MAGIC) + cut.offset
-        if records[cut.offset] == OP_CHUNK:
-            _salvage(lambda: handle_chunk(records[cut.offset + _RECORD_HEAD:]))
+        cut_offset = cut.offset          # `cut` itself is unbound once the except clause ends
+        report.ending, report.cut_at = "cut", len(MCAP_MAGIC) + cut_offset
+        if records[cut_offset] == OP_CHUNK:
+            _salvage(lambda: handle_chunk(records[cut_offset + _RECORD_HEAD:]))
     return report
 
 

@@ -1,0 +1,59 @@
+"""The tracker's path in the map and map -> odom (REP-105): odom -> rig is continuous, and a
+loop closure's correction goes into map -> odom, so that it does not jump."""
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import invert
+
+
+class MapOdometry:
+    """The tracked rig poses (T_map_rig by frame index, each with its stamp) and T_map_odom.
+
+    Until a loop closure, odom is the map. `correct` re-bases the path on a loop closure's
+    poses and moves map -> odom so that odom -> rig of the last frame stays what it was."""
+
+    def __init__(self):
+        self.path: dict[int, tuple[int, np.ndarray]] = {}     # index -> (stamp ns, T_map_rig)
+        self.T_map_odom = np.eye(4)
+        self.last_index: int | None = None
+
+    def add(self, index: int, stamp: int, T_map_rig: np.ndarray) -> None:
+        self.path[index] = (stamp, T_map_rig)
+        self.last_index = index
+
+    @property
+    def poses(self) -> dict[int, np.ndarray]:
+        """T_map_rig by frame index."""
+        return {index: T for index, (_, T) in self.path.items()}
+
+    @property
+    def last(self) -> tuple[int, np.ndarray]:
+        """(stamp, T_map_rig) of the last tracked frame."""
+        return self.path[self.last_index]
+
+    def odom_rig(self, T_map_rig: np.ndarray) -> np.ndarray:
+        """T_odom_rig of a pose in the map."""
+        return invert(self.T_map_odom) @ T_map_rig
+
+    def known(self, poses: dict[int, np.ndarray]) -> list[int]:
+        """The indices of `poses` (a loop closure's) that are on the path."""
+        return [index for index in poses if index in self.path]
+
+    def correct(self, poses: dict[int, np.ndarray]) -> np.ndarray | None:
+        """Re-base the path on a loop closure's corrected poses (T_map_rig by index): a frame
+        it names takes its pose, every other frame moves with the correction of the newest
+        frame it names (the frames tracked since the loop server saw them). map -> odom
+        then takes the correction, so odom -> rig of the last frame is unchanged. Returns
+        that correction (T_map_new <- T_map_old), or None (nothing changed) if no named
+        frame is on the path."""
+        known = self.known(poses)
+        if not known or self.last_index is None:
+            return None
+        newest = max(known)
+        correction = poses[newest] @ invert(self.path[newest][1])
+        odom_rig_before = self.odom_rig(self.last[1])
+        for index, (stamp, T) in list(self.path.items()):
+            self.path[index] = (stamp, poses[index] if index in poses else correction @ T)
+        self.T_map_odom = self.last[1] @ invert(odom_rig_before)
+        return correction

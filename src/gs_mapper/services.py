@@ -1,0 +1,125 @@
+"""gs_mapper's saved state and its services: ~/save and ~/load (gs_interfaces/MapFile),
+~/reset (std_srvs/Trigger) and ~/render (gs_interfaces/RenderView). See gs_mapper.node."""
+from __future__ import annotations
+
+from pathlib import Path, PurePosixPath
+
+import numpy as np
+
+from gs_conversions import names, rosmsg
+from gs_core.pipeline import MapBuilder
+from gs_core.state import StateError, load_state
+from gs_core.view_eval import render_views
+from rigsplat.rosutil import from_rclpy, message_type, to_rclpy
+
+
+class MapperServices:
+    """The services of GsMapper (a SlamNode with `builder`, `publisher`, `state_dir`, `device`,
+    `_save` and `_publish_snapshot`) and the loading of a saved state."""
+
+    def create_services(self) -> None:
+        self.create_service(message_type(names.MAP_FILE_TYPE), "~/save", self._save_service)
+        self.create_service(message_type(names.MAP_FILE_TYPE), "~/load", self._load_service)
+        self.create_service(message_type(names.TRIGGER_TYPE), "~/reset", self._reset_service)
+        self.create_service(message_type(names.RENDER_VIEW_TYPE), "~/render", self._render_service)
+
+    def _refuse(self, response, message: str):
+        """A request refused (counted as service_refused), saying why."""
+        self.counts["service_refused"] += 1
+        response.success, response.message = False, message
+        return response
+
+    def _service_folder(self, name: str) -> str:
+        """Where ~/save or ~/load may act: state_dir for an empty name, else a relative name
+        inside state_root (default state_dir). Raises ValueError for anything else."""
+        root = self.params["state_root"] or self.state_dir
+        if not name:
+            if not self.state_dir:
+                raise ValueError("no path given and no state_dir")
+            return self.state_dir
+        if not root:
+            raise ValueError("no state_dir or state_root to keep states in")
+        relative = PurePosixPath(name)
+        if relative.is_absolute() or ".." in relative.parts or "\\" in name or "\0" in name:
+            raise ValueError(f"{name!r}: a relative name inside the state root is needed (no '..', not absolute)")
+        folder = (Path(root) / relative).resolve()
+        if not folder.is_relative_to(Path(root).resolve()):
+            raise ValueError(f"{name!r} leads outside the state root {root}")
+        return str(folder)
+
+    def _load(self, folder: str) -> None:
+        """Take over a saved state and send every replica a snapshot of it."""
+        builder, publisher = load_state(folder, self.device)
+        if self.rig is not None and builder.rig.to_yaml() != self.rig.to_yaml():
+            raise StateError(f"{folder}: the saved state is of another rig than the calibration in use")
+        self.builder, self.publisher = builder, publisher
+        self.rig = self.builder.rig
+        self.counts["states_loaded"] += 1
+        self._reacks_left = 10
+        self._publish_snapshot()
+        last = max(self.builder.poses) if self.builder.poses else None
+        self.get_logger().info(f"state loaded from {folder}: {len(self.builder.poses)} frames (last {last}), "
+                               f"{len(self.builder.map)} Gaussians, map version {self.publisher.version}")
+
+    def _save_service(self, request, response):
+        try:
+            folder = self._service_folder(request.path)
+        except ValueError as exc:
+            return self._refuse(response, f"save refused: {exc}")
+        if self.builder is None:
+            response.success, response.message = False, "nothing to save yet"
+            return response
+        path = self._save(folder)
+        response.success = path is not None
+        response.path = str(path or "")
+        response.message = (f"{len(self.builder.poses)} frames saved" if path is not None
+                            else f"cannot save to {folder}: see the mapper's log")
+        return response
+
+    def _load_service(self, request, response):
+        if not self.params["allow_load"]:
+            return self._refuse(response, "load is switched off (parameter allow_load)")
+        try:
+            folder = self._service_folder(request.path)
+            self._load(folder)
+            response.success, response.path = True, folder
+            response.message = f"{len(self.builder.poses)} frames, {len(self.builder.map)} Gaussians"
+        except (StateError, ValueError) as exc:
+            return self._refuse(response, str(exc))
+        return response
+
+    def _reset_service(self, _request, response):
+        if not self.params["allow_reset"]:
+            return self._refuse(response, "reset is switched off (parameter allow_reset)")
+        if self.rig is None:
+            response.success, response.message = False, "no rig calibration yet"
+            return response
+        self.builder = MapBuilder(self.rig, self.config, self.device)
+        self._publish_snapshot()
+        self.counts["resets"] += 1
+        response.success, response.message = True, "map, keyframes and poses cleared"
+        self.get_logger().info("reset: the map is empty")
+        return response
+
+    def _render_service(self, request, response):
+        if self.builder is None:
+            response.success, response.message = False, "no map yet"
+            return response
+        name = request.camera or self.builder.keyframes.middle
+        if name not in self.rig.camera_names:
+            response.success, response.message = False, f"no camera {name!r}; the rig has {self.rig.camera_names}"
+            return response
+        try:
+            T = rosmsg.pose_from_msg(from_rclpy(request.pose))
+        except rosmsg.MessageError as exc:
+            response.success, response.message = False, f"pose: {exc}"
+            return response
+        out = render_views(self.builder.map, self.rig, T, [name], self.config.backend)[name]
+        silhouette = out.silhouette.cpu().numpy()
+        depth = np.where(silhouette >= 0.5, out.depth.cpu().numpy() / np.maximum(silhouette, 1e-6), 0.0)
+        rgb = (out.color.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+        stamp, frame_id = self.now_ns(), self.frame_id(names.camera_frame(name))
+        response.color = to_rclpy(rosmsg.color_image(rgb, stamp, frame_id))
+        response.depth = to_rclpy(rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id))
+        response.success, response.message = True, f"{name}, {len(self.builder.map)} Gaussians"
+        return response

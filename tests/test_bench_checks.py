@@ -1,0 +1,27 @@
+"""The benchmarks' short --check cases (what `make test` holds them to, in well under a minute):
+a run whose figures miss what the README claims exits 1 (see bench/common.py CLAIMS)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.ros_processes import REPO
+
+SHORT_CASES = {
+    # Deterministic (fixed seeds): the simulator's pose noise, the encoder model and the
+    # ATE / rotation metrics, held to 0.002 of the claimed figures.
+    "encoder_alone": ["bench.bench_slam", "--encoder-only", "--sequences", "room3n1"],
+    # The clean room, 30 frames: time per image within 3x the claim.
+    "sim": ["bench.bench_sim", "--short"],
+}
+
+
+@pytest.mark.parametrize("case", sorted(SHORT_CASES))
+def test_the_short_benchmark_meets_the_readme(case):
+    run = subprocess.run([sys.executable, "-m", *SHORT_CASES[case], "--check"], cwd=REPO, capture_output=True,
+                         text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
+    assert " ok " in run.stdout and "--check: 0 misses" in run.stdout, run.stdout

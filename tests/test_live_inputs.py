@@ -1,0 +1,198 @@
+"""rig_driver's live source without DDS (issue 14, item 8): its callbacks fed CDR bytes on a
+stand-in node. Extrinsics from the calibration or /tf_static, and neither refused; the motor
+joint by name; distortion undone; compressed transports and a topic map."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gs_conversions import rosmsg
+from gs_conversions.image_transport import compressed_color, compressed_depth
+from gs_conversions.names import RigTopics
+from gs_conversions.undistort import Undistorter
+from rig_driver.live import LiveInputs
+from rig_driver.parameters import PARAMETERS
+from tests.helpers import small_rig, synthetic_frames
+
+
+class StandIn(LiveInputs):
+    """What LiveInputs needs of RigDriver, recorded."""
+
+    def __init__(self, **params):
+        self.params = {name: param.default for name, param in PARAMETERS.items()}
+        self.params.update(params)
+        self.topics = RigTopics("rig")
+        self.subscriptions, self.frames, self.descriptions = {}, [], []
+        self.drops, self.errors = [], []
+        self.finished, self.exit_code = False, 0
+
+    def get_logger(self):
+        stand_in = self
+
+        class Logger:
+            info = warning = staticmethod(lambda text: None)
+
+            @staticmethod
+            def error(text):
+                stand_in.errors.append(text)
+        return Logger
+
+    def create_subscription(self, msg_type, topic, callback, qos, raw=False):
+        self.subscriptions[topic] = callback
+
+    def create_timer(self, period, callback):
+        self.timer = callback
+
+    def drop(self, reason, detail):
+        self.drops.append((reason, detail))
+
+    def _publish_rig_description(self, rig):
+        self.descriptions.append(rig)
+
+    def _publish_frame(self, frame, rig):
+        self.frames.append((frame, rig))
+
+
+def feed(node: StandIn, rig, frame, joint="rig_motor", frame_ids=None, cameras=None, compressed=False):
+    stamp = rosmsg.stamp_to_ns(frame.timestamp)
+    state = rosmsg.msg_class("sensor_msgs/msg/JointState")(header=rosmsg.header(stamp, ""), name=[joint],
+                                                           position=np.array([frame.motor_angle]),
+                                                           velocity=np.zeros(0), effort=np.zeros(0))
+    node.subscriptions[node._topic_map.motor](rosmsg.serialize(state))
+    for cam in (cameras or rig.cameras):
+        frame_id = (frame_ids or {}).get(cam.name, f"cam_{cam.name}")
+        topics = node._topic_map.cameras[cam.name]
+        image = frame.images[cam.name]
+        node.subscriptions[topics.info](rosmsg.serialize(rosmsg.camera_info(cam, stamp, frame_id)))
+        if compressed:
+            color = compressed_color(image.rgb, stamp, frame_id, "png")
+            depth = compressed_depth(image.depth, stamp, frame_id)
+        else:
+            color, depth = rosmsg.color_image(image.rgb, stamp, frame_id), rosmsg.depth_image(image.depth, stamp,
+                                                                                               frame_id)
+        node.subscriptions[topics.color](rosmsg.serialize(color))
+        node.subscriptions[topics.depth](rosmsg.serialize(depth))
+
+
+@pytest.fixture
+def rig_and_frames(tmp_path):
+    rig = small_rig()
+    path = tmp_path / "rig.yaml"
+    rig.save(path)
+    return rig, synthetic_frames(rig, 3), path
+
+
+def test_live_takes_the_extrinsics_and_axis_from_the_calibration(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names))
+    node._start_live()
+    assert len(node.descriptions) == 1
+    for frame in frames:
+        feed(node, rig, frame)
+    assert len(node.frames) == 3 and not node.drops, node.drops
+    published, published_rig = node.frames[-1]
+    np.testing.assert_allclose(published_rig.camera("up").T_base_cam, rig.camera("up").T_base_cam)
+    np.testing.assert_array_equal(published.images["mid"].rgb, frames[-1].images["mid"].rgb)
+    assert published.motor_angle == pytest.approx(frames[-1].motor_angle)
+
+
+def test_live_takes_the_extrinsics_from_tf_static_through_the_drivers_frames(rig_and_frames):
+    rig, frames, _ = rig_and_frames
+    node = StandIn(source="live", camera_names=list(rig.camera_names))
+    node._start_live()
+    assert not node.descriptions
+    ids = {cam.name: f"cam_{cam.name}_color_optical_frame" for cam in rig.cameras}
+    feed(node, rig, frames[0], frame_ids=ids)                 # before /tf_static: held, not published
+    assert not node.drops and not node.frames
+    static = []
+    for cam in rig.cameras:
+        link = np.eye(4)
+        link[:3, 3] = cam.T_base_cam[:3, 3]
+        static += [rosmsg.transform_stamped(link, 0, "rig_base", f"cam_{cam.name}_link"),
+                   rosmsg.transform_stamped(np.linalg.inv(link) @ cam.T_base_cam, 0, f"cam_{cam.name}_link",
+                                            ids[cam.name])]
+    node.subscriptions["/tf_static"](rosmsg.serialize(rosmsg.tf_message(static)))
+    assert len(node.descriptions) == 1 and len(node.frames) == 1    # the held frame, now
+    for frame in frames[1:]:
+        feed(node, rig, frame, frame_ids=ids)
+    assert [frame.index for frame, _ in node.frames] == [0, 1, 2] and not node.drops
+    for cam in rig.cameras:
+        np.testing.assert_allclose(node.frames[-1][1].camera(cam.name).T_base_cam, cam.T_base_cam, atol=1e-6)
+
+
+def test_live_without_calibration_or_tf_static_is_refused_with_a_clear_error(rig_and_frames, monkeypatch):
+    rig, frames, _ = rig_and_frames
+    node = StandIn(source="live", camera_names=list(rig.camera_names), extrinsics_timeout_s=0.0)
+    node._start_live()
+    feed(node, rig, frames[0])
+    node.timer()
+    assert node.finished and node.exit_code == 1
+    (error,) = node.errors
+    assert "no calibration file" in error and "has no transform rig_base -> cam_up" in error, error
+    assert "calibration:=rig.yaml" in error
+
+
+def test_a_joint_state_without_the_motor_joint_is_a_counted_drop(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names),
+                   motor_joint="head_pan")
+    node._start_live()
+    feed(node, rig, frames[0], joint="wheel_left")
+    reasons = [reason for reason, _ in node.drops]
+    assert reasons == ["no_motor_joint"], node.drops
+    assert "'head_pan' (parameter motor_joint)" in node.drops[0][1]
+    assert np.isnan(node.frames[0][0].motor_angle)              # not wheel_left's position[0]
+    feed(node, rig, frames[1], joint="head_pan")
+    assert node.frames[-1][0].motor_angle == pytest.approx(frames[1].motor_angle)
+
+
+def test_distorted_cameras_are_undistorted_and_published_as_pinhole(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names))
+    node._start_live()
+    distorted = tuple(replace(cam, D=(-0.2, 0.05, 0.001, -0.001, 0.0)) if cam.name == "up" else cam
+                      for cam in rig.cameras)
+    feed(node, rig, frames[0], cameras=distorted)
+    frame, published = node.frames[0]
+    assert published.camera("up").D == (0.0,) * 5 and published.camera("mid").D == rig.camera("mid").D
+    expected = Undistorter(distorted[0])
+    np.testing.assert_array_equal(frame.images["up"].rgb, expected.color(frames[0].images["up"].rgb))
+    raw_depth = np.round(frames[0].images["up"].depth * 1000).astype(np.float32) / np.float32(1000)
+    depth = frame.images["up"].depth
+    np.testing.assert_array_equal(depth, expected.depth(raw_depth))
+    # Nearest neighbour: every undistorted depth is one the camera measured (or 0 outside).
+    assert set(np.unique(depth)) <= set(np.unique(raw_depth)) | {0.0}
+    assert not np.array_equal(frame.images["up"].rgb, frames[0].images["up"].rgb)
+    np.testing.assert_array_equal(frame.images["mid"].rgb, frames[0].images["mid"].rgb)
+
+
+def test_a_distortion_model_it_cannot_undo_is_refused_per_image(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names))
+    node._start_live()
+    odd = tuple(replace(cam, distortion_model="kannala_brandt_8", D=(0.1,) * 8) if cam.name == "up" else cam
+                for cam in rig.cameras)
+    feed(node, rig, frames[0], cameras=odd)
+    assert not node.frames
+    assert {reason for reason, _ in node.drops} == {"unsupported_distortion"}
+    assert "'kannala_brandt_8'" in node.drops[0][1]
+
+
+def test_a_topic_map_file_selects_realsense_compressed_topics(rig_and_frames, tmp_path):
+    rig, frames, path = rig_and_frames
+    topics = tmp_path / "topics.yaml"
+    names = list(rig.camera_names)
+    topics.write_text(f"camera_names: {names}\ncamera_namespaces: {['/cam_' + n for n in names]}\n"
+                      "color_transport: compressed\ndepth_transport: compressedDepth\n"
+                      "motor_topic: /motor/joint_states\n")
+    node = StandIn(source="live", calibration=str(path), topic_map=str(topics))
+    node._start_live()
+    assert "/cam_up/color/image_raw/compressed" in node.subscriptions
+    assert "/cam_up/aligned_depth_to_color/image_raw/compressedDepth" in node.subscriptions
+    for frame in frames:
+        feed(node, rig, frame, compressed=True)
+    assert len(node.frames) == 3 and not node.drops, node.drops
+    np.testing.assert_array_equal(node.frames[0][0].images["up"].rgb, frames[0].images["up"].rgb)
+
