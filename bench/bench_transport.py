@@ -1,11 +1,13 @@
 """Transport of three RGB-D cameras between processes over DDS.
 
-    python -m bench.bench_transport [--frames 150] [--size 640x480]
+    python -m bench.bench_transport [--frames 150] [--size 640x480] [--profile udp]
 
 A publisher process sends 3 x (rgb8 + 16UC1) images at 30 Hz on the rig's best-effort
 sensor topics; a subscriber process stamps their arrival. Reports frames lost and the
 latency p50 / p95 per configuration (rigsplat's Fast DDS profile or Fast DDS defaults, with
-localhost-only discovery as in the tests), into bench/results/transport.json.
+localhost-only discovery as in the tests), into bench/results/transport.json. --profile udp:
+rigsplat's profile against its UDP-only one (config/fastdds_profile_udp.xml, no shared
+memory, as between two hosts), into bench/results/checks/transport_udp.json.
 """
 from __future__ import annotations
 
@@ -83,12 +85,14 @@ def run_publisher(frames: int, width: int, height: int) -> None:
     rclpy.shutdown()
 
 
-def measure(frames: int, width: int, height: int, use_profile: bool, domain: int) -> dict:
-    from rigsplat.ros_env import FASTDDS_PROFILE
+def measure(frames: int, width: int, height: int, profile: str | None, domain: int) -> dict:
+    """profile: "rigsplat", "udp" (rigsplat's without shared memory) or None (Fast DDS defaults)."""
+    from rigsplat.ros_env import FASTDDS_PROFILE, FASTDDS_UDP_PROFILE
     env = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    if use_profile:
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+    if profile:
+        path = FASTDDS_UDP_PROFILE if profile == "udp" else FASTDDS_PROFILE
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "arrivals.json"
         env["ROS_HOME"] = tmp
@@ -107,7 +111,8 @@ def measure(frames: int, width: int, height: int, use_profile: bool, domain: int
         else np.zeros(0)
     complete_frames = min(received.values())
     return {
-        "fastdds_profile": "rigsplat (64 MB shared memory)" if use_profile else "Fast DDS defaults",
+        "fastdds_profile": {"rigsplat": "rigsplat (64 MB shared memory)", "udp": "rigsplat UDPv4 only (no shared "
+                            "memory)", None: "Fast DDS defaults"}[profile],
         "width": width, "height": height, "frames_sent": frames,
         "images_sent": frames * len(topics()), "images_received": int(sum(received.values())),
         "images_lost": int(frames * len(topics()) - sum(received.values())),
@@ -124,6 +129,9 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--out")
+    parser.add_argument("--profile", choices=("defaults", "udp"), default="defaults",
+                        help="what rigsplat's profile is compared with: Fast DDS defaults (the committed figures) "
+                             "or udp, its UDP-only profile (written to bench/results/checks/transport_udp.json)")
     from bench.common import add_check_option, finish, write_results
     add_check_option(parser)
     args = parser.parse_args()
@@ -135,10 +143,14 @@ def main() -> int:
         run_publisher(args.frames, width, height)
         return 0
     domain = 90 + os.getpid() % 10
-    runs = [measure(args.frames, width, height, use_profile, domain) for use_profile in (True, False)]
+    other = "udp" if args.profile == "udp" else None
+    runs = [measure(args.frames, width, height, profile, domain) for profile in ("rigsplat", other)]
     for run in runs:
         print(json.dumps(run))
     figures = {"rate_hz": 30, "cameras": len(CAMERAS), "runs": runs}
+    if other == "udp":          # no claim rests on it: never the committed file
+        print(f"wrote {write_results('transport_udp', figures, check=True)}")
+        return 0
     print(f"wrote {write_results('transport', figures, args.check)}")
     return finish(figures, args.check, "transport")
 

@@ -42,7 +42,8 @@ def main() -> int:
     print(f"demo: replaying {args.bag.name} ({expected} frames) over DDS, domain {os.environ['ROS_DOMAIN_ID']}")
     logs = {name: open(args.out / f"{name}.log", "w") for name in ("rig_driver", "bag_play")}
     driver = subprocess.Popen([sys.executable, "-m", "rig_driver.node", "--ros-args", "-p", "source:=live",
-                               "-p", "reliable_frames:=true", "-p", "reliable_inputs:=true"], stdout=logs["rig_driver"],
+                               "-p", "output_reliability:=reliable", "-p", "input_reliability:=reliable"],
+                              stdout=logs["rig_driver"],
                               stderr=subprocess.STDOUT, cwd=REPO)
     started = time.monotonic()
     try:

@@ -161,7 +161,7 @@ def test_a_recorder_killed_while_it_records_leaves_a_bag_that_reindex_makes_read
         assert recorder.wait_for_log("recorder ready", 30), recorder.log()
         driver = start_node("rig_driver.node", tmp_path, {
             "source": "sim", "sim_frames": 200, "sim_width": 64, "sim_height": 48, "rate": 1.0,
-            "wait_for_subscribers": 1, "wait_for_topic": "/rig/down/depth/image_rect_raw", "reliable_frames": True})
+            "wait_for_subscribers": 1, "wait_for_topic": "/rig/down/depth/image_rect_raw"})
         (mcap,) = _wait_for(lambda: list(bag.glob("*.mcap")), 30)
         # At least two chunks (1 MiB each, before compression) on disk, the recorder still busy.
         assert _wait_for(lambda: mcap.stat().st_size > 400_000 or driver.popen.poll() is not None, 150)

@@ -39,7 +39,7 @@ class StandIn(LiveInputs):
                 stand_in.errors.append(text)
         return Logger
 
-    def create_subscription(self, msg_type, topic, callback, qos, raw=False):
+    def create_subscription(self, msg_type, topic, callback, qos, raw=False, expected=False):
         self.subscriptions[topic] = callback
 
     def create_timer(self, period, callback):

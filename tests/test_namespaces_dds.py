@@ -60,7 +60,7 @@ def two_rigs(tmp_path_factory, ros_domain_id):
     processes = []
     try:
         for ns, frames in FRAMES.items():
-            tracker = {"config": str(config), "reliable_frames": True, "frame_prefix": f"{ns}/",
+            tracker = {"config": str(config), "input_reliability": "reliable", "frame_prefix": f"{ns}/",
                        **FRAME_NAMES[ns]}
             if ns == "rb":
                 tracker["publish_odom_tf"] = False
@@ -76,7 +76,7 @@ def two_rigs(tmp_path_factory, ros_domain_id):
                 names["head_frame"] = HEAD[ns]
             processes.append(start_node("rig_driver.node", root, {
                 "source": "sim", "sim_frames": frames, "sim_width": 80, "sim_height": 60, "rate": 0.2,
-                "reliable_frames": True, "publish_camera_topics": False, "frame_prefix": f"{ns}/",
+                "output_reliability": "reliable", "publish_camera_topics": False, "frame_prefix": f"{ns}/",
                 "wait_for_subscribers": 2, "wait_for_calibration_subscribers": 1, **names},
                 remaps={"__ns": f"/{ns}"}, name=f"driver_{ns}"))
         deadline = time.monotonic() + 240

@@ -38,7 +38,7 @@ def test_record_live_topics_into_a_bag_that_reads_back(tmp_path):
     assert recorder.wait_for_log("recorder ready", 20), recorder.log()
     driver = start_node("rig_driver.node", tmp_path, {
         "source": "sim", "sim_frames": 20, "sim_width": 64, "sim_height": 48, "rate": 0.5,
-        "wait_for_subscribers": 1, "wait_for_topic": "/rig/down/depth/image_rect_raw", "reliable_frames": True})
+        "wait_for_subscribers": 1, "wait_for_topic": "/rig/down/depth/image_rect_raw"})
     try:
         assert driver.wait(60) == 0, driver.log()
         recorder.wait(45)

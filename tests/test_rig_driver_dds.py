@@ -21,7 +21,7 @@ def test_sim_source_delivers_95_percent_of_frames_at_30hz_320x240(tmp_path):
     frames = 60
     result, log = drive_into_probe(tmp_path, {**image_topics(), "/rig/frame": RIG_FRAME}, {
         "source": "sim", "sim_frames": frames, "sim_width": 320, "sim_height": 240, "rate": 1.0,
-        "wait_for_subscribers": 1}, until=frames)
+        "wait_for_subscribers": 1}, until=frames, reliable=True)      # as the driver publishes (REP-2003)
     for topic in image_topics():
         assert result["counts"][topic] >= 0.95 * frames, (topic, result["counts"], log)
     assert result["counts"]["/rig/frame"] >= 0.95 * frames, result["counts"]
@@ -59,7 +59,7 @@ def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path):
     calibration = tmp_path / "rig.yaml"      # live mode needs the extrinsics (no /tf_static here)
     default_rig().save(calibration)
     live = start_node("rig_driver.node", tmp_path, {"source": "live", "stats_period_s": 0.5,
-                                                    "reliable_frames": True, "calibration": str(calibration)},
+                                                    "output_reliability": "reliable", "calibration": str(calibration)},
                       name="live")
     assert live.wait_for_log("live: synchronising", 30), live.log()
     probe, out = start_probe(tmp_path, {"/rig/frame": RIG_FRAME, "/diagnostics": DIAGNOSTICS}, duration=25,

@@ -16,7 +16,7 @@ def test_rig_driver_replays_a_robot_recorded_bag_with_a_calibration_file(tmp_pat
     write_robot_bag(bag, source.rig, list(source.frames()))
     source.rig.save(calibration)
     result, log = drive_into_probe(tmp_path, {"/rig/frame": RIG_FRAME}, {
-        "source": "bag", "path": str(bag), "calibration": str(calibration), "rate": 1.0, "reliable_frames": True,
+        "source": "bag", "path": str(bag), "calibration": str(calibration), "rate": 1.0,
         "wait_for_subscribers": 1}, until=4, reliable=True)
     assert result["counts"]["/rig/frame"] == 4, (result["counts"], log)
     assert result["last"]["/rig/frame"]["cameras"] == ["up", "mid", "down"]

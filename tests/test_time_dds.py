@@ -131,7 +131,7 @@ def test_loop_replays_at_the_rate(ros, tmp_path):
 
     def started(_node):
         return [start_node("rig_driver.node", tmp_path, {"source": "bag", "path": str(BAG), "rate": rate,
-                                                         "loop": True, "reliable_frames": True,
+                                                         "loop": True, "output_reliability": "reliable",
                                                          "publish_camera_topics": False, "wait_for_subscribers": 1})]
 
     def enough(seen):

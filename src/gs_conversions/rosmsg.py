@@ -151,14 +151,18 @@ def pose_stamped(T: np.ndarray, stamp_ns: int, frame_id: str = WORLD_FRAME):
     return msg_class(POSE_STAMPED_TYPE)(header=header(stamp_ns, frame_id), pose=pose_msg(T))
 
 
-def odometry(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: str):
-    """nav_msgs/Odometry with the pose only (no twist estimate: covariances left at zero)."""
+def odometry(T: np.ndarray, stamp_ns: int, frame_id: str, child_frame_id: str,
+             covariance: np.ndarray | None = None):
+    """nav_msgs/Odometry with the pose only; covariance: the pose's 6x6 (ROS order; None: zeros,
+    unknown). No twist estimate: its covariance is left at zero."""
     vector = msg_class("geometry_msgs/msg/Vector3")
     twist = msg_class("geometry_msgs/msg/Twist")(linear=vector(x=0.0, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0,
                                                                                                     z=0.0))
     return msg_class(ODOMETRY_TYPE)(
         header=header(stamp_ns, frame_id), child_frame_id=child_frame_id,
-        pose=msg_class("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(T), covariance=np.zeros(36)),
+        pose=msg_class("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(T),
+                                                                 covariance=np.zeros(36) if covariance is None else
+                                                                 np.asarray(covariance, dtype=np.float64).reshape(36)),
         twist=msg_class("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=np.zeros(36)))
 
 
@@ -198,10 +202,11 @@ def frame_ack(frame_index: int, stamp_ns: int, consumer: str):
     return msg_class(FRAME_ACK_TYPE)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer)
 
 
-def diagnostic_status(name: str, values: dict, warn: bool = False, message: str = ""):
+def diagnostic_status(name: str, values: dict, level: int = 0, message: str = ""):
+    """level: 0 OK, 1 WARN, 2 ERROR (DiagnosticStatus's byte)."""
     key_value = msg_class("diagnostic_msgs/msg/KeyValue")
     return msg_class("diagnostic_msgs/msg/DiagnosticStatus")(
-        level=1 if warn else 0, name=name, message=message, hardware_id="rigsplat",
+        level=level, name=name, message=message, hardware_id="rigsplat",
         values=[key_value(key=str(k), value=str(v)) for k, v in sorted(values.items())])
 
 

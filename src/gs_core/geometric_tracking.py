@@ -189,6 +189,7 @@ class _Normal:
     g: np.ndarray
     cost: float
     pixels: int
+    chi2: float = 0.0          # sum of the weighted squared depth residuals (for the residual variance)
 
 
 @dataclass
@@ -235,6 +236,8 @@ class GeometricTracker:
                 if np.isnan(result.loss_start):
                     result.loss_start = normal.cost
                 result.loss_end, result.pixels = normal.cost, normal.pixels
+                result.information = H          # with the prior, before the damping
+                result.residual_variance = normal.chi2 / max(normal.pixels - 6, 1)
                 damping = c.icp_damping * np.trace(H) / 6.0
                 step = -np.linalg.solve(H + damping * np.eye(6), g)
                 T = T @ se3_exp(torch.as_tensor(step, dtype=torch.float64)).numpy()
@@ -252,7 +255,7 @@ class GeometricTracker:
         c = self.config
         H = np.zeros((6, 6))
         g = np.zeros(6)
-        cost, pixels = 0.0, 0
+        cost, pixels, chi2 = 0.0, 0, 0.0
         for name in self.camera_names:
             geometry = now[name]
             T_base_cam = geometry.camera.T_base_cam
@@ -307,6 +310,7 @@ class GeometricTracker:
                 w = huber / sigma ** 2
                 H += (J.T @ (J * w[:, None])).cpu().numpy()
                 g += (J.T @ (w * r)).cpu().numpy()
+                chi2 += float((w * r * r).sum())
                 cost += _huber_cost(scaled, c.icp_huber)
                 pixels += int(ok.sum())
                 if c.icp_photometric_sigma > 0:
@@ -315,7 +319,7 @@ class GeometricTracker:
                     H += Hp
                     g += gp
                     cost += costp
-        return _Normal(H, g, cost / max(pixels, 1), pixels)
+        return _Normal(H, g, cost / max(pixels, 1), pixels, chi2)
 
     def _photometric(self, geometry: CameraGeometry, target: CameraGeometry, ok: torch.Tensor, p: torch.Tensor,
                      q: torch.Tensor, R_cam_rig: torch.Tensor) -> tuple[np.ndarray, np.ndarray, float]:

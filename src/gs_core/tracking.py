@@ -37,6 +37,35 @@ class TrackingResult:
     loss_end: float = float("nan")     # best, at the finest level (levels differ in scale)
     pixels: int = 0                    # pixels that took part at the finest level
     converged_levels: list[bool] = field(default_factory=list)
+    # The geometric method's last Gauss-Newton normal matrix (6x6, the right perturbation
+    # (rho, phi) of T_world_rig, prior included) and residual variance; None / nan otherwise.
+    information: np.ndarray | None = None
+    residual_variance: float = float("nan")
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def pose_covariance(result: TrackingResult | None, R_parent_rig: np.ndarray,
+                    t_rig_child: np.ndarray | None = None) -> np.ndarray | None:
+    """The 6x6 covariance of a pose that hangs off the tracked rig pose (the rig's own, or a
+    child frame at t_rig_child in the rig frame), in ROS order (x, y, z, rot x, y, z) and in
+    the parent's axes: inv(H) * residual variance, mapped through
+    d(position, rotation)/d(rho, phi) = [[R, -R [t]x], [0, R]]. None where the tracking has
+    no normal matrix (the first frame, the render method) or it is singular."""
+    if result is None or result.information is None or not np.isfinite(result.residual_variance):
+        return None
+    try:
+        covariance = np.linalg.inv(result.information) * result.residual_variance
+    except np.linalg.LinAlgError:
+        return None
+    R = np.asarray(R_parent_rig, dtype=np.float64)
+    t = np.zeros(3) if t_rig_child is None else np.asarray(t_rig_child, dtype=np.float64)
+    J = np.zeros((6, 6))
+    J[:3, :3], J[:3, 3:], J[3:, 3:] = R, -R @ skew(t), R
+    mapped = J @ covariance @ J.T
+    return 0.5 * (mapped + mapped.T) if np.all(np.isfinite(mapped)) else None
 
 
 class PosePredictor:

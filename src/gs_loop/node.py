@@ -38,7 +38,8 @@ class GsLoop(SlamNode):
         self.server: LoopServer | None = None
         self._proposals = self.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_PROPOSAL_TOPIC,
                                                 MAP_QOS)
-        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS)
+        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS,
+                                expected=True)
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_APPLIED_TOPIC, self._on_applied, MAP_QOS)
         self._stamp = 0
         self._optimise = ActionServer(self, message_type(names.GLOBAL_OPTIMISE_TYPE), "~/optimise",
@@ -59,6 +60,7 @@ class GsLoop(SlamNode):
             proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)
         except Exception as exc:          # a failed detection must not stop the server
             self.counts["frames_failed"] += 1
+            self.record_failure()
             self.get_logger().error(f"loop detection on frame {frame.index} failed: {exc!r}")
             return
         self.counts["frames_observed"] += 1

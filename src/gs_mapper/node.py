@@ -78,7 +78,8 @@ class GsMapper(MapperServices, SlamNode):
             "applied": self.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_APPLIED_TOPIC, MAP_QOS),
             "ack": self.create_publisher(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, RELIABLE_QOS),
         }
-        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS)
+        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS,
+                                expected=True)
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_PROPOSAL_TOPIC, self._on_proposal, MAP_QOS)
         self.subscribe_with_rig(names.STRING_TYPE, names.MAP_RESYNC_TOPIC, self._on_resync, RELIABLE_QOS)
         self.create_services()
@@ -124,6 +125,7 @@ class GsMapper(MapperServices, SlamNode):
             added, kind, _ = self.builder.add(frame, T)
         except Exception as exc:          # one bad frame must not lose the map
             self.counts["frames_failed"] += 1
+            self.record_failure()
             self.get_logger().error(f"mapping frame {frame.index} failed: {exc!r}")
             # Still answered, so a lockstep replay goes on without it instead of timing out.
             stamp = rosmsg.header_ns(msg.header)

@@ -5,7 +5,8 @@ odom_frame, base_frame (the fixed mount), each with frame_prefix.
 In:  <frame_topic> gs_interfaces/RigFrame; map/updates gs_interfaces/MapUpdate (reliable);
      loop/applied gs_interfaces/LoopClosure (reliable); the latched rig calibration.
 Out: slam/pose geometry_msgs/PoseStamped (the mount in map), slam/odometry nav_msgs/Odometry
-     (odom -> mount), slam/path nav_msgs/Path (map), /tf map -> odom -> mount (REP-105:
+     (odom -> mount; pose covariance from the geometric tracker's normal matrix), slam/path
+     nav_msgs/Path (map), /tf map -> odom -> mount (REP-105:
      odom -> mount is continuous, loop corrections go into map -> odom; `publish_tf` false:
      none, `publish_odom_tf` false: map -> odom only, for a robot whose own odometry
      publishes odom -> base). The tracked rig pose is the head's; the mount is the head
@@ -30,14 +31,15 @@ from gs_core.loop.plausibility import implausible_correction
 from gs_core.odometry import MapOdometry
 from gs_core.pipeline import FrameRejected, FrameTracker, pick_device
 from gs_core.rig import Rig
+from gs_core.tracking import pose_covariance
 from rigsplat.node_base import SlamNode
-from rigsplat.parameters import FRAME_PARAMETERS, REPLICA_PARAMETERS, Param
-from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, SENSOR_QOS, message_type, run_node
+from rigsplat.parameters import FRAME_PARAMETERS, REPLICA_PARAMETERS, Param, input_qos_parameters
+from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, message_type, run_node, stream_qos
 
 PARAMETERS = {
     "frame_topic": Param(names.RigTopics(names.NODE_PREFIX).frame,
                          "the RigFrames to track (rig_driver's <prefix>/frame)"),
-    "reliable_frames": Param(False, "RigFrame QoS: reliable (lockstep replays publish reliably) or best effort"),
+    **input_qos_parameters("the RigFrame subscription"),
     "lockstep": Param(False, "track frame k+1 only once the map update for frame k has arrived "
                       "(a replay then gives what `rigsplat run` gives)"),
     **FRAME_PARAMETERS,
@@ -65,6 +67,7 @@ class GsTracker(SlamNode):
         self._last_angle = 0.0                         # the motor angle of the last tracked frame
         self._angles: dict[int, float] = {}            # each tracked frame's, for the mount's path
         self._last_tracked: bytes | None = None
+        self._tracking = None                          # the last frame's TrackingResult (the covariance)
         self._pubs = {
             "pose": self.create_publisher(message_type(names.POSE_STAMPED_TYPE), names.POSE_TOPIC, RELIABLE_QOS),
             "odometry": self.create_publisher(message_type(names.ODOMETRY_TYPE), names.ODOMETRY_TOPIC, RELIABLE_QOS),
@@ -77,9 +80,10 @@ class GsTracker(SlamNode):
         self.gate: LockstepGate | None = LockstepGate(
             p["lockstep_timeout_s"], p["min_consumers"], time.monotonic(), self._consumers_missing) \
             if p["lockstep"] else None
-        frame_qos = RELIABLE_QOS if (p["reliable_frames"] or p["lockstep"]) else SENSOR_QOS
-        self.subscribe_with_rig(names.RIG_FRAME_TYPE, p["frame_topic"], self._on_frame, frame_qos,
-                                hold=p["reliable_frames"] or p["lockstep"])
+        reliable = p["input_reliability"] == "reliable" or p["lockstep"]
+        self.subscribe_with_rig(names.RIG_FRAME_TYPE, p["frame_topic"], self._on_frame,
+                                stream_qos(p["input_reliability"], p["input_depth"], force_reliable=reliable),
+                                hold=reliable, expected=True)
         self.create_subscription(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_APPLIED_TOPIC, self._on_loop,
                                  RELIABLE_QOS, raw=True)
         if self.gate is not None:
@@ -123,6 +127,7 @@ class GsTracker(SlamNode):
             self._track_frame(msg, frame)
         except Exception as exc:          # one bad frame must not take the node (and its replica) down
             self.counts["frames_failed"] += 1
+            self.record_failure()
             self.get_logger().error(f"tracking frame {frame.index} failed: {exc!r}")
 
     def _track_frame(self, msg, frame) -> None:
@@ -144,6 +149,7 @@ class GsTracker(SlamNode):
         self._pubs["tracked"].publish(self._last_tracked)
         if self.gate is not None:
             self.gate.tracked(stamp, time.monotonic())
+        self._tracking = tracked.tracking
         self._publish_pose(stamp, tracked.T_world_rig, frame.motor_angle)
         self.get_logger().debug(f"frame {frame.index} tracked in {time.perf_counter() - clock:.2f} s")
 
@@ -154,11 +160,13 @@ class GsTracker(SlamNode):
     def _publish_pose(self, stamp: int, T_map_rig: np.ndarray, angle: float) -> None:
         p = self.params
         map_frame, odom_frame, base_frame = (self.frame_id(p[k]) for k in ("map_frame", "odom_frame", "base_frame"))
-        T_odom_mount = self.odometry.odom_rig(T_map_rig) @ self._head_to_mount(angle)
+        T_odom_rig = self.odometry.odom_rig(T_map_rig)
+        T_odom_mount = T_odom_rig @ self._head_to_mount(angle)
+        covariance = pose_covariance(self._tracking, T_odom_rig[:3, :3], self._head_to_mount(angle)[:3, 3])
         self._pubs["pose"].publish(rosmsg.serialize(rosmsg.pose_stamped(T_map_rig @ self._head_to_mount(angle),
                                                                         stamp, map_frame)))
         self._pubs["odometry"].publish(rosmsg.serialize(rosmsg.odometry(T_odom_mount, stamp, odom_frame,
-                                                                        base_frame)))
+                                                                        base_frame, covariance)))
         if p["publish_tf"]:
             transforms = [rosmsg.transform_stamped(self.odometry.T_map_odom, stamp, map_frame, odom_frame)]
             if p["publish_odom_tf"]:

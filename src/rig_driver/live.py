@@ -17,7 +17,7 @@ from gs_conversions.undistort import DistortionError, undistorter_for
 from gs_core.frames import RigFrameData
 from gs_core.rig import CalibrationError, Rig
 from gs_core.sync import FrameAssembler
-from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type
+from rigsplat.rosutil import LATCHED_QOS, message_type, stream_qos
 
 
 # Frames completed before /tf_static has given the extrinsics, kept to publish then.
@@ -82,16 +82,16 @@ class LiveInputs:
                                      LATCHED_QOS, raw=True)
             self.create_timer(0.5, self._check_extrinsics)
         info, joint = message_type(names.CAMERA_INFO_TYPE), message_type(names.JOINT_STATE_TYPE)
-        qos = RELIABLE_QOS if p["reliable_inputs"] else SENSOR_QOS
+        qos = stream_qos(p["input_reliability"], p["input_depth"])
         for name, topics in self._topic_map.cameras.items():
             self.create_subscription(info, topics.info, lambda d, n=name: self._on_info(n, d), qos, raw=True)
             for kind, topic in (("color", topics.color), ("depth", topics.depth)):
                 transport = transport_of(topic)
                 self.create_subscription(message_type(message_type_of(topic)), topic,
                                          lambda d, n=name, k=kind, t=transport: self._on_image(n, k, d, t),
-                                         qos, raw=True)
+                                         qos, raw=True, expected=True)
         self._motor_topic = self._topic_map.motor
-        self.create_subscription(joint, self._motor_topic, self._on_motor, qos, raw=True)
+        self.create_subscription(joint, self._motor_topic, self._on_motor, qos, raw=True, expected=True)
         self.get_logger().info(f"live: synchronising cameras {', '.join(cameras)} ("
                                + "; ".join(f"{n}: {t.color}, {t.depth}" for n, t in self._topic_map.cameras.items())
                                + f"), motor joint {self._motor_joint!r} on {self._motor_topic}")

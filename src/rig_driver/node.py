@@ -29,7 +29,7 @@ from gs_core.sources import FrameSource, simulated
 from rig_driver.live import LiveInputs
 from rig_driver.parameters import PARAMETERS
 from rigsplat.node_base import CountingNode
-from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type, run_node
+from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, run_node, stream_qos
 
 
 class RigDriver(LiveInputs, CountingNode):
@@ -40,8 +40,9 @@ class RigDriver(LiveInputs, CountingNode):
         self._stop = threading.Event()
         self._pacer = Pacer(rate=float(p["rate"]), lockstep=bool(p["lockstep"]),
                             ack_timeout_s=float(p["ack_timeout_s"]))
-        frame_qos = RELIABLE_QOS if (p["reliable_frames"] or p["lockstep"]) else SENSOR_QOS
-        self._frame_pub = self.create_publisher(message_type(names.RIG_FRAME_TYPE), self.topics.frame, frame_qos)
+        self._output_qos = stream_qos(p["output_reliability"], p["output_depth"], force_reliable=p["lockstep"])
+        self._frame_pub = self.create_publisher(message_type(names.RIG_FRAME_TYPE), self.topics.frame,
+                                                self._output_qos)
         self._calibration_pub = self.create_publisher(message_type(names.STRING_TYPE), self.topics.calibration,
                                                       LATCHED_QOS)
         self._joint_pub = self.create_publisher(message_type(names.JOINT_STATE_TYPE), names.JOINT_STATES_TOPIC,
@@ -174,7 +175,7 @@ class RigDriver(LiveInputs, CountingNode):
 
     def _camera_publishers(self, rig: Rig) -> dict:
         """topic -> publisher of what a real rig's drivers publish (rosmsg.sensor_messages)."""
-        return {topic: self.create_publisher(message_type(typename), topic, SENSOR_QOS)
+        return {topic: self.create_publisher(message_type(typename), topic, self._output_qos)
                 for topic, typename in rosmsg.sensor_topic_types(rig, self.topics).items()}
 
     def close(self) -> None:

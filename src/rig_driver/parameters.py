@@ -4,7 +4,7 @@ from __future__ import annotations
 from gs_conversions.names import FRAME_ACK_TOPIC, HEAD_FRAME, MOTOR_JOINT, NODE_PREFIX
 from gs_core.rig import DEFAULT_CAMERA_NAMES
 from gs_core.sim.choices import NOISE_NAMES, SCENE_NAMES
-from rigsplat.parameters import FRAME_PARAMETERS, Param
+from rigsplat.parameters import FRAME_PARAMETERS, Param, input_qos_parameters, output_qos_parameters
 
 SOURCES = ("live", "sim", "dataset", "bag")
 PARAMETERS = {
@@ -34,10 +34,9 @@ PARAMETERS = {
                          "motor's JointState)"),
     "publish_camera_topics": Param(True, "sim, dataset, bag: also publish the per-camera topics a rig's "
                                    "drivers would"),
-    "reliable_frames": Param(False, "RigFrame QoS: reliable (always with lockstep) or best effort"),
+    **output_qos_parameters("the RigFrames and the per-camera topics"),
     "camera_names": Param(list(DEFAULT_CAMERA_NAMES), "live: the cameras, as named in their topics"),
-    "reliable_inputs": Param(False, "live: reliable camera subscriptions (for lockstep replays; a real "
-                           "driver's best-effort streams need false)"),
+    **input_qos_parameters("live: the camera and motor subscriptions"),
     "sync_tolerance_s": Param(0.005, "live: images stamped within this are one trigger (s)", (0.0, None)),
     "wait_for_subscribers": Param(0, "replay: hold the first frame until wait_for_topic has this many "
                                   "subscribers", (0, None)),

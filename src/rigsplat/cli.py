@@ -345,6 +345,9 @@ def cmd_launch(args) -> int:
         args.command_parser.error("--live needs --calibration rig.yaml (extrinsics and motor axis)")
     if args.sim and (args.calibration is not None or args.topics is not None):
         args.command_parser.error("--calibration and --topics are for --bag and --live")
+    if args.live and args.transport == "udp":
+        args.command_parser.error("--transport udp is the loopback profile; for a live rig on several hosts see "
+                                  "the README, \"Running the mapper on a second machine\"")
     domain_id = args.domain_id          # given, or $ROS_DOMAIN_ID
     if domain_id is None and args.live:          # ROS's default, where a robot's camera drivers are
         domain_id = 0
@@ -374,7 +377,7 @@ def cmd_launch(args) -> int:
                         expected_frames=source.length if source is not None else None,
                         domain_id=domain_id, localhost_only=not args.live,
                         allow_remote_reset=args.allow_remote_reset or not args.live,
-                        stop_grace_s=args.stop_grace, namespace=args.namespace)
+                        stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport)
     except (LaunchError, DomainLockError) as exc:
         print(f"rigsplat launch: error: {exc}", file=sys.stderr)
         return 2
@@ -528,6 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--namespace", type=_namespace, metavar="NS",
                         help="run the nodes in /NS (-r __ns:=/NS) with their TF frames prefixed NS/, so that "
                              "several rigs share a domain")
+    launch.add_argument("--transport", choices=("shm", "udp"), default="shm",
+                        help="DDS between the processes: shared memory and UDPv4 (default), or udp: UDPv4 alone "
+                             "on 127.0.0.1 (config/fastdds_profile_udp.xml), as between two hosts; not with --live")
     launch.add_argument("--stop-grace", type=_seconds, default=60.0, metavar="S",
                         help="at the end, SIGKILL a node only after S seconds without progress in its log or "
                              "(the mapper) its outputs (default 60; a large map takes longer to save)")

@@ -120,7 +120,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
            localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
            stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
-           namespace: str | None = None) -> dict[str, Any]:
+           namespace: str | None = None, transport: str = "shm") -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
@@ -128,13 +128,16 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     rig's camera drivers on other hosts be seen. allow_remote_reset (default: localhost_only)
     leaves gs_mapper's reset and load services open. stop_grace_s, stop_limit_s and
     restart_window_s: see the module. namespace: every node in /NAMESPACE, its TF frames
-    prefixed NAMESPACE/. A run that cannot go on raises LaunchError."""
+    prefixed NAMESPACE/. transport "udp": every process (the nodes and the launcher's own
+    participant) on the loopback profile without shared memory, as between two hosts. A run
+    that cannot go on raises LaunchError."""
     if namespace:
         namespace = namespaced(namespace)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id,
-                          localhost_only=localhost_only, ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"))
+                          localhost_only=localhost_only, ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"),
+                          transport=transport)
     # Node logs go to files: unbuffered, so a stalled run's log says where it stands.
     env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
     print(f"launch: {watch_notice(env)}", file=sys.stderr, flush=True)
@@ -212,7 +215,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         # every SLAM node has matched its latched calibration (a short replay can be over
         # before a slow discovery completes, and the calibration leaves with the driver).
         start("rig_driver", {**source_parameters, **({"frame_prefix": common["frame_prefix"]} if namespace else {}),
-                             "lockstep": lockstep, "reliable_frames": True,
+                             "lockstep": lockstep, "output_reliability": "reliable",
                              "publish_camera_topics": False, "ack_timeout_s": 120.0, "wait_for_subscribers": 1,
                              "wait_for_calibration_subscribers": len(SLAM_NODES), "wait_timeout_s": 60.0})
         try:

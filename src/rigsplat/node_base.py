@@ -1,12 +1,13 @@
-"""What the nodes share: one boundary that no input crosses as a crash, counted drops with
-/diagnostics (every node), and for the SLAM nodes a SLAM config file parameter and the rig
-from rig_driver's latched calibration."""
+"""What the nodes share: one boundary that no input crosses as a crash, counted drops, health
+on /diagnostics every second (every node: levels, input rates, silent inputs), and for the
+SLAM nodes a SLAM config file parameter and the rig from rig_driver's latched calibration."""
 from __future__ import annotations
 
 import json
 import time
 from collections import Counter, deque
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from gs_conversions import names, rosmsg, rosmsg_map
@@ -15,14 +16,21 @@ from gs_core.durable import atomic_write_text
 from gs_core.map_sync import MapGap, MapReplica
 from gs_core.pipeline import apply_threads
 from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
+from rigsplat.health import HealthMonitor
 from rigsplat.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
 from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
 
 
 class CountingNode(Node):
-    """Declares `parameters` (plus stats_period_s, counts_out, max_message_mb) into self.params;
-    counts dropped inputs by reason and reports the counts in the log and on /diagnostics
-    every stats_period_s (and on shutdown to the file counts_out, if set).
+    """Declares `parameters` (plus stats_period_s, counts_out, max_message_mb, ...) into
+    self.params; counts dropped inputs by reason and logs the counts every stats_period_s (and
+    on shutdown writes them to the file counts_out, if set).
+
+    Every diagnostics_period_s (a steady timer: it runs while no /clock does) /diagnostics
+    gets the node's status (rigsplat.health: OK, WARN for an expected input silent for
+    input_timeout_s or drops in the last window, ERROR for a failed callback in it), its
+    counts and the input rates, stamped with the node's clock. A subscription made with
+    expected=True is an input whose silence is warned of (and logged, rate-limited).
 
     Every subscription, service and timer callback runs inside `guarded`: whatever decoding
     or handling raises is counted by reason and logged (rate-limited), a service answers
@@ -57,9 +65,13 @@ class CountingNode(Node):
         self._last_logged: dict[str, float] = {}
         self.finished = False
         self.exit_code = 0
+        self.health = HealthMonitor(time.monotonic(), float(self.params["input_timeout_s"]),
+                                    window_s=max(5.0, float(self.params["diagnostics_period_s"])))
         self._diagnostics = self.create_publisher(message_type(names.DIAGNOSTIC_ARRAY_TYPE), names.DIAGNOSTICS_TOPIC,
                                                   RELIABLE_QOS)
         self.create_timer(float(self.params["stats_period_s"]), self.log_counts)
+        self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # --- names and time ---------------------------------------------------------------------------
     def frame_id(self, name: str) -> str:
@@ -79,12 +91,20 @@ class CountingNode(Node):
             except (KeyboardInterrupt, SystemExit):
                 raise
             except Exception as exc:          # noqa: BLE001 - this is the boundary
+                self.record_failure()
                 self.drop(f"error_{type(exc).__name__}", f"{where}: {exc!r}"[:500])
                 return None
         return call
 
-    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
-        handle = self.guarded(callback, f"message on {topic}")
+    def create_subscription(self, msg_type, topic, callback, qos_profile, expected: bool = False, **kwargs):
+        """expected: an input whose silence for input_timeout_s is a warning (see the class).
+        Health knows the topic by its resolved name (the namespace's, remapped)."""
+        guarded = self.guarded(callback, f"message on {topic}")
+        resolved = [topic]
+
+        def handle(*args):
+            self.health.arrived(resolved[0], time.monotonic())
+            return guarded(*args)
         if kwargs.get("raw"):
             limit = int(float(self.params["max_message_mb"]) * 2 ** 20) if hasattr(self, "params") else None
 
@@ -94,8 +114,13 @@ class CountingNode(Node):
                                            f"{self.params['max_message_mb']})")
                     return None
                 return handle(data)
-            return super().create_subscription(msg_type, topic, bounded, qos_profile, **kwargs)
-        return super().create_subscription(msg_type, topic, handle, qos_profile, **kwargs)
+            subscription = super().create_subscription(msg_type, topic, bounded, qos_profile, **kwargs)
+        else:
+            subscription = super().create_subscription(msg_type, topic, handle, qos_profile, **kwargs)
+        resolved[0] = subscription.topic_name
+        if expected:
+            self.health.expect(resolved[0])
+        return subscription
 
     def create_service(self, srv_type, srv_name, callback, **kwargs):
         def answer(request, response):
@@ -104,6 +129,7 @@ class CountingNode(Node):
             except (KeyboardInterrupt, SystemExit):
                 raise
             except Exception as exc:          # noqa: BLE001 - this is the boundary
+                self.record_failure()
                 self.drop(f"error_{type(exc).__name__}", f"service {srv_name}: {exc!r}"[:500])
                 for field, value in (("success", False), ("message", f"failed: {exc!r}"[:500])):
                     if hasattr(response, field):
@@ -127,19 +153,46 @@ class CountingNode(Node):
         """Count a refused input; log the first of each reason, then at most once per stats period."""
         key = "dropped_" + reason
         self.counts[key] += 1
+        self.health.dropped(time.monotonic())
+        self.log_limited(key, float(self.params["stats_period_s"]),
+                         f"dropped input ({reason}, {self.counts[key]} so far): {detail}")
+
+    def record_failure(self) -> None:
+        """A callback (or the work it started) failed: ERROR on /diagnostics for a while."""
+        self.health.failed(time.monotonic())
+
+    def log_limited(self, key: str, period_s: float, text: str, info: bool = False) -> None:
+        """A warning (info: an info line), at most once per period_s for each key."""
         now = time.monotonic()
-        if now - self._last_logged.get(key, -float("inf")) >= float(self.params["stats_period_s"]):
+        if now - self._last_logged.get(key, -float("inf")) >= period_s:
             self._last_logged[key] = now
-            self.get_logger().warning(f"dropped input ({reason}, {self.counts[key]} so far): {detail}")
+            if info:          # one call site per severity: rclpy refuses a site that changes it
+                self.get_logger().info(text)
+            else:
+                self.get_logger().warning(text)
 
     def log_counts(self) -> None:
         if not self.counts:
             return
         self.get_logger().info("counts: " + ", ".join(f"{k}={v}" for k, v in sorted(self.counts.items())))
-        dropped = sum(v for k, v in self.counts.items() if k.startswith("dropped_"))
-        status = rosmsg.diagnostic_status(self.get_fully_qualified_name(), dict(self.counts), warn=dropped > 0,
-                                          message=f"{dropped} inputs dropped")
+
+    def health_problems(self, now: float) -> list[str]:
+        """What else makes this node's status WARN (override; now: monotonic s)."""
+        return []
+
+    def publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        for topic, silent_s in self.health.silent(now).items():
+            self.log_limited(f"silent {topic}", self.health.input_timeout_s, f"no input on {topic} for "
+                             f"{silent_s:.0f} s (input_timeout_s {self.params['input_timeout_s']})")
+        health = self.health.status(now, dict(self.counts), self.health_problems(now))
+        status = rosmsg.diagnostic_status(self.get_fully_qualified_name(), health.values, level=health.level,
+                                          message=health.message)
         self._diagnostics.publish(rosmsg.serialize(rosmsg.diagnostic_array([status], self.now_ns())))
+
+
+# While a SLAM node waits for the calibration, it says so this often (s).
+CALIBRATION_LOG_S = 5.0
 
 
 class SlamNode(CountingNode):
@@ -163,8 +216,9 @@ class SlamNode(CountingNode):
         self.torch_threads = apply_threads(self.config, sharing=2)
         self.rig: Rig | None = None
         self._held: deque = deque()
-        self.create_subscription(message_type(names.STRING_TYPE), self.params["calibration_topic"],
-                                 self._on_calibration, LATCHED_QOS, raw=True)
+        self._calibration_sub = self.create_subscription(message_type(names.STRING_TYPE),
+                                                         self.params["calibration_topic"], self._on_calibration,
+                                                         LATCHED_QOS, raw=True)
 
     def _on_calibration(self, data: bytes) -> None:
         """The first valid calibration is latched: a rig cannot change under a map, and a
@@ -192,9 +246,23 @@ class SlamNode(CountingNode):
     def on_rig(self, rig: Rig) -> None:
         """Called once the rig's calibration arrives (override to build what needs it)."""
 
-    def subscribe_with_rig(self, msg_type: str, topic: str, callback, qos, hold: bool = True) -> None:
+    def health_problems(self, now: float) -> list[str]:
+        """Waiting for the calibration: logged every CALIBRATION_LOG_S, a warning after input_timeout_s."""
+        if self.rig is not None:
+            return []
+        waited = now - self.health.started
+        topic = self._calibration_sub.topic_name
+        self.log_limited("waiting for calibration", CALIBRATION_LOG_S,
+                         f"waiting for the rig calibration on {topic} ({waited:.0f} s; rig_driver latches it)",
+                         info=True)
+        timeout = self.health.input_timeout_s
+        return [f"no calibration on {topic} for {waited:.0f} s"] if 0 < timeout <= waited else []
+
+    def subscribe_with_rig(self, msg_type: str, topic: str, callback, qos, hold: bool = True,
+                           expected: bool = False) -> None:
         """A raw subscription whose callback runs only once the rig is known (see the class);
-        hold=False drops what comes before (live sensor data is stale by then)."""
+        hold=False drops what comes before (live sensor data is stale by then). expected: see
+        CountingNode.create_subscription."""
         def hold_or_handle(data: bytes) -> None:
             if self.rig is not None:
                 callback(data)
@@ -204,7 +272,7 @@ class SlamNode(CountingNode):
             else:
                 self.drop("no_calibration", f"{topic}: no rig calibration yet"
                           + (f" and {len(self._held)} inputs already held" if hold else ""))
-        self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True)
+        self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True, expected=expected)
 
     def parse_tracked_frame(self, data: bytes, handled: dict):
         """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable

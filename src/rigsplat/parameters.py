@@ -128,7 +128,11 @@ def parameter_table(declared: dict[str, Param]) -> str:
 
 
 COUNTING_PARAMETERS = {
-    "stats_period_s": Param(5.0, "period of the counts on /diagnostics and in the log (s)", (0.01, None)),
+    "stats_period_s": Param(5.0, "period of the counts in the log (s)", (0.01, None)),
+    "diagnostics_period_s": Param(1.0, "period of the node's status on /diagnostics (s; a steady timer)",
+                                  (0.01, None)),
+    "input_timeout_s": Param(5.0, "an expected input silent this long makes the status WARN, with a warning "
+                             "in the log (s; 0: never)", (0.0, None)),
     "counts_out": Param("", "on shutdown, write the counts here (JSON; empty: nowhere)"),
     "max_message_mb": Param(256.0, "raw messages larger than this are dropped unread (MiB)", (0.0, None)),
     "frame_prefix": Param("", "prefix of every TF frame id this node publishes (e.g. 'robot1/'; "
@@ -152,3 +156,20 @@ SLAM_PARAMETERS = {
 REPLICA_PARAMETERS = {
     "replica_out": Param("", "on shutdown, write the map replica here (PLY; empty: nowhere), for checks"),
 }
+
+# Stream QoS (REP-2003): a driver publishes reliable (SystemDefault, keep last 10), a consumer
+# subscribes with sensor-data QoS (best effort, keep last 5); a best-effort subscriber matches a
+# reliable publisher, not the other way round. rosutil.stream_qos makes the profile.
+RELIABILITIES = ("reliable", "best_effort")
+
+
+def input_qos_parameters(what: str) -> dict[str, Param]:
+    return {"input_reliability": Param("best_effort", f"QoS of {what}: best_effort (sensor data, REP-2003) or "
+                                       "reliable (lockstep: always reliable)", choices=RELIABILITIES),
+            "input_depth": Param(5, f"QoS history depth of {what}", (1, None))}
+
+
+def output_qos_parameters(what: str) -> dict[str, Param]:
+    return {"output_reliability": Param("reliable", f"QoS of {what}: reliable (SystemDefault, REP-2003) or "
+                                        "best_effort (lockstep: always reliable)", choices=RELIABILITIES),
+            "output_depth": Param(10, f"QoS history depth of {what}", (1, None))}

@@ -16,6 +16,8 @@ from pathlib import Path
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 FASTDDS_PROFILE = CONFIG / "fastdds_profile.xml"             # this host only (loopback)
 FASTDDS_LIVE_PROFILE = CONFIG / "fastdds_profile_live.xml"   # every interface, for a live rig
+FASTDDS_UDP_PROFILE = CONFIG / "fastdds_profile_udp.xml"     # loopback, UDPv4 only (no shared memory)
+TRANSPORTS = ("shm", "udp")     # shared memory + UDPv4 (the default profile), or UDPv4 alone
 _PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
@@ -23,23 +25,30 @@ def _is_ours(profile: str | None) -> bool:
     if not profile:
         return True
     try:
-        return Path(profile).resolve() in (FASTDDS_PROFILE, FASTDDS_LIVE_PROFILE)
+        return Path(profile).resolve() in (FASTDDS_PROFILE, FASTDDS_LIVE_PROFILE, FASTDDS_UDP_PROFILE)
     except OSError:
         return False
 
 
 def ros_environment(domain_id: int | None = None, localhost_only: bool = False,
                     ros_home: str | os.PathLike | None = None,
-                    base: dict[str, str] | None = None) -> dict[str, str]:
+                    base: dict[str, str] | None = None, transport: str = "shm") -> dict[str, str]:
     """A copy of `base` (default: os.environ) with rigsplat's DDS settings applied.
 
     localhost_only: the loopback profile, else the live one (every interface); a profile
     of the user's own (not one of ours) is kept either way, with rmw's LOCALHOST range
-    for localhost_only."""
+    for localhost_only. transport "udp": the loopback profile without shared memory (UDPv4
+    alone, as between two hosts); localhost only, ValueError otherwise."""
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport {transport!r}: one of {', '.join(TRANSPORTS)}")
     env = dict(os.environ if base is None else base)
     chosen = next((env[name] for name in _PROFILE_VARIABLES if env.get(name)), None)
     ours = _is_ours(chosen)
-    profile = str(FASTDDS_PROFILE if localhost_only else FASTDDS_LIVE_PROFILE) if ours else chosen
+    if ours and transport == "udp" and not localhost_only:
+        raise ValueError("transport udp is the loopback profile (config/fastdds_profile_udp.xml); for other hosts, "
+                         "copy it with this host's address and name it in FASTDDS_DEFAULT_PROFILES_FILE")
+    local = FASTDDS_UDP_PROFILE if transport == "udp" else FASTDDS_PROFILE
+    profile = str(local if localhost_only else FASTDDS_LIVE_PROFILE) if ours else chosen
     for name in _PROFILE_VARIABLES:
         env[name] = profile
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
@@ -62,7 +71,7 @@ def exposure_notice(env: dict[str, str]) -> str:
     """What a process started with `env` exposes on the network, in one paragraph."""
     domain = int(env.get("ROS_DOMAIN_ID", "0"))
     profile = next((env[name] for name in _PROFILE_VARIABLES if env.get(name)), "")
-    if _is_ours(profile) and Path(profile).resolve() == FASTDDS_PROFILE:
+    if _is_ours(profile) and Path(profile).resolve() in (FASTDDS_PROFILE, FASTDDS_UDP_PROFILE):
         where = "127.0.0.1 only (loopback profile): nothing outside this host can reach the nodes"
     elif _is_ours(profile):
         interfaces = ", ".join(name for _, name in socket.if_nameindex())

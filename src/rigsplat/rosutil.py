@@ -27,6 +27,14 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def stream_qos(reliability: str, depth: int, force_reliable: bool = False) -> QoSProfile:
+    """A camera stream's profile from the input_/output_reliability and _depth parameters
+    (rigsplat.parameters): keep last `depth`, volatile; reliable where force_reliable (lockstep)."""
+    reliable = force_reliable or reliability == "reliable"
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), durability=DurabilityPolicy.VOLATILE,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
+
+
 def message_type(typename: str):
     """The rclpy class of 'pkg/msg/Name'."""
     package, kind, name = typename.split("/")
