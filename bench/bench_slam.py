@@ -1,13 +1,14 @@
 """The SLAM on simulated sequences, side by side: rigsplat and the SplaTAM-like baseline.
 
     python -m bench.bench_slam [--sequences room3 room3n1 office3 office3n1] [--size 320x240]
-                               [--frames N] [--no-baseline] [--baseline-frames 40] [--encoder-only]
+                               [--frames N] [--loop on|off|both] [--no-baseline] [--baseline-frames 40]
+                               [--encoder-only] [--results NAME] [--check]
 
 A sequence name is <scene><degrees per frame>[n1|n2][-kinect][-wide|-compact]: room3n2,
 office3n1, workshop3n1-kinect-wide (`kinect`: the Kinect-style disparity depth model;
 `wide` / `compact`: other rig geometries, RIG_PRESETS). For each sequence (the whole
-370-degree turn unless --frames) it runs `run_sequence` (with loop closure; --without-loop
-adds the same runs without it) and records
+370-degree turn unless --frames) it runs `run_sequence` (with loop closure; `--loop off`
+or `both` for the runs without it) and records
 ATE (mid camera, first pose known, and aligned), rotation error (first poses aligned; RMSE
 and last frame), the same for the encoder-alone poses, PSNR / SSIM / depth L1 on keyframe
 and other views, seconds per frame (median, and the median of each quarter of the run, to
@@ -125,9 +126,9 @@ def main() -> int:
                              "it loses track on this rig after about 30 frames and its map then grows without "
                              "bound (457k Gaussians and 44 s a frame by frame 62 of room3)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--without-loop", action="store_true",
-                        help="beside each whole-turn row, the same run without loop closure (variant "
-                             "rigsplat_no_loop): what the loop-closure targets compare against")
+    parser.add_argument("--loop", choices=("on", "off", "both"), default="on",
+                        help="the whole-turn rows with loop closure (variant rigsplat), without it "
+                             "(rigsplat_no_loop: what the loop-closure targets compare against), or both")
     parser.add_argument("--results", default="slam",
                         help="results name: bench/results/<name>.json (runs in parallel each write their own)")
     parser.add_argument("--encoder-only", action="store_true",
@@ -146,9 +147,9 @@ def main() -> int:
     rows = []
     # (variant, config, sequences, frames): every whole-turn rigsplat row first, results
     # written after each run, so a run cut short still holds the main figures.
-    runs = [] if args.baseline_only else [("rigsplat", SlamConfig, args.sequences, args.frames or None)]
-    if args.without_loop and not args.baseline_only:
-        runs.append(("rigsplat_no_loop", SlamConfig, args.sequences, args.frames or None))
+    variants = {"on": ["rigsplat"], "off": ["rigsplat_no_loop"], "both": ["rigsplat", "rigsplat_no_loop"]}
+    runs = [] if args.baseline_only else [(variant, SlamConfig, args.sequences, args.frames or None)
+                                          for variant in variants[args.loop]]
     if not args.no_baseline:
         clean = [name for name in args.sequences if not parse_sequence(name)["noise"]]
         runs += [("rigsplat", SlamConfig, clean, args.baseline_frames),

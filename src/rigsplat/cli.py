@@ -377,7 +377,8 @@ def cmd_launch(args) -> int:
                         expected_frames=source.length if source is not None else None,
                         domain_id=domain_id, localhost_only=not args.live,
                         allow_remote_reset=args.allow_remote_reset or not args.live,
-                        stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport)
+                        stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport,
+                        mapper_netns=args.mapper_netns)
     except (LaunchError, DomainLockError) as exc:
         print(f"rigsplat launch: error: {exc}", file=sys.stderr)
         return 2
@@ -531,6 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--namespace", type=_namespace, metavar="NS",
                         help="run the nodes in /NS (-r __ns:=/NS) with their TF frames prefixed NS/, so that "
                              "several rigs share a domain")
+    launch.add_argument("--mapper-netns", metavar="NAME",
+                        help="run gs_mapper in this network namespace (ip netns exec, root only; a veth link to "
+                             "it must exist), every process on a UDP profile naming the link's two addresses")
     launch.add_argument("--transport", choices=("shm", "udp"), default="shm",
                         help="DDS between the processes: shared memory and UDPv4 (default), or udp: UDPv4 alone "
                              "on 127.0.0.1 (config/fastdds_profile_udp.xml), as between two hosts; not with --live")

@@ -42,7 +42,7 @@ from typing import Any, Callable
 
 from gs_core.state import STATE_FILE
 from gs_conversions import names
-from rigsplat.ros_env import claim_domain_id, exposure_notice, ros_environment
+from rigsplat.ros_env import claim_domain_id, exposure_notice, ros_environment, write_peer_profile
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
 READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC: 2, names.MAP_UPDATES_TOPIC: 2,
@@ -71,6 +71,24 @@ def namespaced(namespace: str) -> str:
         raise ValueError(f"namespace {namespace!r}: letters, digits and '_' in '/'-separated words, "
                          "each not starting with a digit")
     return name
+
+
+def netns_addresses(netns: str) -> tuple[str, str]:
+    """(this namespace's address, the address in network namespace `netns`) of the link between
+    them (a veth pair): its IPv4 address in `netns` and the source address this namespace's
+    route to it uses. LaunchError where there is none (no such namespace, no ip, not root)."""
+    try:
+        shown = subprocess.run(["ip", "-n", netns, "-4", "-o", "addr", "show", "scope", "global"], check=True,
+                               capture_output=True, text=True).stdout
+        theirs = [line.split()[3].split("/")[0] for line in shown.splitlines() if " inet " in line]
+        route = subprocess.run(["ip", "-4", "-o", "route", "get", theirs[0]], check=True, capture_output=True,
+                               text=True).stdout if theirs else ""
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise LaunchError(f"network namespace {netns}: {getattr(exc, 'stderr', None) or exc}") from exc
+    ours = route.split(" src ")[1].split()[0] if " src " in route else None
+    if not theirs or not ours:
+        raise LaunchError(f"network namespace {netns}: no IPv4 address in it, or no route to it from here")
+    return ours, theirs[0]
 
 
 def frame_prefix(namespace: str | None) -> str:
@@ -120,7 +138,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
            localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
            stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
-           namespace: str | None = None, transport: str = "shm") -> dict[str, Any]:
+           namespace: str | None = None, transport: str = "shm", mapper_netns: str | None = None) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
@@ -129,8 +147,11 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     leaves gs_mapper's reset and load services open. stop_grace_s, stop_limit_s and
     restart_window_s: see the module. namespace: every node in /NAMESPACE, its TF frames
     prefixed NAMESPACE/. transport "udp": every process (the nodes and the launcher's own
-    participant) on the loopback profile without shared memory, as between two hosts. A run
-    that cannot go on raises LaunchError."""
+    participant) on the loopback profile without shared memory, as between two hosts.
+    mapper_netns NAME: gs_mapper runs in that network namespace (`ip netns exec NAME`, root
+    only), the other processes here; every process on a UDPv4-only profile naming the two
+    addresses of the link between them (netns_addresses), written to OUT/fastdds_profile_netns.xml.
+    A run that cannot go on raises LaunchError."""
     if namespace:
         namespace = namespaced(namespace)
     out = Path(out)
@@ -138,6 +159,12 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     env = ros_environment(domain_id=claim_domain_id() if domain_id is None else domain_id,
                           localhost_only=localhost_only, ros_home=tempfile.mkdtemp(prefix="rigsplat-launch-"),
                           transport=transport)
+    prefix = {}
+    if mapper_netns:
+        profile = write_peer_profile(out / "fastdds_profile_netns.xml", list(netns_addresses(mapper_netns)))
+        env.update(FASTDDS_DEFAULT_PROFILES_FILE=str(profile), FASTRTPS_DEFAULT_PROFILES_FILE=str(profile),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE="SYSTEM_DEFAULT")
+        prefix["gs_mapper"] = ["ip", "netns", "exec", mapper_netns]
     # Node logs go to files: unbuffered, so a stalled run's log says where it stands.
     env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
     print(f"launch: {watch_notice(env)}", file=sys.stderr, flush=True)
@@ -169,7 +196,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
 
     def start(name: str, parameters: dict) -> None:
         parameters = {**parameters, **overrides.get(name, {})}
-        processes[name] = subprocess.Popen(node_command(name, parameters, params_file, namespace), env=env,
+        command = prefix.get(name, []) + node_command(name, parameters, params_file, namespace)
+        processes[name] = subprocess.Popen(command, env=env,
                                            stdout=logs[name], stderr=subprocess.STDOUT)
         started_at[name] = time.monotonic()
         acked_at_start[name] = watcher.acked

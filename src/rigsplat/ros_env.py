@@ -67,6 +67,29 @@ def ros_environment(domain_id: int | None = None, localhost_only: bool = False,
     return env
 
 
+def write_peer_profile(path: str | os.PathLike, addresses: list[str]) -> Path:
+    """A UDPv4-only Fast DDS profile (no shared memory) on `addresses`, written to `path`: the
+    transport may use each of them (interfaceWhiteList) and discovery asks each of them
+    (initialPeersList, unicast). One file for processes on both ends of a link: a process uses
+    the whitelisted addresses it has and finds the others as peers (a mapper in another
+    network namespace, or on another host)."""
+    whitelist = "".join(f"<address>{a}</address>" for a in addresses)
+    peers = "".join(f"<locator><udpv4><address>{a}</address></udpv4></locator>" for a in addresses)
+    path = Path(path)
+    path.write_text(
+        '<?xml version="1.0" encoding="UTF-8" ?>\n'
+        '<!-- written by rigsplat launch: UDPv4 only, between ' + ", ".join(addresses) + ' -->\n'
+        '<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><transport_descriptors>'
+        '<transport_descriptor><transport_id>rigsplat_udp_peers</transport_id><type>UDPv4</type>'
+        f'<maxInitialPeersRange>32</maxInitialPeersRange><interfaceWhiteList>{whitelist}</interfaceWhiteList>'
+        '</transport_descriptor></transport_descriptors>'
+        '<participant profile_name="rigsplat_participant" is_default_profile="true"><rtps>'
+        '<userTransports><transport_id>rigsplat_udp_peers</transport_id></userTransports>'
+        f'<useBuiltinTransports>false</useBuiltinTransports><builtin><initialPeersList>{peers}</initialPeersList>'
+        '</builtin></rtps></participant></profiles>\n')
+    return path
+
+
 def exposure_notice(env: dict[str, str]) -> str:
     """What a process started with `env` exposes on the network, in one paragraph."""
     domain = int(env.get("ROS_DOMAIN_ID", "0"))
