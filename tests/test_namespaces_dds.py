@@ -101,7 +101,10 @@ def test_two_namespaces_on_one_domain_each_track_their_own_stream(two_rigs):
         frame_ids = {frame_id for frame_id, _ in poses[f"/{ns}/slam/pose"]}
         assert len(poses[f"/{ns}/slam/pose"]) == frames, (ns, {k: len(v) for k, v in poses.items()}, logs)
         assert frame_ids == {f"{ns}/" + FRAME_NAMES[ns].get("map_frame", "map")}, frame_ids
-        assert [names for names in joints[f"/{ns}/joint_states"]] == [["rig_motor"]] * frames, joints
+        # The listener can match a driver's joint_states after its first frame (discovery runs
+        # per pair); a namespace that heard the other's would hold more than its own frames.
+        heard = joints[f"/{ns}/joint_states"]
+        assert 1 <= len(heard) <= frames and all(names == ["rig_motor"] for names in heard), joints
     assert poses["/slam/pose"] == [], "a namespaced node published on the global name"
 
 
