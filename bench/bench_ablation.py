@@ -31,6 +31,7 @@ import time
 from bench.bench_slam import parse_sequence, source_for, summarise
 from bench.common import RESULTS_DIR, add_check_option, finish, write_results
 from gs_core.config import SlamConfig
+from gs_core.pipeline import reference_age_limit
 from gs_core.runner import SequenceRun
 
 FULL = "timestamp_pose_graph_update"
@@ -94,8 +95,7 @@ def _fork(runs, forked_at, started, row, index, refine_iterations) -> None:
     fork = copy.deepcopy(runs[FULL])
     configure(row, fork.config, refine_iterations)
     # The tracker's reference set took its age limit from the config it was built with.
-    tracking = fork.config.tracking
-    fork.slam.frontend.references.max_age = fork.config.loop.tau_t if tracking.icp_references == "novel" else 0
+    fork.slam.frontend.references.max_age = reference_age_limit(fork.config)
     runs[row] = fork
     forked_at[row] = index
     started[row] = time.perf_counter()

@@ -61,6 +61,14 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def reference_age_limit(config: SlamConfig) -> int:
+    """How many frames back tracking may align (0: any): tau_t for `icp_references: novel`."""
+    choice = config.tracking.icp_references
+    if choice not in ("all", "novel"):
+        raise ValueError(f"tracking.icp_references must be all or novel, got {choice!r}")
+    return config.loop.tau_t if choice == "novel" else 0
+
+
 def mapping_cameras(rig: Rig, config: SlamConfig) -> list[str]:
     names = list(config.mapping.cameras or rig.camera_names)
     unknown = set(names) - set(rig.camera_names)
@@ -99,10 +107,8 @@ class FrameTracker:
             raise ValueError(f"tracking.encoder_prior must be absolute, increment or none, got {c.encoder_prior!r}")
         self.tracker = RigTracker(rig, c, config.backend)
         self.geometric = GeometricTracker(rig, c) if c.method == "geometric" else None
-        if c.icp_references not in ("all", "novel"):
-            raise ValueError(f"tracking.icp_references must be all or novel, got {c.icp_references!r}")
         # the geometric method's local reference
-        self.references = ReferenceSet(c, config.loop.tau_t if c.icp_references == "novel" else 0)
+        self.references = ReferenceSet(c, reference_age_limit(config))
         self.encoder_agreement = EncoderAgreement(c)
         self.predictor = PosePredictor(rig, c, estimate_scale=self.geometric is not None and c.encoder_scale_estimate)
         self.last_index: int | None = None
