@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bags clean
+.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -23,7 +23,7 @@ readme: setup
 	$(PY) scripts/parameter_tables.py
 	$(PY) scripts/readme_figures.py
 
-bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation
+bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -45,6 +45,12 @@ bench-slam: setup
 
 bench-ablation: setup
 	$(PY) -m bench.bench_ablation
+
+# Where the time of a SLAM frame goes: room3 at 320x240, the first 40 frames, loop closure on;
+# seconds per frame by stage, render calls and sizes, peak RSS (bench/results/profile.json).
+# Other runs: make bench-profile PROFILE_ARGS="--sequence bags/sample_room3_160x120 --threads 1".
+bench-profile: setup
+	$(PY) -m bench.bench_profile $(PROFILE_ARGS)
 
 # Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
 bags: setup

@@ -50,6 +50,7 @@ def configure(row: str, config: SlamConfig, refine_iterations: int) -> None:
     elif row in ("timestamp_pose_graph", "timestamp_pose_graph_iterative"):
         loop.gaussian_update, loop.bundle_adjustment = False, False
         loop.refine_iterations = refine_iterations if row.endswith("iterative") else 0
+        loop.refine_views = "all"
     elif row != FULL:
         raise ValueError(row)
 

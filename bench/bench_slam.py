@@ -97,12 +97,23 @@ def summarise(name: str, variant: str, metrics: dict, wall_s: float) -> dict:
         "psnr_db_keyframes_mid": (views.get("keyframe_mid") or {}).get("psnr_db"),
         "ssim_keyframes": views["keyframe"]["ssim"],
         "depth_l1_cm_keyframes": views["keyframe"]["depth_l1_cm"],
+        "refine_end_s": (metrics.get("refinement") or {}).get("seconds"),
+        "refine_end_steps": (metrics.get("refinement") or {}).get("steps"),
+        "psnr_db_keyframes_before_refine": _before(metrics, "keyframe", "psnr_db"),
+        "psnr_db_other_before_refine": _before(metrics, "non_keyframe", "psnr_db"),
+        "depth_l1_cm_keyframes_before_refine": _before(metrics, "keyframe", "depth_l1_cm"),
         "median_s_per_frame": timing.get("median_s_per_frame"),
         "median_s_per_frame_by_quarter": timing.get("median_s_per_frame_by_quarter"),
         "loops_closed": [[loop["partner"], loop["frame"]] for loop in metrics.get("loops", []) if loop["accepted"]],
         "loop_seconds": [round(sum(loop["seconds"].get(part, 0.0) for part in CLOSURE_PARTS), 2)
                          for loop in metrics.get("loops", []) if loop["accepted"]],
     }
+
+
+def _before(metrics: dict, group: str, key: str) -> float | None:
+    """A view score before the end-of-scan refinement (None without one)."""
+    before = (metrics.get("refinement") or {}).get("views_before") or {}
+    return (before.get(group) or {}).get(key)
 
 
 def _cm(entry: dict | None) -> float | None:

@@ -8,7 +8,7 @@ import tempfile
 import pytest
 import torch
 
-from rigsplat.ros_env import claim_domain_id, ros_environment
+from rigsplat.ros_env import claim_domain_id, release_domain_id, ros_environment
 
 
 def pytest_configure(config):
@@ -19,6 +19,15 @@ def pytest_configure(config):
 @pytest.fixture(scope="session")
 def ros_domain_id() -> int:
     return int(os.environ["ROS_DOMAIN_ID"])
+
+
+@pytest.fixture
+def own_domain_id() -> int:
+    """A ROS_DOMAIN_ID for this test alone (claimed like the session's, released after it): no
+    node, service or latched sample of an earlier test can be discovered in it."""
+    domain = claim_domain_id()
+    yield domain
+    release_domain_id(domain)
 
 
 @pytest.fixture

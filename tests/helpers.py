@@ -40,7 +40,7 @@ def small_rig() -> Rig:
 
 
 # A SLAM configuration cheap enough for runs through the node suite in tests.
-FAST_SLAM = {"threads": 1, "mapping": {"iterations": 2, "iterations_keyframe": 4},
+FAST_SLAM = {"threads": 1, "mapping": {"iterations": 2, "iterations_keyframe": 4, "refine_end_iterations": 20},
              "tracking": {"iterations": [10, 6], "scales": [0.5, 1.0]}}
 
 

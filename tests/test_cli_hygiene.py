@@ -145,6 +145,13 @@ def test_launch_runs_on_ros_domain_id_where_it_is_set(tmp_path, capsys, monkeypa
     refused(argv, capsys, "--domain-id", "'abc'")
 
 
+def test_launch_lifecycle_asks_the_launcher_for_lifecycle_nodes(tmp_path, capsys, launched):
+    argv = ["launch", "--sim", "--frames", "2", "--size", "32x24", "--out", str(tmp_path / "out")]
+    assert run_cli(argv, capsys)[0] == 2
+    assert run_cli(argv + ["--lifecycle"], capsys)[0] == 2
+    assert [call["lifecycle"] for call in launched] == [False, True]
+
+
 def test_launch_says_which_domain_and_how_to_watch_it_before_it_starts_a_node(tmp_path, capsys, monkeypatch):
     class Stop(Exception):
         pass

@@ -155,3 +155,37 @@ def test_a_slam_node_takes_half_the_cores_unless_the_config_says_how_many(ros, t
         node.destroy_node()
     finally:
         torch.set_num_threads(before)
+
+
+def _mapped_frames(mapper, count: int) -> None:
+    from gs_core.sources import simulated
+    source = simulated("room", 3.0, None, count, 64, 48)
+    for frame in source.frames():
+        mapper.builder.add(frame, frame.T_world_rig_gt)
+
+
+def test_the_mapper_refines_only_once_no_frame_came_for_a_while(mapper):
+    import time
+    _mapped_frames(mapper, 3)
+    before = mapper.builder.map.colors.detach().clone()
+    mapper._last_frame_at = time.monotonic()         # as _on_frame sets it
+    mapper._refine_when_idle()
+    assert mapper.counts["idle_refinement_steps"] == 0
+    mapper._last_frame_at -= mapper.params["idle_after_s"] + 0.1
+    mapper._refine_when_idle()
+    assert mapper.counts["idle_refinement_steps"] >= 1
+    assert not bool((mapper.builder.map.colors.detach() == before).all())
+    mapper.config.mapping.refine_end_iterations = mapper._idle_steps + 2     # two steps left this idle spell
+    for _ in range(3):
+        mapper._refine_when_idle()
+    assert mapper._idle_steps == mapper.config.mapping.refine_end_iterations
+
+
+def test_the_refine_service_spends_the_end_of_scan_budget_and_says_what_it_did(mapper):
+    trigger = message_type(TRIGGER)
+    assert not mapper._refine_service(trigger.Request(), trigger.Response()).success     # no map yet
+    _mapped_frames(mapper, 3)
+    mapper.config.mapping.refine_end_iterations = 7
+    answer = mapper._refine_service(trigger.Request(), trigger.Response())
+    assert answer.success and answer.message.startswith("7 steps over 2 stored frames"), answer.message
+    assert mapper.counts["refinement_steps"] == 7

@@ -99,6 +99,31 @@ def test_the_end_of_the_run_asks_the_loop_server_for_a_global_optimisation(suite
     assert result["counts"]["gs_loop"]["frames_observed"] == 40
 
 
+def test_the_suite_refines_the_map_at_the_end_as_the_offline_run_does(suite_run):
+    """The mapper's ~/refine, called by the launcher at the end of the scan, spends the same
+    steps as `rigsplat run`: the two maps render the keyframes within 0.3 dB."""
+    from gs_core.gaussian_map import GaussianMap
+    from gs_core.view_eval import evaluate_views
+    root, result, offline = suite_run
+    steps = FAST["mapping"]["refine_end_iterations"]
+    assert result["final_refinement"]["success"], result["final_refinement"]
+    assert result["counts"]["gs_mapper"]["refinement_steps"] == steps == offline["refinement"]["steps"]
+    source = from_path(BAG)
+    keyframes = [f for f in source.frames() if f.index % 5 == 0]
+    psnr = {}
+    for run in ("dds", "offline"):
+        poses = dict(zip(range(40), _pose_matrices(root / run / "trajectory.txt")))
+        views = evaluate_views(GaussianMap.load_ply(root / run / "map.ply"), source.rig, keyframes,
+                               [poses[f.index] for f in keyframes])
+        psnr[run] = views.summary()["all"]["psnr_db"]
+    assert abs(psnr["dds"] - psnr["offline"]) < 0.3, psnr
+
+
+def _pose_matrices(path: Path) -> list[np.ndarray]:
+    from gs_core.dataset import read_trajectory
+    return list(read_trajectory(path)[1])
+
+
 def _call(node, client, request, timeout=120.0):
     import rclpy
     assert client.wait_for_service(timeout_sec=30.0), client.srv_name
@@ -117,7 +142,8 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
     root, _, _ = suite_run
     mapper = start_node("gs_mapper.node", tmp_path, {"resume": True, "state_dir": str(root / "dds" / "state"),
                                                      "state_root": str(tmp_path / "states"),
-                                                     "config": str(root / "fast.yaml")})
+                                                     "config": str(root / "fast.yaml"),
+                                                     "idle_refine_s": 0.0})   # the map stays as loaded
     assert mapper.wait_for_log("state loaded", 60), mapper.log()
     source = from_path(BAG)
     frame = next(iter(source.frames()))

@@ -178,6 +178,22 @@ class MappingConfig:
     # (frames 0-25: 17-26 dB -> 29-34 dB), same ATE (0.170 cm).
     forgetting_render: str = "all"
     overlap_threshold: float = 0.2        # fraction of pixels of one view that reproject into another
+    # Which stored views each frame revisits against forgetting (gs_core/refinement.py):
+    # "random" (the paper: one non-overlapping keyframe and one rand-list frame, middle
+    # camera) or "stalest" (the frames visited longest ago, all their cameras, as many as
+    # keep each within `max_unseen_frames` of its last visit, at least `revisits_min`).
+    revisit: str = "stalest"
+    max_unseen_frames: int = 25
+    revisits_min: int = 2
+    # What a stalest-first revisit may change: "novel" (the paper's rule for views that hold
+    # history and novel Gaussians) or "all".
+    revisit_updates: str = "all"
+    # Map refinement (stalest first, one stored frame per step): steps after every frame
+    # (a fixed count keeps a replay deterministic), and at the end of a scan (`rigsplat run`,
+    # `rigsplat launch`, /gs_loop/optimise) within seconds and, if non-zero, steps.
+    refine_per_frame: int = 0
+    refine_end_seconds: float = 60.0
+    refine_end_iterations: int = 400
     prune_every: int = 5
     min_opacity: float = 0.005
     max_scale: float = 0.1                # metres (sigma)
@@ -188,6 +204,9 @@ class DensifyConfig:
     silhouette_threshold: float = 0.5     # SplaTAM: add where S < 0.5 ...
     depth_error_factor: float = 50.0      # ... or where the observation is nearer by > 50 x median error
     subsample: int = 2                    # back-project every n-th pixel (radius grows to match)
+    # Where the colour changes by more than this per pixel (0..1), every pixel, one pixel wide
+    # (0: off; mapping.sample_grids).
+    detail_gradient: float = 0.0
     initial_opacity: float = 0.5
     max_depth: float = 8.0                # metres: beyond this, depth is not trusted
 
@@ -229,7 +248,11 @@ class LoopConfig:
     huber_scale: float = 3.0              # robust kernel of loop edges, in sigmas
     reject_sigma: float = 5.0             # a loop edge this many sigmas off the odometry is dropped
     gaussian_update: bool = True          # mu* = T_opt T_origin^-1 mu after the pose graph
-    refine_iterations: int = 0            # ablation: map refinement after the pose graph (paper: 3000)
+    # Map refinement after a closure (the paper: 3000 iterations), over the stored frames
+    # the correction moved by more than `refine_moved_m` ("moved") or over all ("all").
+    refine_iterations: int = 0
+    refine_views: str = "moved"
+    refine_moved_m: float = 0.0005
     # Bin-wise pose refinement against the map, then a last pose graph (the paper). MEASURED
     # (room3n2, 160x120, novel references, geometric edge): with it 0.169 cm / 0.123 deg /
     # 27.57 dB keyframe PSNR, without 0.132 cm / 0.023 deg / 27.92 dB (no loop: 0.191 /
@@ -367,7 +390,11 @@ RANGES: dict[str, tuple[float, float]] = {
     "mapping.lr_means": _POSITIVE_RATE, "mapping.lr_colors": _POSITIVE_RATE, "mapping.lr_opacity": _POSITIVE_RATE,
     "mapping.lr_scales": _POSITIVE_RATE, "mapping.overlap_threshold": _FRACTION, "mapping.prune_every": (1, 100_000),
     "mapping.min_opacity": _FRACTION, "mapping.max_scale": (1e-6, 100.0),
+    "mapping.max_unseen_frames": (1, 100_000), "mapping.revisits_min": (0, 1000),
+    "mapping.refine_per_frame": _ITERATIONS, "mapping.refine_end_seconds": (0.0, 86_400.0),
+    "mapping.refine_end_iterations": (0, 10_000_000), "loop.refine_moved_m": (0.0, 100.0),
     "densify.silhouette_threshold": _FRACTION, "densify.depth_error_factor": (0.0, 1e6),
+    "densify.detail_gradient": (0.0, 1.0),
     "densify.subsample": (1, 64), "densify.initial_opacity": (1e-6, 1.0 - 1e-6), "densify.max_depth": (1e-3, 1000.0),
     "keyframes.every": (1, 100_000), "keyframes.rand_list_per_interval": (0, 1000),
     "loop.tau_t": (1, 10_000_000), "loop.tau_r": (0.0, 1e6), "loop.tau_ssim": (0.0, 100.0),
@@ -398,7 +425,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "loop.bundle_prior": ("pose_graph", "encoder", "none"),
     "tracking.method": ("geometric", "render"), "tracking.encoder_prior": ("increment", "absolute", "none"),
     "tracking.icp_association": ("bilinear", "nearest"), "tracking.icp_references": ("all", "novel"),
-    "loop.edge_method": ("geometric", "render"),
+    "loop.edge_method": ("geometric", "render"), "mapping.revisit": ("random", "stalest"),
+    "mapping.revisit_updates": ("novel", "all"), "loop.refine_views": ("moved", "all"),
 }
 
 

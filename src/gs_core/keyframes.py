@@ -26,6 +26,8 @@ class StoredFrame:
     T_world_rig: np.ndarray
     frame: RigFrameData           # images of the kept cameras only
     kind: str                     # "keyframe" or "rand"
+    last_mapped: int = -1         # the frame at which mapping last optimised against it
+    visit_order: int = -1         # when, among all visits (orders frames visited at one frame)
 
 
 class KeyframeDatabase:
@@ -36,6 +38,7 @@ class KeyframeDatabase:
         self.rand_list: list[StoredFrame] = []
         self.middle = rig.middle_camera
         self._rng = np.random.default_rng(seed)
+        self.visits = 0
 
     def is_keyframe(self, index: int) -> bool:
         return index % self.config.every == 0
@@ -52,14 +55,25 @@ class KeyframeDatabase:
         if self.is_keyframe(frame.index):
             stored = StoredFrame(frame.index, frame.timestamp, T_world_rig.copy(), frame, "keyframe")
             self.keyframes.append(stored)
-            return "keyframe"
-        if self.is_rand_frame(frame.index):
+        elif self.is_rand_frame(frame.index):
             only_middle = RigFrameData(frame.index, frame.timestamp, frame.motor_angle,
                                        {self.middle: frame.images[self.middle]}, frame.T_world_rig_gt)
-            self.rand_list.append(StoredFrame(frame.index, frame.timestamp, T_world_rig.copy(), only_middle,
-                                              "rand"))
-            return "rand"
-        return None
+            stored = StoredFrame(frame.index, frame.timestamp, T_world_rig.copy(), only_middle, "rand")
+            self.rand_list.append(stored)
+        else:
+            return None
+        self.mark_mapped(stored, frame.index)      # mapped now, as the current frame
+        return stored.kind
+
+    def mark_mapped(self, stored: StoredFrame, at_frame: int) -> None:
+        stored.last_mapped = at_frame
+        stored.visit_order = self.visits
+        self.visits += 1
+
+    def stalest(self, count: int, exclude: int | None = None) -> list[StoredFrame]:
+        """The `count` stored frames visited longest ago (never visited first, then the oldest)."""
+        frames = [s for s in self.keyframes + self.rand_list if s.index != exclude]
+        return sorted(frames, key=lambda s: (s.visit_order, s.index))[:max(0, count)]
 
     def all_frames(self) -> list[StoredFrame]:
         return sorted(self.keyframes + self.rand_list, key=lambda s: s.index)

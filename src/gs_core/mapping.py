@@ -77,18 +77,16 @@ class Mapper:
             for out, (name, view) in zip(outputs, views.items()):
                 thin[name] = self.densification_mask(out.silhouette, out.depth, view.depth)
         added = 0
-        k = self.densify_config.subsample
         for name, view in views.items():
-            mask = thin.get(name, view.depth > 0)
-            grid = torch.zeros_like(mask)
-            grid[k // 2::k, k // 2::k] = True       # a sparser grid, each Gaussian k pixels wide
-            mask = mask & grid & (view.depth > 0)
-            if not mask.any():
-                continue
-            added += gmap.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
-                                         T_world_rig @ view.camera.T_base_cam, frame_index, timestamp,
-                                         mask=mask.cpu().numpy(), radius_factor=float(k),
-                                         opacity=self.densify_config.initial_opacity, optimizer=self.optimizer)
+            wanted = thin.get(name, view.depth > 0)
+            for mask, radius in sample_grids(view, self.densify_config):
+                mask = mask & wanted
+                if not mask.any():
+                    continue
+                added += gmap.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
+                                             T_world_rig @ view.camera.T_base_cam, frame_index, timestamp,
+                                             mask=mask.cpu().numpy(), radius_factor=radius,
+                                             opacity=self.densify_config.initial_opacity, optimizer=self.optimizer)
         return added
 
     def observation_splats(self, views: dict[str, View]) -> Gaussians:
@@ -146,15 +144,32 @@ def observation_splats(views: dict[str, View], densify: DensifyConfig, device: t
     """The frame's observation as fresh Gaussians in the rig frame, made exactly as
     densification makes them (tracking's splatted target)."""
     splats = GaussianMap(device)
-    k = densify.subsample
     for view in views.values():
-        grid = torch.zeros_like(view.depth, dtype=torch.bool)
-        grid[k // 2::k, k // 2::k] = True
-        splats.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
-                              view.camera.T_base_cam, 0, 0.0, mask=(grid & (view.depth > 0)).cpu().numpy(),
-                              radius_factor=float(k), opacity=densify.initial_opacity)
+        for mask, radius in sample_grids(view, densify):
+            splats.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
+                                  view.camera.T_base_cam, 0, 0.0, mask=mask.cpu().numpy(), radius_factor=radius,
+                                  opacity=densify.initial_opacity)
     with torch.no_grad():
         return Gaussians(*(t.detach() for t in splats.activated()))
+
+
+def sample_grids(view: View, densify: DensifyConfig) -> list[tuple[torch.Tensor, float]]:
+    """The pixels a view is back-projected at, as (mask, radius in pixels) pairs: every
+    `subsample`-th pixel, k pixels wide; with `detail_gradient` > 0, every pixel (one pixel
+    wide) where the colour changes faster than that per pixel (and next to it), since a splat
+    k pixels wide cannot hold texture finer than itself."""
+    k = densify.subsample
+    valid = view.depth > 0
+    grid = torch.zeros_like(valid)
+    grid[k // 2::k, k // 2::k] = True
+    if densify.detail_gradient <= 0 or k == 1:
+        return [(grid & valid, float(k))]
+    gray = view.color.mean(dim=-1)
+    change = torch.zeros_like(gray)
+    change[:, :-1] = (gray[:, 1:] - gray[:, :-1]).abs()
+    change[:-1, :] = torch.maximum(change[:-1, :], (gray[1:, :] - gray[:-1, :]).abs())
+    detail = torch.nn.functional.max_pool2d(change[None, None], 3, stride=1, padding=1)[0, 0] > densify.detail_gradient
+    return [(grid & valid & ~detail, float(k)), (detail & valid, 1.0)]
 
 
 def frame_target(views: dict[str, View], T_world_rig: np.ndarray, lambda_side: float,

@@ -27,10 +27,11 @@ from .geometric_tracking import GeometricTracker, Prior, ReferenceSet, RigDepthF
 from .keyframes import KeyframeDatabase
 from .loop import LoopCandidate, LoopCloser, LoopClosureResult, LoopDetector
 from .loop.closure import NO_PARTNER, NOTHING_TO_CORRECT
-from .mapping import Mapper, MappingTarget, camera_weight, frame_target, observation_splats
+from .mapping import Mapper, frame_target, observation_splats
+from .refinement import RefineBudget, RefineReport, Revisits
 from .rig import Rig
 from .tracking import PosePredictor, RigTracker, TrackingResult
-from .views import View, frame_views, view_of
+from .views import View, frame_views
 
 log = logging.getLogger("rigsplat.slam")
 MIN_VALID_DEPTH_FRACTION = 0.01
@@ -82,6 +83,20 @@ def novel_set(gmap: GaussianMap, index: int, config: SlamConfig) -> torch.Tensor
     if not config.loop.timestamps:
         return None
     return gmap.novel_mask(index, config.loop.tau_t)
+
+
+def moved_frames(before: dict[int, np.ndarray], after: dict[int, np.ndarray], threshold_m: float) -> set[int]:
+    """Frames a correction moved by more than `threshold_m` (or 1/10 of it in radians x 1 m)."""
+    moved = set()
+    for index, T in after.items():
+        old = before.get(index)
+        if old is None:
+            continue
+        delta = np.linalg.inv(old) @ T
+        angle = np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1.0, 1.0))
+        if np.linalg.norm(delta[:3, 3]) > threshold_m or angle > threshold_m:
+            moved.add(index)
+    return moved
 
 
 @dataclass
@@ -172,6 +187,17 @@ class FrameTracker:
         self.references.add(current)
         return result
 
+    def relocalise(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
+        """Continue from T_world_rig, however far from the last pose (a pose set by hand).
+        Unlike a loop closure's small correction, the encoder's anchor (where the mount
+        stands) moves too: its prior, and the encoder-scale estimate that measures tracked
+        turns against it, would otherwise pull the next frames back to the old pose."""
+        last = self.predictor.last_pose
+        if last is not None and self.predictor.T_world_base is not None:
+            correction = np.asarray(T_world_rig, dtype=np.float64) @ np.linalg.inv(last)
+            self.predictor.T_world_base = correction @ self.predictor.T_world_base
+        self.rebase(T_world_rig, motor_angle)
+
     def rebase(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
         last = self.predictor.last_pose
         if last is not None:
@@ -196,6 +222,7 @@ class MapBuilder:
         self.mapper = Mapper(rig, config.mapping, config.densify, config.backend)
         self.mapper.bind(self.map)
         self.keyframes = KeyframeDatabase(rig, config.keyframes)
+        self.revisits = Revisits(rig, config, self.keyframes, device, self.mapped)
         self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
         self.closer = LoopCloser(rig, config, self.keyframes.middle, self.encoder_pose)
         self.poses: dict[int, np.ndarray] = {}
@@ -228,6 +255,9 @@ class MapBuilder:
                                          self.map.anchor_time[fresh], ids=self.map.ids[fresh])
         kind = self.keyframes.add(frame, T)
         losses = self._map(frame, mapped, T, kind)
+        self.poses[frame.index] = T
+        if self.config.mapping.refine_per_frame:
+            self.refine(RefineBudget(iterations=self.config.mapping.refine_per_frame))
         if frame.index % self.config.mapping.prune_every == 0:
             self.mapper.prune(self.map)
         self.poses[frame.index] = T
@@ -238,9 +268,14 @@ class MapBuilder:
     def apply_loop(self, proposal: LoopClosureResult) -> LoopClosureResult:
         """Gaussian updating, bundle adjustment, last pose graph; then every pose follows."""
         before = dict(self.poses)
-        result = self.closer.apply(proposal, before, self.tracking_map, self.map, self.keyframes, self.mapper)
+        result = self.closer.apply(proposal, before, self.tracking_map, self.map, self.keyframes)
         self.poses.update(result.poses)
         self.keyframes.update_poses(result.poses)
+        c = self.config.loop
+        if c.refine_iterations > 0:
+            only = None if c.refine_views == "all" else moved_frames(before, result.poses, c.refine_moved_m)
+            refined = self.refine(RefineBudget(iterations=c.refine_iterations), only)
+            result.seconds["refine_map"] = refined.seconds
         return result
 
     def encoder_pose(self, index: int) -> np.ndarray | None:
@@ -258,28 +293,16 @@ class MapBuilder:
         points = self.keyframes.sample_points(frame, T)
         overlapping = self.keyframes.choose(points, frame.index, c.overlap_threshold, True, "keyframe")
         if overlapping is not None:
-            stored = frame_views(self.rig, overlapping.frame, self.device, self.config.densify.max_depth, self.mapped)
-            targets.append(frame_target(stored, overlapping.T_world_rig, c.lambda_side))
-        if c.anti_forgetting:
-            for pool in ("keyframe", "rand"):
-                stored = self.keyframes.choose(points, frame.index, c.overlap_threshold, False, pool)
-                if stored is not None:
-                    targets.append(self._forgetting_target(stored, frame.index))
+            self.keyframes.mark_mapped(overlapping, frame.index)
+            targets.append(self.revisits.stored_target(overlapping))
+        targets += self.revisits.forgetting_targets(self.map, points, frame.index,
+                                                    novel_set(self.map, frame.index, self.config))
         return self.mapper.optimise(self.map, targets, iterations)
 
-    def _forgetting_target(self, stored, current_index: int) -> MappingTarget:
-        """The middle camera of a non-overlapping frame; if it sees history and novel Gaussians
-        alike, only the novel ones are optimised against it (the paper; see
-        MappingConfig.forgetting_render for what is rendered)."""
-        middle = self.keyframes.middle
-        view = view_of(self.rig.camera(middle), stored.frame.images[middle], self.device,
-                       self.config.densify.max_depth)
-        novel = novel_set(self.map, current_index, self.config)
-        mixed = novel if novel is not None and novel.any() and (~novel).any() else None
-        weights = [camera_weight(middle, self.config.mapping.lambda_side)]
-        if self.config.mapping.forgetting_render == "all":
-            return MappingTarget([view], stored.T_world_rig, weights, trainable=mixed)
-        return MappingTarget([view], stored.T_world_rig, weights, mask=mixed)
+    def refine(self, budget: RefineBudget, only: set[int] | None = None, progress=None) -> RefineReport:
+        """Map refinement over the stored frames (all, or `only`), stalest first, within `budget`."""
+        at = max(self.poses) if self.poses else 0
+        return self.revisits.refine(self.mapper, self.map, budget, at, only, progress)
 
 
 class LoopServer:

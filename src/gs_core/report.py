@@ -34,6 +34,7 @@ REPORT_FILES = {
     "rotation_errors": "rotation_error.png",
     "color": "color_views.png",
     "depth": "depth_error.png",
+    "psnr": "psnr_along_turn.png",
     "metrics": "metrics.json",
 }
 
@@ -104,6 +105,32 @@ def _plot_errors(path: str | Path, errors: np.ndarray, frame_indices, quantity: 
     ax.grid(alpha=0.3)
     ax.legend()
     return _save(figure, path)
+
+
+def plot_psnr_along_turn(path: str | Path, series: dict[str, list[tuple[int, float]]]) -> Path:
+    """PSNR of the evaluated views over the frame index, one line per series (keyframe views,
+    other views; before and after refinement), each point the mean over a frame's cameras."""
+    figure = Figure(figsize=(8, 4), layout="constrained")
+    ax = figure.add_subplot()
+    for k, (label, points) in enumerate(series.items()):
+        if points:
+            frames, values = zip(*sorted(points))
+            ax.plot(frames, values, f"C{k}-o", lw=1.2, ms=3, label=f"{label} (mean {np.mean(values):.2f} dB)")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("PSNR [dB]")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(figure, path)
+
+
+def psnr_by_frame(views, keyframe: bool | None) -> list[tuple[int, float]]:
+    """(frame index, mean PSNR over its cameras) of the keyframe (True), other (False) or
+    unsplit (None) views of a ViewEvaluation."""
+    by_frame: dict[int, list[float]] = {}
+    for view in views.views:
+        if view.keyframe is keyframe:
+            by_frame.setdefault(view.frame_index, []).append(view.psnr_db)
+    return [(index, float(np.mean(values))) for index, values in sorted(by_frame.items())]
 
 
 # --- image grids --------------------------------------------------------------------------
@@ -290,6 +317,9 @@ def evaluate_run(dataset_root: str | Path, trajectory_path: str | Path, map_path
              for image in _view_images(gaussian_map, dataset.rig, dataset.frame(int(i)), pose, backend)]
     files["color"] = plot_color_views(out_dir / REPORT_FILES["color"], drawn)
     files["depth"] = plot_depth_errors(out_dir / REPORT_FILES["depth"], drawn)
+    series = ({"keyframe views": psnr_by_frame(views, True), "other views": psnr_by_frame(views, False)}
+              if predicate else {"views": psnr_by_frame(views, None)})
+    files["psnr"] = plot_psnr_along_turn(out_dir / REPORT_FILES["psnr"], series)
     metrics["report_files"] = {name: path.name for name, path in files.items()}
     write_metrics_json(out_dir / REPORT_FILES["metrics"], metrics)
     return to_json_value(metrics)

@@ -21,8 +21,8 @@ from .dataset import read_trajectory
 from .frames import RigFrameData
 from .geometry import invert
 from .outputs import write_map_outputs
-from .report import ViewImages, plot_color_views, plot_depth_errors, plot_rotation_errors, plot_trajectory_xy, \
-    plot_translation_errors, write_metrics_json
+from .report import ViewImages, plot_color_views, plot_depth_errors, plot_psnr_along_turn, plot_rotation_errors, \
+    plot_trajectory_xy, plot_translation_errors, psnr_by_frame, write_metrics_json
 from .rig import Rig
 from .slam import RigSlam
 from .sources import FrameSource
@@ -65,12 +65,37 @@ class SequenceRun:
                 self.held_out.append(frame)
         return result
 
-    def finish(self, source: FrameSource, out_dir: str | Path) -> dict[str, Any]:
+    def finish(self, source: FrameSource, out_dir: str | Path, progress: bool = False) -> dict[str, Any]:
         self.slam.finish()
+        refinement = self.refine_end(source, progress)
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         return write_outputs(self.slam, source, out_dir, self.truth, self.held_out, self.frame_seconds,
-                             self.config, self.motor_angles)
+                             self.config, self.motor_angles, refinement)
+
+    def refine_end(self, source: FrameSource, progress: bool) -> dict[str, Any] | None:
+        """The end-of-scan refinement, with the views' scores before it (what it bought)."""
+        c = self.config.mapping
+        if c.refine_end_seconds <= 0 and c.refine_end_iterations <= 0:
+            return None
+        before = evaluation_views(self.slam, source, self.held_out, self.config.backend)
+        bar = _progress_bar(c.refine_end_iterations or None, "map refinement", progress)
+        shown = [0]
+
+        def show(report):
+            bar.update(report.steps - shown[0])
+            shown[0] = report.steps
+            bar.set_postfix(seconds=f"{report.seconds:.0f}/{c.refine_end_seconds:.0f}", frames=report.frames,
+                            loss=f"{report.last_loss:.4f}")
+
+        report = self.slam.refine_end(show)
+        bar.update(report.steps - shown[0])
+        bar.close()
+        log.info("end-of-scan refinement: %d steps over %d stored frames in %.1f s", report.steps, report.frames,
+                 report.seconds)
+        return {**report.summary(), "views_before": before.summary(),
+                "psnr_along_turn_before": {"keyframe": psnr_by_frame(before, True),
+                                           "other": psnr_by_frame(before, False)}}
 
 
 def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | None = None,
@@ -90,7 +115,7 @@ def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | 
             bar.set_postfix(fps=f"{len(run.frame_seconds) / (time.perf_counter() - started):.2f}",
                             gaussians=len(run.slam.map), s_per_frame=f"{run.frame_seconds[-1]:.2f}")
     bar.close()
-    return run.finish(source, out_dir)
+    return run.finish(source, out_dir, progress)
 
 
 def _progress_bar(total, description, enabled):
@@ -98,11 +123,24 @@ def _progress_bar(total, description, enabled):
     return tqdm(total=total, desc=description, unit="frame", disable=not enabled, dynamic_ncols=True)
 
 
+def evaluation_frames(slam: RigSlam, held_out: list[RigFrameData]) -> list[RigFrameData]:
+    """About a dozen keyframes spread over the run, and the held-out non-keyframes."""
+    keyframes = [k.frame for k in slam.keyframes.keyframes]
+    return sorted(keyframes[:: max(1, len(keyframes) // 12)] + held_out, key=lambda f: f.index)
+
+
+def evaluation_views(slam: RigSlam, source: FrameSource, held_out: list[RigFrameData], backend: str):
+    keyframe_indices = {k.index for k in slam.keyframes.keyframes}
+    frames = evaluation_frames(slam, held_out)
+    return evaluate_views(slam.map, source.rig, frames, [slam.poses[f.index] for f in frames], backend=backend,
+                          is_keyframe=keyframe_indices.__contains__)
+
+
 def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict[int, np.ndarray],
                   held_out: list[RigFrameData], frame_seconds: list[float], config: SlamConfig,
-                  motor_angles: dict[int, float] | None = None) -> dict[str, Any]:
+                  motor_angles: dict[int, float] | None = None,
+                  refinement: dict[str, Any] | None = None) -> dict[str, Any]:
     write_map_outputs(slam.builder, out_dir)
-    keyframe_indices = [k.index for k in slam.keyframes.keyframes]
     report = out_dir / "report"
     report.mkdir(exist_ok=True)
     metrics: dict[str, Any] = {
@@ -113,15 +151,20 @@ def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict
         "config": config.to_dict(),
         "timing": timing_summary(frame_seconds),
         "loops": [loop.summary() for loop in slam.loops],
+        "refinement": refinement,
     }
     indices = sorted(slam.poses)
     if truth and all(i in truth for i in indices):
         metrics["trajectory"] = trajectory_metrics(slam, source, indices, truth, report, motor_angles)
-    keyframes = [k.frame for k in slam.keyframes.keyframes]
-    eval_frames = sorted(keyframes[:: max(1, len(keyframes) // 12)] + held_out, key=lambda f: f.index)
-    views = evaluate_views(slam.map, source.rig, eval_frames, [slam.poses[f.index] for f in eval_frames],
-                           backend=config.backend, is_keyframe=set(keyframe_indices).__contains__)
+    views = evaluation_views(slam, source, held_out, config.backend)
+    eval_frames = evaluation_frames(slam, held_out)
     metrics["views"] = {"summary": views.summary(), "lpips_note": views.lpips_note, "per_view": views.as_dicts()}
+    series = {"keyframe views": psnr_by_frame(views, True), "other views": psnr_by_frame(views, False)}
+    if refinement:
+        before = refinement["psnr_along_turn_before"]
+        series |= {"keyframe views, before refinement": before["keyframe"],
+                   "other views, before refinement": before["other"]}
+    plot_psnr_along_turn(report / "psnr_along_turn.png", series)
     drawn = [eval_frames[i] for i in np.linspace(0, len(eval_frames) - 1, min(3, len(eval_frames))).astype(int)]
     images = [image for frame in drawn for image in _view_images(slam, source, frame, config.backend)]
     plot_color_views(report / "color_views.png", images)

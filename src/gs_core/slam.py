@@ -19,6 +19,7 @@ from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .loop import LoopClosureResult, LoopDetector
 from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, apply_threads, pick_device
+from .refinement import RefineBudget, RefineReport
 from .rig import Rig
 from .tracking import TrackingResult
 
@@ -101,6 +102,11 @@ class RigSlam:
         """At the end of a sequence: close the loop a run of candidates was still building."""
         proposal = self.loop_server.finish(self.builder.tracking_map)
         return self._close(proposal) if proposal is not None else None
+
+    def refine_end(self, progress=None) -> RefineReport:
+        """The end-of-scan map refinement, within mapping.refine_end_seconds / _iterations."""
+        c = self.config.mapping
+        return self.builder.refine(RefineBudget(c.refine_end_seconds, c.refine_end_iterations), progress=progress)
 
     def _close(self, proposal: LoopClosureResult) -> LoopClosureResult:
         result = self.builder.apply_loop(proposal) if proposal.accepted else proposal

@@ -117,6 +117,7 @@ def _builder_data(builder: MapBuilder) -> dict[str, Any]:
         "keyframes": [_stored_data(s) for s in keyframes.keyframes],
         "rand_list": [_stored_data(s) for s in keyframes.rand_list],
         "keyframe_rng": keyframes._rng.bit_generator.state,
+        "keyframe_visits": keyframes.visits,
         "poses": {i: _array(T) for i, T in builder.poses.items()},
         "timestamps": {i: float(t) for i, t in builder.timestamps.items()},
         "motor_angles": {i: float(a) for i, a in builder.motor_angles.items()},
@@ -141,7 +142,7 @@ def _stored_data(stored: StoredFrame) -> dict[str, Any]:
     return {"index": stored.index, "timestamp": float(stored.timestamp), "T_world_rig": _array(stored.T_world_rig),
             "kind": stored.kind, "frame_index": frame.index, "frame_timestamp": float(frame.timestamp),
             "motor_angle": float(frame.motor_angle), "images_file": _images_name(stored),
-            "cameras": sorted(frame.images),
+            "cameras": sorted(frame.images), "last_mapped": stored.last_mapped, "visit_order": stored.visit_order,
             "ground_truth": None if frame.T_world_rig_gt is None else _array(frame.T_world_rig_gt)}
 
 
@@ -190,6 +191,7 @@ def _builder_from(data: dict[str, Any], device: torch.device, frames_dir: Path) 
     keyframes.keyframes = [_stored_from(s, rig, frames_dir) for s in data["keyframes"]]
     keyframes.rand_list = [_stored_from(s, rig, frames_dir) for s in data["rand_list"]]
     keyframes._rng.bit_generator.state = data["keyframe_rng"]
+    keyframes.visits = int(data.get("keyframe_visits", 0))
     builder.poses = {int(i): _matrix(T) for i, T in data["poses"].items()}
     builder.timestamps = {int(i): float(t) for i, t in data["timestamps"].items()}
     builder.motor_angles = {int(i): float(a) for i, a in data["motor_angles"].items()}
@@ -255,7 +257,8 @@ def _stored_from(data: dict[str, Any], rig: Rig, frames_dir: Path) -> StoredFram
     kind = str(data["kind"])
     if kind not in ("keyframe", "rand"):
         raise ValueError(f"stored frame kind {kind!r}")
-    return StoredFrame(int(data["index"]), float(data["timestamp"]), _matrix(data["T_world_rig"]), frame, kind)
+    return StoredFrame(int(data["index"]), float(data["timestamp"]), _matrix(data["T_world_rig"]), frame, kind,
+                       int(data.get("last_mapped", -1)), int(data.get("visit_order", -1)))
 
 
 def _publisher_from(data: dict[str, Any]) -> MapPublisher:

@@ -31,19 +31,30 @@ PARAMETERS = {
 
 
 class GsLoop(SlamNode):
+    server: LoopServer | None = None          # none before configure: ~/optimise then has no rig
+
     def __init__(self):
         super().__init__("gs_loop", PARAMETERS)
+        # Not a configure_node entity: rclpy's lifecycle manages no action servers, and a goal
+        # before configure is answered (aborted: no rig calibration yet).
+        self._optimise = ActionServer(self, message_type(names.GLOBAL_OPTIMISE_TYPE), "~/optimise",
+                                      self._optimise_guarded)
+
+    def configure_node(self) -> None:
+        super().configure_node()
         self.device = pick_device(self.config.device)
         self.keep_replica(self.device)
-        self.server: LoopServer | None = None
+        self.server = None
         self._proposals = self.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_PROPOSAL_TOPIC,
                                                 MAP_QOS)
         self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS,
                                 expected=True)
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_APPLIED_TOPIC, self._on_applied, MAP_QOS)
         self._stamp = 0
-        self._optimise = ActionServer(self, message_type(names.GLOBAL_OPTIMISE_TYPE), "~/optimise",
-                                      self._optimise_guarded)
+
+    def cleanup_node(self) -> None:
+        self.server = None
+        super().cleanup_node()
 
     def on_rig(self, rig: Rig) -> None:
         if self.server is None:

@@ -15,6 +15,10 @@ state_dir; absolute paths and '..' are refused), ~/reset std_srvs/Trigger (an em
 replicas follow), ~/render gs_interfaces/RenderView (the map seen by one rig camera at a rig
 pose). `allow_reset` and `allow_load` switch the two that change the map off (the launcher
 does so in live mode): anyone on the domain can call a service.
+Map refinement: `~/refine` std_srvs/Trigger spends mapping.refine_end_seconds (the launcher
+calls it at the end of a scan); while no frame comes for `idle_after_s`, the mapper refines
+`idle_refine_s` per tick, up to mapping.refine_end_iterations steps until the next frame (not
+in a lockstep launch).
 State: with `state_dir` set (default <out_dir>/state) the state is saved every
 `autosave_every` mapped frames (default 1: saved before the frame is acknowledged, so no
 acknowledged frame is lost); `resume:=true` starts from it (replicas get a snapshot). A
@@ -38,6 +42,7 @@ from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.outputs import write_map_outputs
 from gs_core.pipeline import MapBuilder, pick_device
+from gs_core.refinement import RefineBudget
 from gs_core.rig import Rig
 from gs_core.state import StateError, save_state
 from gs_mapper.services import MapperServices
@@ -56,6 +61,11 @@ PARAMETERS = {
     "state_root": Param("", "~/save and ~/load names are relative to this (empty: state_dir)"),
     "allow_reset": Param(True, "~/reset may clear the map (rigsplat launch --live: false)"),
     "allow_load": Param(True, "~/load may replace the map (rigsplat launch --live: false)"),
+    "idle_refine_s": Param(0.25, "map refinement per idle tick (s) once no frame came for idle_after_s; "
+                                 "0: none (rigsplat launch sets 0 in lockstep, which refines a fixed "
+                                 "mapping.refine_per_frame instead, so that a replay stays deterministic)",
+                           (0.0, 10.0)),
+    "idle_after_s": Param(1.0, "seconds without a frame before idle refinement starts", (0.0, None)),
     "max_loop_correction_m": Param(0.5, "a loop closure moving any frame further than this is refused (m)",
                                    (0.0, None)),
     "max_loop_correction_deg": Param(10.0, "a loop closure turning any frame more than this is refused (degrees)",
@@ -66,10 +76,15 @@ PARAMETERS = {
 
 
 class GsMapper(MapperServices, SlamNode):
+    builder: MapBuilder | None = None
+
     def __init__(self):
         super().__init__("gs_mapper", PARAMETERS)
+
+    def configure_node(self) -> None:
+        super().configure_node()
         self.device = pick_device(self.config.device)
-        self.builder: MapBuilder | None = None
+        self.builder = None
         self.publisher = MapPublisher()
         self._last_cloud = 0.0
         self._pubs = {
@@ -89,6 +104,9 @@ class GsMapper(MapperServices, SlamNode):
         self._reacks_left = 0
         self._last_resync = -float("inf")
         self.create_timer(2.0, self._reacknowledge)
+        self._last_frame_at, self._idle_steps = time.monotonic(), 0
+        if self.params["idle_refine_s"] > 0:
+            self.create_timer(0.1, self._refine_when_idle)
         self._prepare_folders()
         if self.params["resume"]:
             if not self.state_dir:
@@ -97,6 +115,10 @@ class GsMapper(MapperServices, SlamNode):
                 self._load(self.state_dir)
             except StateError as exc:
                 raise SystemExit(f"cannot resume: {exc}") from exc
+
+    def cleanup_node(self) -> None:
+        self.builder = None          # close() has written the outputs and the state
+        super().cleanup_node()
 
     def _prepare_folders(self) -> None:
         """Fail at start, not at the first save, when a folder cannot be written; clear what
@@ -120,6 +142,7 @@ class GsMapper(MapperServices, SlamNode):
         if parsed is None:
             return
         msg, frame, T = parsed
+        self._last_frame_at, self._idle_steps = time.monotonic(), 0
         clock = time.perf_counter()
         try:
             added, kind, _ = self.builder.add(frame, T)
@@ -146,6 +169,19 @@ class GsMapper(MapperServices, SlamNode):
         self.get_logger().debug(f"frame {frame.index} ({kind or 'plain'}): {added} Gaussians added, "
                                 f"{time.perf_counter() - clock:.2f} s")
         self._maybe_publish_cloud(stamp)
+
+    def _refine_when_idle(self) -> None:
+        """A live rig leaves time between frames (and after the last): spend it on the map, up
+        to the end-of-scan budget's steps per idle spell (more lowered PSNR again, measured),
+        so that a mapper left without frames does not keep a core busy for nothing."""
+        c = self.config.mapping
+        left = (c.refine_end_iterations or 10**9) - self._idle_steps
+        if self.builder is None or not self.builder.poses or left <= 0 or \
+                time.monotonic() - self._last_frame_at < self.params["idle_after_s"]:
+            return
+        report = self.builder.refine(RefineBudget(seconds=self.params["idle_refine_s"], iterations=left))
+        self._idle_steps += report.steps
+        self.counts["idle_refinement_steps"] += report.steps
 
     def _acknowledge(self, index: int, stamp: int) -> None:
         self._pubs["ack"].publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, self.get_name())))

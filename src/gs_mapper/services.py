@@ -1,5 +1,5 @@
 """gs_mapper's saved state and its services: ~/save and ~/load (gs_interfaces/MapFile),
-~/reset (std_srvs/Trigger) and ~/render (gs_interfaces/RenderView). See gs_mapper.node."""
+~/reset and ~/refine (std_srvs/Trigger) and ~/render (gs_interfaces/RenderView). See gs_mapper.node."""
 from __future__ import annotations
 
 from pathlib import Path, PurePosixPath
@@ -8,6 +8,7 @@ import numpy as np
 
 from gs_conversions import names, rosmsg
 from gs_core.pipeline import MapBuilder
+from gs_core.refinement import RefineBudget
 from gs_core.state import StateError, load_state
 from gs_core.view_eval import render_views
 from rigsplat.rosutil import from_rclpy, message_type, to_rclpy
@@ -22,6 +23,7 @@ class MapperServices:
         self.create_service(message_type(names.MAP_FILE_TYPE), "~/load", self._load_service)
         self.create_service(message_type(names.TRIGGER_TYPE), "~/reset", self._reset_service)
         self.create_service(message_type(names.RENDER_VIEW_TYPE), "~/render", self._render_service)
+        self.create_service(message_type(names.TRIGGER_TYPE), "~/refine", self._refine_service)
 
     def _refuse(self, response, message: str):
         """A request refused (counted as service_refused), saying why."""
@@ -99,6 +101,33 @@ class MapperServices:
         self.counts["resets"] += 1
         response.success, response.message = True, "map, keyframes and poses cleared"
         self.get_logger().info("reset: the map is empty")
+        return response
+
+    def _refine_service(self, _request, response):
+        """The end-of-scan map refinement (mapping.refine_end_seconds / _iterations), progress
+        logged. It changes the optimised map only (the replicas copy the tracking map), which
+        is then saved, so that a restart keeps it."""
+        if self.builder is None or not self.builder.poses:
+            response.success, response.message = False, "no map yet"
+            return response
+        c = self.config.mapping
+        budget = RefineBudget(c.refine_end_seconds, c.refine_end_iterations)
+        if budget.empty:
+            response.success, response.message = True, "refinement is switched off (mapping.refine_end_seconds 0)"
+            return response
+        logger = self.get_logger()
+        logger.info(f"map refinement: up to {c.refine_end_seconds:g} s"
+                    + (f", {c.refine_end_iterations} steps" if c.refine_end_iterations else ""))
+        report = self.builder.refine(budget, progress=lambda r: logger.info(
+            f"map refinement: {r.steps} steps over {r.frames} stored frames, {r.seconds:.0f} s, "
+            f"loss {r.last_loss:.4f}"))
+        self.counts["refinement_steps"] += report.steps
+        if self.state_dir:
+            self._save(self.state_dir)
+        response.success = True
+        response.message = (f"{report.steps} steps over {report.frames} stored frames in {report.seconds:.1f} s, "
+                            f"loss {report.first_loss or 0:.4f} -> {report.last_loss or 0:.4f}")
+        logger.info(f"map refinement done: {response.message}")
         return response
 
     def _render_service(self, request, response):

@@ -13,6 +13,11 @@ Out: slam/pose geometry_msgs/PoseStamped (the mount in map), slam/odometry nav_m
      turned back by the motor angle (rig_driver publishes mount -> head from the encoder).
      slam/tracked_frame gs_interfaces/TrackedFrame (reliable) for the mapper and the loop
      server, map/resync std_msgs/String (its name, when its replica missed an update).
+Services: ~/pause std_srvs/SetBool (true: frames that arrive are dropped, counted as
+     dropped_paused, and nothing is tracked; false: tracking goes on from the last pose);
+     ~/set_pose gs_interfaces/SetPose (the mount, base_frame, is at this pose in map_frame:
+     before the first frame, the first frame's pose; after, the tracker is re-based there as
+     by a loop closure, path and map -> odom with it, so odom -> mount does not jump).
 
 `lockstep`: track frame k+1 only once the map update for frame k has arrived, so a replay
 gives what `rigsplat run` gives. Otherwise the tracker takes the newest frame and the
@@ -34,7 +39,7 @@ from gs_core.rig import Rig
 from gs_core.tracking import pose_covariance
 from rigsplat.node_base import SlamNode
 from rigsplat.parameters import FRAME_PARAMETERS, REPLICA_PARAMETERS, Param, input_qos_parameters
-from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, message_type, run_node, stream_qos
+from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, stream_qos
 
 PARAMETERS = {
     "frame_topic": Param(names.RigTopics(names.NODE_PREFIX).frame,
@@ -56,14 +61,20 @@ PARAMETERS = {
 
 
 class GsTracker(SlamNode):
+    frontend: FrameTracker | None = None
+
     def __init__(self):
         super().__init__("gs_tracker", PARAMETERS)
+
+    def configure_node(self) -> None:
+        super().configure_node()
         p = self.params
         self.device = pick_device(self.config.device)
         self.keep_replica(self.device, self._on_update)
-        self.frontend: FrameTracker | None = None
+        self.frontend = None
         self.schedule: KeyframeDatabase | None = None
         self.odometry = MapOdometry()
+        self._initial_pose: np.ndarray | None = None     # ~/set_pose before the first frame: the mount's
         self._last_angle = 0.0                         # the motor angle of the last tracked frame
         self._angles: dict[int, float] = {}            # each tracked frame's, for the mount's path
         self._last_tracked: bytes | None = None
@@ -88,6 +99,12 @@ class GsTracker(SlamNode):
                                  RELIABLE_QOS, raw=True)
         if self.gate is not None:
             self.create_timer(1.0, self._lockstep_watchdog)
+        self.create_pause_service("frames are dropped (dropped_paused), nothing is tracked")
+        self.create_service(message_type(names.SET_POSE_TYPE), "~/set_pose", self._set_pose_service)
+
+    def cleanup_node(self) -> None:
+        self.frontend = self.schedule = None
+        super().cleanup_node()
 
     def on_rig(self, rig: Rig) -> None:
         if self.frontend is None:
@@ -96,6 +113,9 @@ class GsTracker(SlamNode):
 
     # --- frames ------------------------------------------------------------------------------
     def _on_frame(self, data: bytes) -> None:
+        if self.paused:
+            self.counts["dropped_paused"] += 1
+            return
         try:
             msg = rosmsg.deserialize(data, names.RIG_FRAME_TYPE)
             frame, _ = rosmsg.rig_frame_from_msg(msg, self.rig)
@@ -134,7 +154,10 @@ class GsTracker(SlamNode):
         last = self.odometry.last_index
         if last is not None and frame.index > last + 1:
             self.counts["frames_missed_upstream"] += frame.index - last - 1
-        T0 = frame.T_world_rig_gt if last is None else None    # the first pose is known
+        T0 = None
+        if last is None:          # the first pose is known: set with ~/set_pose, else the ground truth's
+            T0 = frame.T_world_rig_gt if self._initial_pose is None else \
+                self._initial_pose @ np.linalg.inv(self._head_to_mount(frame.motor_angle))
         clock = time.perf_counter()
         tracked = self.frontend.track(frame, self.replica.map, T0)
         self.counts["frames_tracked"] += 1
@@ -175,6 +198,35 @@ class GsTracker(SlamNode):
         poses = [rosmsg.pose_stamped(T @ self._head_to_mount(self._angles.get(i, 0.0)), s, map_frame)
                  for i, (s, T) in sorted(self.odometry.path.items())]
         self._pubs["path"].publish(rosmsg.serialize(rosmsg.path(poses, stamp, map_frame)))
+
+    # --- ~/set_pose ----------------------------------------------------------------------------
+    def _set_pose_service(self, request, response):
+        """The mount is at request.pose in the map now; the head's pose is it turned by the motor."""
+        map_frame = self.frame_id(self.params["map_frame"])
+        pose = from_rclpy(request.pose)
+        given = pose.header.frame_id
+        try:
+            if given and given != map_frame:
+                raise rosmsg.MessageError("wrong_frame", f"a pose in {given!r}; set_pose takes {map_frame!r}")
+            T_map_mount = rosmsg.pose_from_msg(pose.pose)
+        except rosmsg.MessageError as exc:
+            self.counts["service_refused"] += 1
+            response.success, response.message = False, f"refused: {exc}"
+            return response
+        if self.odometry.last_index is None:
+            self._initial_pose = T_map_mount
+            response.success, response.message = True, "the first frame will be tracked from this pose"
+        else:
+            stamp, _ = self.odometry.last
+            T_map_rig = T_map_mount @ np.linalg.inv(self._head_to_mount(self._last_angle))
+            self.odometry.correct({self.odometry.last_index: T_map_rig})
+            self.frontend.relocalise(T_map_rig, self._last_angle)
+            self._publish_pose(stamp, T_map_rig, self._last_angle)
+            response.success, response.message = True, f"frame {self.odometry.last_index} re-based; " \
+                                                        "the next frame is tracked from there"
+        self.counts["poses_set"] += 1
+        self.get_logger().info(f"~/set_pose: {response.message}")
+        return response
 
     # --- the map replica and loop closures ----------------------------------------------------
     def _on_update(self, msg) -> None:

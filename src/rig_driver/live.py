@@ -39,7 +39,10 @@ class LiveInputs:
     (head_frame -> each camera_info's frame, through the drivers' static frames) with a
     vertical motor axis through the head frame's origin; with neither within
     `extrinsics_timeout_s` the node stops with an error. Cameras whose camera_info has a
-    non-zero distortion are undistorted (gs_conversions.undistort) before anything else."""
+    non-zero distortion are undistorted (gs_conversions.undistort) before anything else.
+    While `paused` (CountingNode's ~/pause) completed frames are dropped, counted."""
+
+    paused = False
 
     def _start_live(self) -> None:
         p = self.params
@@ -231,6 +234,10 @@ class LiveInputs:
                                                f"extrinsics are not known ({names.TF_STATIC_TOPIC})")
 
     def _publish_live_frame(self, assembled) -> None:
+        if self.paused:          # the index still counts it: downstream sees the gap
+            self.counts["dropped_paused"] += 1
+            self._live_index += 1
+            return
         models = []
         for cam in self._live_rig.cameras:
             if cam.name in assembled.images:

@@ -12,6 +12,10 @@ Every source ends on the same output: the bundled `gs_interfaces/RigFrame` on
 the encoder; the sim, dataset and bag sources also publish the frames' stamps on /clock
 and the per-camera topics a real rig's drivers would, so a second rig_driver in `live`
 mode can consume them (the tested live path). Frame ids carry `frame_prefix`.
+~/pause std_srvs/SetBool: a replay holds its next frame (nothing is lost; pacing starts again
+from there on resume), live drops the frames it completes (dropped_paused). A lifecycle
+rig_driver (lifecycle:=true) starts its replay on its first activation and holds it while
+inactive, as paused; cleanup stops it.
 """
 from __future__ import annotations
 
@@ -33,13 +37,20 @@ from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, run_node, 
 
 
 class RigDriver(LiveInputs, CountingNode):
+    _thread: threading.Thread | None = None
+    _stop: threading.Event | None = None
+
     def __init__(self):
         super().__init__("rig_driver", PARAMETERS)
+
+    def configure_node(self) -> None:
+        super().configure_node()
         p = self.params
         self.topics = names.RigTopics(p["topic_prefix"])
         self._stop = threading.Event()
-        self._pacer = Pacer(rate=float(p["rate"]), lockstep=bool(p["lockstep"]),
-                            ack_timeout_s=float(p["ack_timeout_s"]))
+        self._thread = None
+        self._pending_description: Rig | None = None
+        self._pacer = self._new_pacer()
         self._output_qos = stream_qos(p["output_reliability"], p["output_depth"], force_reliable=p["lockstep"])
         self._frame_pub = self.create_publisher(message_type(names.RIG_FRAME_TYPE), self.topics.frame,
                                                 self._output_qos)
@@ -56,20 +67,34 @@ class RigDriver(LiveInputs, CountingNode):
         if p["lockstep"]:
             self.create_subscription(message_type(names.FRAME_ACK_TYPE), p["ack_topic"], self._on_ack,
                                      RELIABLE_QOS, raw=True)
+        self.create_pause_service("a replay holds its next frame; live drops its frames (dropped_paused)")
         source = p["source"]
         if source == "live":
             self._start_live()
-        elif source in ("sim", "dataset", "bag"):
+        elif source not in ("sim", "dataset", "bag"):
+            raise ValueError(f"parameter 'source' must be live, sim, dataset or bag, got {source!r}")
+
+    def activate_node(self) -> None:
+        if self._pending_description is not None:
+            rig, self._pending_description = self._pending_description, None
+            self._publish_rig_description(rig)
+        if self.params["source"] != "live" and self._thread is None:
             # The source is opened on the replay thread: the simulator's GL context is bound
             # to the thread that creates it.
-            self._thread = threading.Thread(target=self._replay, daemon=True)
+            self._thread = threading.Thread(target=self._replay, args=(self._stop,), daemon=True)
             self._thread.start()
-        else:
-            raise ValueError(f"parameter 'source' must be live, sim, dataset or bag, got {source!r}")
+
+    def _new_pacer(self) -> Pacer:
+        p = self.params
+        return Pacer(rate=float(p["rate"]), lockstep=bool(p["lockstep"]), ack_timeout_s=float(p["ack_timeout_s"]))
 
     # --- shared output -------------------------------------------------------------------
     def _publish_rig_description(self, rig: Rig) -> None:
-        """/tf_static (the extrinsics) and the calibration text, latched."""
+        """/tf_static (the extrinsics) and the calibration text, latched (once active: an
+        inactive lifecycle publisher drops what it is given)."""
+        if not self.active:
+            self._pending_description = rig
+            return
         p = self.params
         for topic, message in rosmsg.rig_description(rig, self.now_ns(), self.topics, p["head_frame"],
                                                      p["frame_prefix"]):
@@ -94,7 +119,7 @@ class RigDriver(LiveInputs, CountingNode):
         if not self._pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).header)):
             self.drop("ack_of_unsent_frame", "an acknowledgement of a frame not yet published")
 
-    def _wait_for_subscribers(self) -> None:
+    def _wait_for_subscribers(self, stop: threading.Event) -> None:
         """Discovery runs per pair of processes: a node the launcher sees may not have matched
         this new process yet, and a short replay can end (taking the latched calibration
         with it) before it does."""
@@ -110,7 +135,7 @@ class RigDriver(LiveInputs, CountingNode):
                         f"matched on {self._calibration_pub.topic_name}")
             return ""
         deadline = time.monotonic() + float(self.params["wait_timeout_s"])
-        while missing() and not self._stop.is_set():
+        while missing() and not stop.is_set():
             if time.monotonic() > deadline:
                 self.get_logger().warning(f"{missing()} after {self.params['wait_timeout_s']} s; starting")
                 return
@@ -127,7 +152,8 @@ class RigDriver(LiveInputs, CountingNode):
             raise ValueError(f"source {p['source']} needs the parameter 'path'")
         return from_path(p["path"], p["calibration"] or None, p["topic_map"] or None)
 
-    def _replay(self) -> None:
+    def _replay(self, stop: threading.Event) -> None:
+        """The replay thread; `stop` is its own (a configure after cleanup makes the next one's)."""
         p = self.params
         try:
             source = self._open_source()
@@ -140,12 +166,14 @@ class RigDriver(LiveInputs, CountingNode):
         rig = source.rig
         camera_pubs = self._camera_publishers(rig) if p["publish_camera_topics"] else None
         self._publish_rig_description(rig)
-        self._wait_for_subscribers()
+        self._wait_for_subscribers(stop)
         index = 0
         try:
-            while not self._stop.is_set():
+            while not stop.is_set():
                 for frame in source.frames():
-                    if self._stop.is_set():
+                    if self._held_back(stop):
+                        self._pacer = self._new_pacer()        # the hold is no lateness to catch up on
+                    if stop.is_set():
                         break
                     frame.index = index
                     self._pacer.wait_until_due(frame.timestamp)
@@ -158,7 +186,7 @@ class RigDriver(LiveInputs, CountingNode):
                             camera_pubs[topic].publish(rosmsg.serialize(message))
                     self._pacer.sending(rosmsg.stamp_to_ns(frame.timestamp))
                     self._publish_frame(frame, rig)
-                    if not self._pacer.wait_for_ack(rosmsg.stamp_to_ns(frame.timestamp), self._stop):
+                    if not self._pacer.wait_for_ack(rosmsg.stamp_to_ns(frame.timestamp), stop):
                         self.get_logger().warning(f"no acknowledgement of frame {index} within "
                                                   f"{p['ack_timeout_s']} s; going on")
                         self.counts["ack_timeouts"] += 1
@@ -166,12 +194,22 @@ class RigDriver(LiveInputs, CountingNode):
                 if not p["loop"]:
                     break
                 self._pacer.next_pass()          # the next pass at `rate` too, not all at once
-            self.get_logger().info(f"source finished after {index} frames")
+            self.get_logger().info(f"{'replay stopped' if stop.is_set() else 'source finished'} after {index} frames")
         except Exception as exc:   # a damaged dataset or bag ends the replay, not the process silently
             self.get_logger().error(f"replay stopped: {exc}")
             self.exit_code = 1
         self.log_counts()
-        self.finished = True
+        if not stop.is_set():          # stopped: by cleanup (it may be configured again) or at exit
+            self.finished = True
+
+    def _held_back(self, stop: threading.Event) -> bool:
+        """Wait while paused or inactive (lifecycle); True if it waited."""
+        if self.active and not self.paused:
+            return False
+        self.get_logger().info("replay held (" + ("paused" if self.paused else "inactive") + ")")
+        while not (self.active and not self.paused) and not stop.is_set():
+            time.sleep(0.05)
+        return True
 
     def _camera_publishers(self, rig: Rig) -> dict:
         """topic -> publisher of what a real rig's drivers publish (rosmsg.sensor_messages)."""
@@ -179,7 +217,11 @@ class RigDriver(LiveInputs, CountingNode):
                 for topic, typename in rosmsg.sensor_topic_types(rig, self.topics).items()}
 
     def close(self) -> None:
-        self._stop.set()
+        if self._stop is not None:
+            self._stop.set()
+        # Joined: after cleanup (or in a test) nothing may publish on what is destroyed next.
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=10.0)
         super().close()
 
 

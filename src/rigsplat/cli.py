@@ -378,7 +378,7 @@ def cmd_launch(args) -> int:
                         domain_id=domain_id, localhost_only=not args.live,
                         allow_remote_reset=args.allow_remote_reset or not args.live,
                         stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport,
-                        mapper_netns=args.mapper_netns)
+                        mapper_netns=args.mapper_netns, lifecycle=args.lifecycle)
     except (LaunchError, DomainLockError) as exc:
         print(f"rigsplat launch: error: {exc}", file=sys.stderr)
         return 2
@@ -538,6 +538,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--transport", choices=("shm", "udp"), default="shm",
                         help="DDS between the processes: shared memory and UDPv4 (default), or udp: UDPv4 alone "
                              "on 127.0.0.1 (config/fastdds_profile_udp.xml), as between two hosts; not with --live")
+    launch.add_argument("--lifecycle", action="store_true",
+                        help="the nodes as lifecycle (managed) nodes, configured and activated by the launcher "
+                             "through their ~/change_state (lifecycle_msgs), rig_driver last")
     launch.add_argument("--stop-grace", type=_seconds, default=60.0, metavar="S",
                         help="at the end, SIGKILL a node only after S seconds without progress in its log or "
                              "(the mapper) its outputs (default 60; a large map takes longer to save)")

@@ -31,6 +31,11 @@ class HealthMonitor:
         self._drops: deque = deque()
         self._failures: deque = deque()
 
+    def restart(self, now: float) -> None:
+        """Silence counts from `now` (a lifecycle node activated: it took nothing while inactive)."""
+        self.started = now
+        self._last.clear()
+
     def expect(self, topic: str) -> None:
         self.expected.add(topic)
         self._arrivals.setdefault(topic, deque())
@@ -62,12 +67,14 @@ class HealthMonitor:
         quiet = {topic: now - self._last.get(topic, self.started) for topic in sorted(self.expected)}
         return {topic: s for topic, s in quiet.items() if s >= self.input_timeout_s}
 
-    def status(self, now: float, counts: dict | None = None, problems: list[str] = ()) -> Health:
+    def status(self, now: float, counts: dict | None = None, problems: list[str] = (),
+               watch_silence: bool = True) -> Health:
+        """watch_silence False: no silent-input warnings (an inactive node takes no input)."""
         values = {key: str(value) for key, value in sorted((counts or {}).items())}
         for topic in sorted(self._arrivals):
             values[f"rate_hz {topic}"] = f"{self.rate_hz(topic, now):.2f}"
         failures, drops = len(self._trim(self._failures, now)), len(self._trim(self._drops, now))
-        silent = self.silent(now)
+        silent = self.silent(now) if watch_silence else {}
         words = [f"no input on {topic} for {s:.0f} s" for topic, s in silent.items()] + list(problems)
         if drops:
             words.append(f"{drops} inputs dropped in the last {self.window_s:g} s")

@@ -23,6 +23,14 @@ in which neither its log nor (the mapper) what it writes to --out has changed, o
 `stop_limit_s` in all. Where the source has ground truth, the CLI evaluates the run like
 `rigsplat run` does.
 
+`lifecycle`: every node is a lifecycle node (lifecycle:=true), brought up through the standard
+lifecycle_msgs services: the SLAM nodes are configured (each answers ~/change_state with
+success and ~/get_state then says 'inactive'), the launcher waits for their subscriptions,
+activates gs_mapper, gs_loop and gs_tracker in that order (each ready for what the next
+sends), then starts, configures and activates rig_driver; a restarted node is brought up
+the same way. A node that refuses a transition, does not answer, or dies on the way ends
+the run with a LaunchError naming the node, the transition and its log.
+
 A live launch (localhost_only False) uses the profile that reaches other hosts, prints
 what that exposes, and starts gs_mapper with allow_reset:=false and allow_load:=false (its
 reset and load services would let anyone on the domain wipe or replace the map) unless
@@ -97,6 +105,9 @@ def frame_prefix(namespace: str | None) -> str:
 
 
 RESTARTABLE = ("gs_mapper", "gs_loop")
+# lifecycle: the SLAM nodes are activated in this order, rig_driver after them.
+ACTIVATION_ORDER = ("gs_mapper", "gs_loop", "gs_tracker")
+TRANSITION_TIMEOUT_S = 120.0      # a node's ~/change_state: to appear (a node imports torch) and to answer
 DRAIN_QUIET_S = 10.0          # after the source ends: stop once no frame was mapped for this long
 
 
@@ -138,7 +149,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
            localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
            stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
-           namespace: str | None = None, transport: str = "shm", mapper_netns: str | None = None) -> dict[str, Any]:
+           namespace: str | None = None, transport: str = "shm", mapper_netns: str | None = None,
+           lifecycle: bool = False) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
@@ -151,6 +163,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     mapper_netns NAME: gs_mapper runs in that network namespace (`ip netns exec NAME`, root
     only), the other processes here; every process on a UDPv4-only profile naming the two
     addresses of the link between them (netns_addresses), written to OUT/fastdds_profile_netns.xml.
+    lifecycle: lifecycle nodes, configured and activated by the launcher (see the module).
     A run that cannot go on raises LaunchError."""
     if namespace:
         namespace = namespaced(namespace)
@@ -190,12 +203,14 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     started = time.monotonic()
     own = {
         "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2},
-        "gs_mapper": {"out_dir": str(out)},
+        # Lockstep refines a fixed count per frame (mapping.refine_per_frame), never on idle
+        # time, so that a replay gives the offline run's map.
+        "gs_mapper": {"out_dir": str(out), **({"idle_refine_s": 0.0} if lockstep else {})},
         "gs_loop": {"replica_out": str(out / "loop_replica.ply")},
     }
 
     def start(name: str, parameters: dict) -> None:
-        parameters = {**parameters, **overrides.get(name, {})}
+        parameters = {**parameters, **({"lifecycle": True} if lifecycle else {}), **overrides.get(name, {})}
         command = prefix.get(name, []) + node_command(name, parameters, params_file, namespace)
         processes[name] = subprocess.Popen(command, env=env,
                                            stdout=logs[name], stderr=subprocess.STDOUT)
@@ -230,14 +245,20 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
                          f"{' from the saved state' if resume else ''} ---\n")
         logs[name].flush()
         start_slam_node(name, resume)
+        if lifecycle:
+            watcher.bring_up([name], processes, out, ("configure", "activate"))
 
     watcher = _Watcher(env, namespace)
     acked = 0
-    loops = {}
+    loops, refinement = {}, {}
     try:
         for name in SLAM_NODES:
             start_slam_node(name)
+        if lifecycle:          # a lifecycle node subscribes on configure
+            watcher.bring_up(SLAM_NODES, processes, out, ("configure",))
         watcher.wait_ready(processes, READY, timeout_s=120.0, log_dir=out)
+        if lifecycle:
+            watcher.bring_up(ACTIVATION_ORDER, processes, out, ("activate",))
         # The driver holds its first frame until it has matched the tracker itself (a reliable
         # volatile frame sent before that is lost, and lockstep would wait out its timeout) and
         # every SLAM node has matched its latched calibration (a short replay can be over
@@ -246,12 +267,16 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
                              "lockstep": lockstep, "output_reliability": "reliable",
                              "publish_camera_topics": False, "ack_timeout_s": 120.0, "wait_for_subscribers": 1,
                              "wait_for_calibration_subscribers": len(SLAM_NODES), "wait_timeout_s": 60.0})
+        if lifecycle:
+            watcher.bring_up(["rig_driver"], processes, out, ("configure", "activate"))
         try:
             acked = watcher.follow(processes, expected_frames, progress, started + timeout_s, restart, on_progress)
         except KeyboardInterrupt:     # Ctrl-C: stop (the nodes save what they have), no optimisation
             acked, optimise_at_end = watcher.acked, False
         if optimise_at_end:
             loops = watcher.optimise(processes, restart, deadline=started + timeout_s)
+            refinement = watcher.refine(processes, restart, deadline=started + timeout_s)
+            print(f"launch: map refinement: {refinement['message']}", file=sys.stderr, flush=True)
     finally:
         ordered = {name: processes[name] for name in ("rig_driver", *SLAM_NODES) if name in processes}
         killed = stop_processes(ordered, lambda name: node_output_signature(out, name), grace_s=stop_grace_s,
@@ -268,7 +293,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         counts[name] = json.loads(path.read_text()) if path.exists() else None
     return {"frames_acknowledged": acked, "wall_s": time.monotonic() - started,
             "exit_codes": {name: p.returncode for name, p in processes.items()}, "restarts": restarts,
-            "final_optimisation": loops, "loops_applied": watcher.loops, "counts": counts, "out": str(out),
+            "final_optimisation": loops, "final_refinement": refinement,
+            "loops_applied": watcher.loops, "counts": counts, "out": str(out),
             "killed_at_stop": killed, "exposure": exposure}
 
 
@@ -348,6 +374,9 @@ class _Watcher:
         from rclpy.action import ActionClient
         self.GlobalOptimise = message_type(names.GLOBAL_OPTIMISE_TYPE)
         self.optimise_client = ActionClient(self.node, self.GlobalOptimise, "gs_loop/optimise")
+        self._clients: dict[str, Any] = {}          # lifecycle services, by name
+        # Made now, as the optimise client, so that discovery is over when the scan ends.
+        self.refine_client = self.node.create_client(message_type(names.TRIGGER_TYPE), "gs_mapper/refine")
 
     def _on_ack(self, data: bytes) -> None:
         """Progress is the set of frames acknowledged: a repeated, foreign or garbled ack is no progress."""
@@ -454,6 +483,89 @@ class _Watcher:
             while time.monotonic() < end:
                 self.rclpy.spin_once(self.node, timeout_sec=0.1)
         return summary
+
+    def refine(self, processes: dict, restart: Callable[[str], None], deadline: float) -> dict:
+        """The mapper's end-of-scan map refinement (its ~/refine, bounded by its
+        mapping.refine_end_seconds; progress is in its log)."""
+        if not self.refine_client.wait_for_service(timeout_sec=30.0):
+            return {"success": False, "message": "gs_mapper's refine service did not answer"}
+        answer = self.refine_client.call_async(self.refine_client.srv_type.Request())
+        while time.monotonic() < deadline and not answer.done():
+            self._restart_dead(processes, restart)
+            self.rclpy.spin_once(self.node, timeout_sec=0.2)
+        if not answer.done():
+            return {"success": False, "message": "no answer before the deadline"}
+        return {"success": answer.result().success, "message": answer.result().message}
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def bring_up(self, nodes, processes: dict, log_dir: Path, transitions: tuple[str, ...],
+                 timeout_s: float = TRANSITION_TIMEOUT_S) -> None:
+        """Each of `nodes` through `transitions` ('configure', 'activate'), one node at a time,
+        with lifecycle_msgs ChangeState on NODE/change_state; LaunchError where one fails."""
+        for name in nodes:
+            for transition in transitions:
+                self._change_state(name, transition, processes, log_dir, timeout_s)
+
+    def _change_state(self, name: str, transition: str, processes: dict, log_dir: Path, timeout_s: float) -> None:
+        """One transition, checked with NODE/get_state. A request sent before this client has
+        matched the node's service (a node just started, or restarted: the dead one's service
+        can still look ready) is lost, so one unanswered is asked again, unless the node has
+        got where it was sent meanwhile (ChangeState is not idempotent)."""
+        from lifecycle_msgs.msg import Transition
+        from rigsplat.rosutil import message_type
+        ChangeState, GetState = message_type(names.CHANGE_STATE_TYPE), message_type(names.GET_STATE_TYPE)
+        ids = {"configure": (Transition.TRANSITION_CONFIGURE, "inactive"),
+               "activate": (Transition.TRANSITION_ACTIVATE, "active")}
+        transition_id, goal = ids[transition]
+        deadline = time.monotonic() + timeout_s
+        change = self._client(ChangeState, f"{name}/change_state")
+        get = self._client(GetState, f"{name}/get_state")
+
+        def failed(why: str) -> LaunchError:
+            return LaunchError(f"{name}: lifecycle transition '{transition}' {why}; "
+                               f"{log_hint(log_dir / (name + '.log'))}")
+        while True:
+            request = ChangeState.Request(transition=Transition(id=transition_id))
+            answer = self._call(change, request, name, processes, deadline, failed)
+            state = self._call(get, GetState.Request(), name, processes, deadline, failed)
+            label = state.current_state.label if state is not None else None
+            if answer is not None and not answer.success:
+                raise failed(f"refused (ChangeState success=false; the node is {label or 'not answering'})")
+            if label == goal:
+                return
+            if answer is not None:
+                raise failed(f"answered success, but the node is {label or 'not answering'}, not {goal}")
+            if time.monotonic() > deadline:
+                raise failed(f"not answered within {timeout_s:.0f} s (service {change.srv_name})")
+
+    def _client(self, srv_type, service: str):
+        """One client per service for the run: a client made just before its call may not have
+        matched the server when the request goes out."""
+        if service not in self._clients:
+            self._clients[service] = self.node.create_client(srv_type, service)
+        return self._clients[service]
+
+    def _call(self, client, request, name: str, processes: dict, deadline: float, failed, answer_s: float = 20.0):
+        """The response, or None if none came within answer_s; LaunchError if `name` died or
+        the deadline passed before its service appeared."""
+        def check_alive() -> None:
+            if processes[name].poll() is not None:
+                raise failed(f"not done: {name} exited (code {processes[name].returncode})")
+        while not client.service_is_ready():
+            check_alive()
+            if time.monotonic() > deadline:
+                raise failed(f"not possible: no service {client.srv_name} before the deadline "
+                             "(is it a lifecycle node?)")
+            self.rclpy.spin_once(self.node, timeout_sec=0.1)
+        future = client.call_async(request)
+        give_up = min(deadline, time.monotonic() + answer_s)
+        while not future.done() and time.monotonic() < give_up:
+            check_alive()
+            self.rclpy.spin_once(self.node, timeout_sec=0.1)
+        if not future.done():
+            client.remove_pending_request(future)
+            return None
+        return future.result()
 
     def close(self) -> None:
         self.node.destroy_node()

@@ -1,14 +1,24 @@
 """What the nodes share: one boundary that no input crosses as a crash, counted drops, health
-on /diagnostics every second (every node: levels, input rates, silent inputs), and for the
-SLAM nodes a SLAM config file parameter and the rig from rig_driver's latched calibration."""
+on /diagnostics every second (every node: levels, input rates, silent inputs), the lifecycle
+(`lifecycle:=true`: a managed node) and ~/pause, and for the SLAM nodes a SLAM config file
+parameter and the rig from rig_driver's latched calibration."""
 from __future__ import annotations
 
 import json
 import time
 from collections import Counter, deque
 
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.client import Client
 from rclpy.clock import Clock, ClockType
+from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
+from rclpy.lifecycle.publisher import LifecyclePublisher
 from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.service import Service
+from rclpy.subscription import Subscription
+from rclpy.time_source import TimeSource
+from rclpy.timer import Timer
 
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.config import ConfigError, SlamConfig
@@ -20,22 +30,39 @@ from rigsplat.health import HealthMonitor
 from rigsplat.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
 from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
 
+SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
-class CountingNode(Node):
+
+class CountingNode(LifecycleNodeMixin, Node):
     """Declares `parameters` (plus stats_period_s, counts_out, max_message_mb, ...) into
     self.params; counts dropped inputs by reason and logs the counts every stats_period_s (and
     on shutdown writes them to the file counts_out, if set).
 
     Every diagnostics_period_s (a steady timer: it runs while no /clock does) /diagnostics
     gets the node's status (rigsplat.health: OK, WARN for an expected input silent for
-    input_timeout_s or drops in the last window, ERROR for a failed callback in it), its
-    counts and the input rates, stamped with the node's clock. A subscription made with
-    expected=True is an input whose silence is warned of (and logged, rate-limited).
+    input_timeout_s or drops in the last window, or while paused or inactive, ERROR for a
+    failed callback in it), its counts and the input rates, stamped with the node's clock. A
+    subscription made with expected=True is an input whose silence is warned of (and logged,
+    rate-limited).
 
     Every subscription, service and timer callback runs inside `guarded`: whatever decoding
     or handling raises is counted by reason and logged (rate-limited), a service answers
     success=False, and the node goes on. One bad message from anyone on the domain must not
-    end a node that holds a map. Raw messages above max_message_mb are dropped unread."""
+    end a node that holds a map. Raw messages above max_message_mb are dropped unread.
+
+    A node builds what it needs in `configure_node` (publishers, subscriptions, timers,
+    services, from self.params), starts in `activate_node`, stops in `deactivate_node` and
+    lets go of what it holds in `cleanup_node`. A plain node (the default) runs configure and
+    activate as it is constructed. With `lifecycle:=true` it is a managed node: it answers
+    ~/change_state and ~/get_state (lifecycle_msgs), starts unconfigured, and its parameters
+    may be set until it is configured, which reads them. Configured, its publishers are
+    lifecycle publishers (silent unless active); what its subscriptions and timers get while
+    inactive is ignored (counted as ignored_inactive), except what is made with
+    any_state=True (the latched calibration: configuration, sent once). Its services are
+    answered in every configured state, and /diagnostics says it is inactive. Cleanup
+    writes what shutdown writes (close()) and destroys every entity configure made; shutdown
+    ends the process. A transition that fails (a missing config file, a folder that cannot
+    be written) is logged and answered success=false, and the node stays where it was."""
 
     BASE_PARAMETERS = COUNTING_PARAMETERS
 
@@ -48,8 +75,8 @@ class CountingNode(Node):
         return {**cls.BASE_PARAMETERS, **own}
 
     def __init__(self, name: str, parameters: dict[str, Param]):
-        super().__init__(name)
-        declared = self.parameters(parameters)
+        Node.__init__(self, name)
+        self._declared = declared = self.parameters(parameters)
         try:
             # rclpy would ignore an override nobody declares and raise a traceback on an
             # integer for a double: both are checked here first, in the user's words. What
@@ -58,20 +85,172 @@ class CountingNode(Node):
         except ParameterError:
             self.destroy_node()
             raise
+        self.lifecycle = bool(values["lifecycle"])
         for key, param in declared.items():
-            self.declare_parameter(key, values[key], param.descriptor(), ignore_override=True)
-        self.params = {key: self.get_parameter(key).value for key in declared}
+            read_only = not self.lifecycle or key == "lifecycle"
+            self.declare_parameter(key, values[key], param.descriptor(read_only), ignore_override=True)
+        self.params = self._read_parameters()
         self.counts: Counter[str] = Counter()
         self._last_logged: dict[str, float] = {}
         self.finished = False
         self.exit_code = 0
-        self.health = HealthMonitor(time.monotonic(), float(self.params["input_timeout_s"]),
-                                    window_s=max(5.0, float(self.params["diagnostics_period_s"])))
+        self.configured = self.active = self.paused = False
+        self._entities: list | None = None          # what configure made (cleanup destroys it)
+        self.health = self._new_health()
+        if not self.lifecycle:
+            self._configure()
+            self._activate()
+            return
+        LifecycleNodeMixin.__init__(self)
+        self.add_on_set_parameters_callback(self._parameter_change)
+        self.get_logger().info("lifecycle node, unconfigured: configure and activate it through ~/change_state")
+
+    def _read_parameters(self) -> dict:
+        return {key: self.get_parameter(key).value for key in self._declared}
+
+    def _new_health(self) -> HealthMonitor:
+        return HealthMonitor(time.monotonic(), float(self.params["input_timeout_s"]),
+                             window_s=max(5.0, float(self.params["diagnostics_period_s"])))
+
+    # --- the node's life: configure, activate, deactivate, cleanup ------------------------------
+    def configure_node(self) -> None:
+        """Create the node's publishers, subscriptions, timers and services from self.params
+        (override, calling super() first)."""
+
+    def activate_node(self) -> None:
+        """Start what runs on its own (override: rig_driver's replay)."""
+
+    def deactivate_node(self) -> None:
+        """Stop what activate_node started (override)."""
+
+    def cleanup_node(self) -> None:
+        """Let go of what configure_node built beyond its entities (override: maps, trackers)."""
+
+    def _configure(self) -> None:
+        self._entities = []
+        self.paused = False
+        self.health = self._new_health()
         self._diagnostics = self.create_publisher(message_type(names.DIAGNOSTIC_ARRAY_TYPE), names.DIAGNOSTICS_TOPIC,
-                                                  RELIABLE_QOS)
+                                                  RELIABLE_QOS, managed=False)
         self.create_timer(float(self.params["stats_period_s"]), self.log_counts)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+                          clock=Clock(clock_type=ClockType.STEADY_TIME), any_state=True)
+        self.configure_node()
+        self.configured = True
+
+    def _activate(self) -> None:
+        self.active = True
+        self.health.restart(time.monotonic())
+        self.activate_node()
+
+    def _deactivate(self) -> None:
+        self.active = False
+        self.deactivate_node()
+
+    def _release(self) -> None:
+        """Everything configure made, destroyed; the node is as constructed."""
+        self.active = self.configured = False
+        self.cleanup_node()
+        for entity in reversed(self._entities or []):
+            if isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif isinstance(entity, Publisher):
+                self.destroy_publisher(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            elif isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Service):
+                self.destroy_service(entity)
+            elif isinstance(entity, Client):
+                self.destroy_client(entity)
+        self._entities = None
+
+    def _transition(self, name: str, step, state, base) -> TransitionCallbackReturn:
+        """Run a transition's step, then rclpy's own (the lifecycle publishers); a step that
+        raises is logged and fails the transition (rclpy would turn it into a bare ERROR)."""
+        try:
+            step()
+        except (Exception, SystemExit) as exc:      # SystemExit: what a plain node ends with at start
+            self.get_logger().error(f"lifecycle: {name} failed: {exc}")
+            return FAILURE
+        result = base(state)
+        if result == SUCCESS:
+            self.get_logger().info(f"lifecycle: {name} done")
+        return result
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        def configure():
+            self.params = self._read_parameters()
+            try:
+                self._configure()
+            except BaseException:
+                self._release()
+                raise
+        return self._transition("configure", configure, state, super().on_configure)
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        result = super().on_activate(state)          # enables the lifecycle publishers
+        if result != SUCCESS:
+            return result
+        result = self._transition("activate", self._activate, state, lambda _: SUCCESS)
+        if result != SUCCESS:
+            self.active = False
+            super().on_deactivate(state)
+        return result
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        return self._transition("deactivate", self._deactivate, state, super().on_deactivate)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        def cleanup():
+            self.close()
+            self._release()
+        return self._transition("cleanup", cleanup, state, super().on_cleanup)
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        def shutdown():
+            if self.active:
+                self._deactivate()
+            self.finished = True          # run_node stops spinning, closes the node and destroys it
+        return self._transition("shutdown", shutdown, state, super().on_shutdown)
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        self._release()
+        return SUCCESS          # back to unconfigured
+
+    def _parameter_change(self, parameters) -> SetParametersResult:
+        """A lifecycle node reads its parameters on configure: they may change until then."""
+        for parameter in parameters:
+            param = self._declared.get(parameter.name)
+            if param is None:
+                continue
+            if self.configured:
+                return SetParametersResult(successful=False, reason=f"{parameter.name}: read on configure; "
+                                           "clean the node up (lifecycle cleanup) to change it")
+            try:
+                param.resolve(parameter.name, parameter)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _own(self, entity):
+        if getattr(self, "_entities", None) is not None:
+            self._entities.append(entity)
+        return entity
+
+    # --- pause ------------------------------------------------------------------------------------
+    def create_pause_service(self, what: str) -> None:
+        """~/pause (std_srvs/SetBool): data true pauses, false resumes; `what` is what pausing does."""
+        self._pause_means = what
+        self.create_service(message_type(names.SET_BOOL_TYPE), "~/pause", self._on_pause)
+
+    def _on_pause(self, request, response):
+        self.paused = bool(request.data)
+        response.success = True
+        response.message = f"paused: {self._pause_means}" if self.paused else "resumed"
+        self.get_logger().info(f"~/pause: {response.message}")
+        return response
 
     # --- names and time ---------------------------------------------------------------------------
     def frame_id(self, name: str) -> str:
@@ -96,20 +275,27 @@ class CountingNode(Node):
                 return None
         return call
 
-    def create_subscription(self, msg_type, topic, callback, qos_profile, expected: bool = False, **kwargs):
+    def create_subscription(self, msg_type, topic, callback, qos_profile, expected: bool = False,
+                            any_state: bool = False, **kwargs):
         """expected: an input whose silence for input_timeout_s is a warning (see the class).
-        Health knows the topic by its resolved name (the namespace's, remapped)."""
+        Health knows the topic by its resolved name (the namespace's, remapped). any_state: a
+        lifecycle node takes it while inactive too."""
+        if isinstance(getattr(callback, "__self__", None), TimeSource):      # /clock, rclpy's own
+            return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
         guarded = self.guarded(callback, f"message on {topic}")
         resolved = [topic]
 
         def handle(*args):
+            if not (self.active or any_state):
+                self.counts["ignored_inactive"] += 1
+                return None
             self.health.arrived(resolved[0], time.monotonic())
             return guarded(*args)
         if kwargs.get("raw"):
-            limit = int(float(self.params["max_message_mb"]) * 2 ** 20) if hasattr(self, "params") else None
+            limit = int(float(self.params["max_message_mb"]) * 2 ** 20)
 
             def bounded(data: bytes):
-                if limit is not None and len(data) > limit:
+                if len(data) > limit:
                     self.drop("oversized", f"{topic}: {len(data)} bytes (max_message_mb "
                                            f"{self.params['max_message_mb']})")
                     return None
@@ -120,7 +306,18 @@ class CountingNode(Node):
         resolved[0] = subscription.topic_name
         if expected:
             self.health.expect(resolved[0])
-        return subscription
+        return self._own(subscription)
+
+    def create_publisher(self, *args, managed: bool = True, **kwargs):
+        """A lifecycle node's publishers are lifecycle publishers (silent unless active), but
+        managed=False. rclpy's own (parameter events) are made before the lifecycle is known."""
+        if getattr(self, "lifecycle", False) and managed:
+            publisher = self.create_lifecycle_publisher(*args, **kwargs)
+            if self.active:          # made after activation (rig_driver's camera topics): enabled now
+                publisher.on_activate(None)
+        else:
+            publisher = super().create_publisher(*args, **kwargs)
+        return self._own(publisher)
 
     def create_service(self, srv_type, srv_name, callback, **kwargs):
         def answer(request, response):
@@ -135,10 +332,16 @@ class CountingNode(Node):
                     if hasattr(response, field):
                         setattr(response, field, value)
                 return response
-        return super().create_service(srv_type, srv_name, answer, **kwargs)
+        return self._own(super().create_service(srv_type, srv_name, answer, **kwargs))
 
-    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
-        return super().create_timer(timer_period_sec, self.guarded(callback, "timer"), *args, **kwargs)
+    def create_timer(self, timer_period_sec, callback, *args, any_state: bool = False, **kwargs):
+        """any_state: it runs while a lifecycle node is inactive too."""
+        guarded = self.guarded(callback, "timer")
+
+        def tick():
+            if self.active or any_state:
+                guarded()
+        return self._own(super().create_timer(timer_period_sec, tick, *args, **kwargs))
 
     # --- counts ---------------------------------------------------------------------------------
     def close(self) -> None:
@@ -177,15 +380,22 @@ class CountingNode(Node):
         self.get_logger().info("counts: " + ", ".join(f"{k}={v}" for k, v in sorted(self.counts.items())))
 
     def health_problems(self, now: float) -> list[str]:
-        """What else makes this node's status WARN (override; now: monotonic s)."""
-        return []
+        """What else makes this node's status WARN (override, adding to super()'s; now: monotonic s)."""
+        if not self.paused:
+            return []
+        dropped = self.counts["dropped_paused"]
+        return [f"paused (~/pause): {self._pause_means}" + (f"; {dropped} inputs dropped paused" if dropped else "")]
 
     def publish_diagnostics(self) -> None:
         now = time.monotonic()
-        for topic, silent_s in self.health.silent(now).items():
-            self.log_limited(f"silent {topic}", self.health.input_timeout_s, f"no input on {topic} for "
-                             f"{silent_s:.0f} s (input_timeout_s {self.params['input_timeout_s']})")
-        health = self.health.status(now, dict(self.counts), self.health_problems(now))
+        if self.active:
+            for topic, silent_s in self.health.silent(now).items():
+                self.log_limited(f"silent {topic}", self.health.input_timeout_s, f"no input on {topic} for "
+                                 f"{silent_s:.0f} s (input_timeout_s {self.params['input_timeout_s']})")
+            problems = self.health_problems(now)
+        else:
+            problems = ["inactive (lifecycle): inputs are ignored until it is activated"]
+        health = self.health.status(now, dict(self.counts), problems, watch_silence=self.active)
         status = rosmsg.diagnostic_status(self.get_fully_qualified_name(), health.values, level=health.level,
                                           message=health.message)
         self._diagnostics.publish(rosmsg.serialize(rosmsg.diagnostic_array([status], self.now_ns())))
@@ -205,20 +415,28 @@ class SlamNode(CountingNode):
     rig_driver, and a lockstep replay would wait for ever on a frame dropped for that."""
 
     BASE_PARAMETERS = {**CountingNode.BASE_PARAMETERS, **SLAM_PARAMETERS}
+    rig: Rig | None = None
+    replica: MapReplica | None = None
 
-    def __init__(self, name: str, parameters: dict[str, Param]):
-        super().__init__(name, parameters)
+    def configure_node(self) -> None:
+        super().configure_node()
         try:
             self.config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
         except ConfigError as exc:
             raise SystemExit(str(exc)) from exc
         # The tracker and the mapper compute at once; gs_loop mostly waits for them.
         self.torch_threads = apply_threads(self.config, sharing=2)
-        self.rig: Rig | None = None
+        self.rig = None
         self._held: deque = deque()
+        # Latched and sent once: taken in any state, or an inactive node would never get it.
         self._calibration_sub = self.create_subscription(message_type(names.STRING_TYPE),
                                                          self.params["calibration_topic"], self._on_calibration,
-                                                         LATCHED_QOS, raw=True)
+                                                         LATCHED_QOS, raw=True, any_state=True)
+
+    def cleanup_node(self) -> None:
+        self.rig = self.replica = None
+        self._held = deque()
+        super().cleanup_node()
 
     def _on_calibration(self, data: bytes) -> None:
         """The first valid calibration is latched: a rig cannot change under a map, and a
@@ -248,15 +466,16 @@ class SlamNode(CountingNode):
 
     def health_problems(self, now: float) -> list[str]:
         """Waiting for the calibration: logged every CALIBRATION_LOG_S, a warning after input_timeout_s."""
+        problems = super().health_problems(now)
         if self.rig is not None:
-            return []
+            return problems
         waited = now - self.health.started
         topic = self._calibration_sub.topic_name
         self.log_limited("waiting for calibration", CALIBRATION_LOG_S,
                          f"waiting for the rig calibration on {topic} ({waited:.0f} s; rig_driver latches it)",
                          info=True)
         timeout = self.health.input_timeout_s
-        return [f"no calibration on {topic} for {waited:.0f} s"] if 0 < timeout <= waited else []
+        return problems + ([f"no calibration on {topic} for {waited:.0f} s"] if 0 < timeout <= waited else [])
 
     def subscribe_with_rig(self, msg_type: str, topic: str, callback, qos, hold: bool = True,
                            expected: bool = False) -> None:

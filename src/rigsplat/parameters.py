@@ -42,11 +42,12 @@ class Param:
             return f"<= {high}"
         return f"{low} .. {high}"
 
-    def descriptor(self) -> ParameterDescriptor:
-        # read_only: every node reads its parameters once, into self.params, when it starts;
-        # a later `set_parameters` would change nothing but what describe_parameters says.
+    def descriptor(self, read_only: bool = True) -> ParameterDescriptor:
+        # read_only: a plain node reads its parameters once, into self.params, when it starts;
+        # a later `set_parameters` would change nothing but what describe_parameters says. A
+        # lifecycle node reads them on configure, so they may change while it is unconfigured.
         limits = self.limits()
-        descriptor = ParameterDescriptor(description=self.description, read_only=True,
+        descriptor = ParameterDescriptor(description=self.description, read_only=read_only,
                                          additional_constraints=limits)
         if self.range is not None:
             low, high = self.range
@@ -137,6 +138,9 @@ COUNTING_PARAMETERS = {
     "max_message_mb": Param(256.0, "raw messages larger than this are dropped unread (MiB)", (0.0, None)),
     "frame_prefix": Param("", "prefix of every TF frame id this node publishes (e.g. 'robot1/'; "
                           "rigsplat launch --namespace NS: 'NS/')"),
+    "lifecycle": Param(False, "a managed (rclpy.lifecycle) node: it starts unconfigured, reads its parameters and "
+                       "creates its topics on configure and handles inputs only while active (~/change_state; "
+                       "rigsplat launch --lifecycle drives it)"),
 }
 # The TF frames (REP-105), for the nodes that use them.
 MAP_FRAME_PARAMETER = {"map_frame": Param(WORLD_FRAME, "TF frame of the map")}

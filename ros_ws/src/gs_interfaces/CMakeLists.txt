@@ -19,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LoopClosure.msg"
   "srv/MapFile.srv"
   "srv/RenderView.srv"
+  "srv/SetPose.srv"
   "action/GlobalOptimise.action"
   DEPENDENCIES std_msgs sensor_msgs geometry_msgs builtin_interfaces action_msgs
 )

@@ -7,8 +7,8 @@ Bundle Adjusting), as one sequence of steps over explicit inputs:
    the dominant anchor; T_ij = T_i^-1 T_j. An edge that agrees with the odometry within
    `min_correction_*` has nothing to correct and is not closed;
 2. pose graph over every frame (odometry + loop edges), see pose_graph.py;
-3. Gaussian updating: every Gaussian moves with its anchor frame, mu* = T_opt T_origin^-1 mu;
-   or, for the ablation, `refine_iterations` of map refinement instead;
+3. Gaussian updating: every Gaussian moves with its anchor frame, mu* = T_opt T_origin^-1 mu
+   (the map's owner then refines the map over the frames that moved, `refine_iterations`);
 4. bundle adjustment: keyframes and rand-list frames (not the first frame, whose pose is
    given), mixed and split into bins of `bin_size` frames adjacent in time; each bin is one
    optimisation, coarse to fine, of all its poses over the summed middle-camera tracking
@@ -36,7 +36,7 @@ from ..gaussian_map import GaussianMap
 from ..geometry import invert
 from ..geometric_tracking import GeometricTracker, ReferenceSet, RigDepthFrame
 from ..keyframes import KeyframeDatabase, StoredFrame
-from ..mapping import Mapper, frame_target, observation_splats
+from ..mapping import observation_splats
 from ..raster import Gaussians, render, se3_exp
 from ..rig import Rig
 from ..tracking import RigTracker, tracking_loss
@@ -134,10 +134,9 @@ class LoopCloser:
         return result
 
     def apply(self, proposal: LoopClosureResult, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
-              gmap: GaussianMap, keyframes: KeyframeDatabase, mapper: Mapper) -> LoopClosureResult:
-        """The mapper's half, on an accepted proposal: Gaussian updating (or map refinement),
-        bundle adjustment and the last pose graph. `poses` are the poses before the loop;
-        `mapper` optimises `gmap` (map refinement only)."""
+              gmap: GaussianMap, keyframes: KeyframeDatabase) -> LoopClosureResult:
+        """The mapper's half, on an accepted proposal: Gaussian updating, bundle adjustment and
+        the last pose graph. `poses` are the poses before the loop."""
         device = gmap.device
         c = self.config.loop
         result = proposal
@@ -148,10 +147,6 @@ class LoopCloser:
         if c.gaussian_update:
             result.gaussians_moved = self.update_gaussians([gmap, tracking_map], poses, new_poses)
         seconds["gaussian_update"] = time.perf_counter() - clock
-        if c.refine_iterations > 0:
-            clock = time.perf_counter()
-            self.refine_map(mapper, gmap, keyframes, new_poses)
-            seconds["refine_map"] = time.perf_counter() - clock
         if c.bundle_adjustment:
             clock = time.perf_counter()
             adjusted = self.bundle_adjust(tracking_map, keyframes, new_poses, device, seconds)
@@ -197,17 +192,6 @@ class LoopCloser:
     def update_gaussians(maps: list[GaussianMap], old: dict[int, np.ndarray], new: dict[int, np.ndarray]) -> int:
         """Every map's Gaussians follow their anchor frames; how many moved in the largest map."""
         return max((gmap.correct_anchor_frames(old, new) for gmap in maps), default=0)
-
-    def refine_map(self, mapper: Mapper, gmap: GaussianMap, keyframes: KeyframeDatabase,
-                   poses: dict[int, np.ndarray]) -> None:
-        """The ablation's "iterative optimisation": map refinement over random keyframes."""
-        rng = np.random.default_rng(0)
-        stored = keyframes.keyframes
-        lambda_side = self.config.mapping.lambda_side
-        for _ in range(self.config.loop.refine_iterations):
-            frame = stored[int(rng.integers(len(stored)))]
-            views = self._views(frame, gmap.device)
-            mapper.optimise(gmap, [frame_target(views, poses[frame.index], lambda_side)], 1)
 
     def bundle_adjust(self, tracking_map: GaussianMap, keyframes: KeyframeDatabase, poses: dict[int, np.ndarray],
                       device: torch.device, seconds: dict[str, float] | None = None) -> dict[int, np.ndarray]:

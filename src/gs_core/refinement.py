@@ -1,0 +1,162 @@
+"""Revisiting stored views: against forgetting while mapping, and map refinement when there is time.
+
+While mapping, each frame also optimises against stored views (`mapping.revisit`):
+  "random"   the paper: one keyframe and one rand-list frame that do not overlap the current
+             frame, middle camera only;
+  "stalest"  the stored frames optimised longest ago, with all their kept cameras, as many a
+             frame as keep every stored frame within `mapping.max_unseen_frames` frames of
+             its last visit. A random draw leaves some views unvisited for most of a turn.
+
+Refinement spends a budget (seconds and/or steps) on the same stalest-first round over the
+stored frames, one frame per optimiser step: at the end of a scan, after a loop closure over
+the frames whose poses moved, and per frame (a fixed count, so a replay stays deterministic).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .config import SlamConfig
+from .gaussian_map import GaussianMap
+from .keyframes import KeyframeDatabase, StoredFrame
+from .mapping import Mapper, MappingTarget, camera_weight, frame_target
+from .rig import Rig
+from .views import frame_views
+
+log = logging.getLogger("rigsplat.refine")
+REVISIT_MODES = ("random", "stalest")
+REVISIT_UPDATES = ("novel", "all")
+
+
+@dataclass
+class RefineBudget:
+    """At most `seconds` of wall time and at most `iterations` steps; 0 leaves a bound out
+    (both 0: nothing to do)."""
+    seconds: float = 0.0
+    iterations: int = 0
+
+    @property
+    def empty(self) -> bool:
+        return self.seconds <= 0 and self.iterations <= 0
+
+
+@dataclass
+class RefineReport:
+    steps: int = 0
+    seconds: float = 0.0
+    frames: int = 0                     # distinct stored frames visited
+    first_loss: float | None = None
+    last_loss: float | None = None
+    visited: list[int] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return {"steps": self.steps, "seconds": round(self.seconds, 3), "frames": self.frames,
+                "first_loss": self.first_loss, "last_loss": self.last_loss}
+
+
+def revisits_per_frame(stored: int, max_unseen: int, minimum: int) -> int:
+    """How many stored frames each frame revisits so that a stalest-first round over `stored`
+    frames comes back to every one within `max_unseen` frames."""
+    if stored <= 0:
+        return 0
+    return min(stored, max(minimum, math.ceil(stored / max(1, max_unseen))))
+
+
+class Revisits:
+    """Chooses the stored frames mapping revisits and makes their targets; refines the map."""
+
+    def __init__(self, rig: Rig, config: SlamConfig, keyframes: KeyframeDatabase, device: torch.device,
+                 mapped: list[str]):
+        c = config.mapping
+        if c.revisit not in REVISIT_MODES:
+            raise ValueError(f"mapping.revisit must be one of {REVISIT_MODES}, got {c.revisit!r}")
+        if c.revisit_updates not in REVISIT_UPDATES:
+            raise ValueError(f"mapping.revisit_updates must be one of {REVISIT_UPDATES}, got {c.revisit_updates!r}")
+        self.rig = rig
+        self.config = config
+        self.keyframes = keyframes
+        self.device = device
+        self.mapped = mapped
+
+    # --- while mapping ---------------------------------------------------------------------
+    def forgetting_targets(self, gmap: GaussianMap, points: np.ndarray, current_index: int,
+                           novel: torch.Tensor | None) -> list[MappingTarget]:
+        c = self.config.mapping
+        if not c.anti_forgetting:
+            return []
+        if c.revisit == "random":
+            chosen = [self.keyframes.choose(points, current_index, c.overlap_threshold, False, pool)
+                      for pool in ("keyframe", "rand")]
+            return [self._restricted(self.middle_target(s), novel) for s in chosen if s is not None]
+        count = revisits_per_frame(len(self.keyframes.all_frames()) - 1, c.max_unseen_frames, c.revisits_min)
+        chosen = self.keyframes.stalest(count, exclude=current_index)
+        targets = []
+        for stored in chosen:
+            self.keyframes.mark_mapped(stored, current_index)
+            target = self.stored_target(stored)
+            targets.append(self._restricted(target, novel) if c.revisit_updates == "novel" else target)
+        return targets
+
+    def middle_target(self, stored: StoredFrame) -> MappingTarget:
+        middle = self.keyframes.middle
+        views = frame_views(self.rig, stored.frame, self.device, self.config.densify.max_depth, [middle])
+        weight = camera_weight(middle, self.config.mapping.lambda_side)
+        return MappingTarget([views[middle]], stored.T_world_rig, [weight])
+
+    def stored_target(self, stored: StoredFrame) -> MappingTarget:
+        """All the stored frame's kept, mapped cameras, lambda-weighted."""
+        views = frame_views(self.rig, stored.frame, self.device, self.config.densify.max_depth, self.mapped)
+        return frame_target(views, stored.T_world_rig, self.config.mapping.lambda_side)
+
+    def _restricted(self, target: MappingTarget, novel: torch.Tensor | None) -> MappingTarget:
+        """Where the view holds history and novel Gaussians alike, only the novel ones are used
+        (the paper; MappingConfig.forgetting_render says whether the rest are rendered)."""
+        mixed = novel if novel is not None and novel.any() and (~novel).any() else None
+        if self.config.mapping.forgetting_render == "all":
+            target.trainable = mixed
+        else:
+            target.mask = mixed
+        return target
+
+    # --- refinement ------------------------------------------------------------------------
+    def refine(self, mapper: Mapper, gmap: GaussianMap, budget: RefineBudget, at_index: int,
+               only: set[int] | None = None, progress: Callable[[RefineReport], None] | None = None,
+               progress_every: float = 2.0) -> RefineReport:
+        """Optimise the map against stored frames, stalest first, one frame a step, within
+        `budget`; `only` limits it to those stored frames. Every Gaussian may change: the
+        history / novel split protects loop detection, which reads the tracking map."""
+        report = RefineReport()
+        if budget.empty or not len(gmap):
+            return report
+        pool = [s for s in self.keyframes.all_frames() if only is None or s.index in only]
+        if not pool:
+            return report
+        started = last_progress = time.perf_counter()
+        visited = set()
+        while True:
+            elapsed = time.perf_counter() - started
+            if (budget.iterations and report.steps >= budget.iterations) or (budget.seconds and
+                                                                               elapsed >= budget.seconds):
+                break
+            stored = min(pool, key=lambda s: (s.visit_order, s.index))
+            self.keyframes.mark_mapped(stored, at_index)
+            loss = mapper.optimise(gmap, [self.stored_target(stored)], 1)[0]
+            report.first_loss = loss if report.first_loss is None else report.first_loss
+            report.last_loss = loss
+            report.steps += 1
+            visited.add(stored.index)
+            report.visited.append(stored.index)
+            report.seconds = time.perf_counter() - started
+            if progress is not None and report.seconds - (last_progress - started) >= progress_every:
+                last_progress = time.perf_counter()
+                report.frames = len(visited)
+                progress(report)
+        report.frames = len(visited)
+        report.seconds = time.perf_counter() - started
+        return report

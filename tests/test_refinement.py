@@ -1,0 +1,128 @@
+"""The forgetting schedule (stalest-first revisits) and map refinement within a budget."""
+
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from gs_core.config import SlamConfig
+from gs_core.refinement import RefineBudget, revisits_per_frame
+from gs_core.slam import RigSlam
+from gs_core.sources import simulated
+from gs_core.view_eval import evaluate_views
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_revisits_per_frame_cover_the_stored_frames_within_the_bound():
+    assert revisits_per_frame(0, 25, 2) == 0
+    assert revisits_per_frame(1, 25, 2) == 1            # never more than there are
+    assert revisits_per_frame(40, 25, 2) == 2
+    assert revisits_per_frame(60, 25, 2) == 3           # ceil(60 / 25)
+    assert revisits_per_frame(60, 10, 0) == 6
+
+
+def _mapped_slam(frames: int, mapping: dict) -> tuple[RigSlam, dict[int, list[int]]]:
+    """A short room turn at 96x72, with each stored frame's visits (the frames it was mapped at)."""
+    source = simulated("room", 3.0, None, frames, 96, 72, 0)
+    config = SlamConfig.from_dict({"loop": {"enabled": False},
+                                   "mapping": {"iterations": 1, "iterations_keyframe": 1,
+                                               "refine_end_seconds": 0, **mapping}})
+    slam = RigSlam(source.rig, config)
+    visits: dict[int, list[int]] = defaultdict(list)
+    database = slam.keyframes
+    original = database.mark_mapped
+
+    def recording(stored, at_frame):
+        visits[stored.index].append(at_frame)
+        original(stored, at_frame)
+
+    database.mark_mapped = recording
+    for frame in source.frames():
+        slam.process(frame, frame.T_world_rig_gt if not slam.poses else None)
+    return slam, visits
+
+
+def _longest_unseen(visits: dict[int, list[int]], last_frame: int) -> int:
+    """The most frames any stored frame went without a visit, up to the last frame."""
+    return max(int(np.max(np.diff(frames + [last_frame]))) for frames in visits.values())
+
+
+def test_stalest_revisits_bound_how_long_a_stored_frame_goes_unseen():
+    frames = 30
+    slam, visits = _mapped_slam(frames, {"revisit": "stalest", "max_unseen_frames": 4, "revisits_min": 0})
+    stored = {s.index for s in slam.keyframes.all_frames()}
+    assert len(stored) == 12 and set(visits) == stored
+    assert _longest_unseen(visits, frames - 1) <= 4, dict(visits)
+    # The paper's random draw (one keyframe, one rand-list frame, non-overlapping only) leaves
+    # some stored frame unseen for far longer on the same turn.
+    _, random_visits = _mapped_slam(frames, {"revisit": "random"})
+    assert _longest_unseen(random_visits, frames - 1) > 8, dict(random_visits)
+
+
+def test_refinement_keeps_to_its_step_and_time_budget_and_improves_the_map():
+    slam, _ = _mapped_slam(12, {"revisit": "stalest"})
+    builder = slam.builder
+    assert builder.refine(RefineBudget()).steps == 0            # no budget: nothing to do
+
+    only = {0, 5}
+    report = builder.refine(RefineBudget(iterations=6), only=only)
+    assert report.steps == 6 and set(report.visited) == only
+    assert report.visited[:2] in ([0, 5], [5, 0]) and report.visited[2:4] == report.visited[:2]  # round-robin
+
+    keyframes = [k.frame for k in slam.keyframes.keyframes]
+
+    def keyframe_psnr():
+        views = evaluate_views(slam.map, slam.rig, keyframes, [slam.poses[f.index] for f in keyframes])
+        return views.summary()["all"]["psnr_db"]
+
+    before = keyframe_psnr()
+    one_step = time.perf_counter()
+    builder.refine(RefineBudget(iterations=1))
+    one_step = time.perf_counter() - one_step
+    started = time.perf_counter()
+    timed = builder.refine(RefineBudget(seconds=max(0.3, 5 * one_step)))
+    elapsed = time.perf_counter() - started
+    assert timed.steps >= 2
+    assert elapsed <= max(0.3, 5 * one_step) + 3 * one_step + 0.5      # stops after the step that crosses it
+    assert keyframe_psnr() > before + 0.2
+
+
+def test_rigsplat_run_refines_at_the_end_and_reports_what_it_bought(tmp_path):
+    from gs_core.runner import run_sequence
+    source = simulated("room", 3.0, None, 10, 96, 72, 0)
+    config = SlamConfig.from_dict({"loop": {"enabled": False},
+                                   "mapping": {"refine_end_seconds": 60, "refine_end_iterations": 20}})
+    metrics = run_sequence(source, tmp_path, config, progress=False)
+    refinement = metrics["refinement"]
+    assert refinement["steps"] == 20 and refinement["frames"] == 4      # keyframes 0, 5; rand-list 2, 7
+    before = refinement["views_before"]["keyframe"]["psnr_db"]
+    assert metrics["views"]["summary"]["keyframe"]["psnr_db"] > before
+
+
+def test_after_a_loop_closure_the_map_is_refined_over_the_frames_the_correction_moved():
+    from gs_core.loop import LoopClosureResult
+    from gs_core.pipeline import moved_frames
+    slam, _ = _mapped_slam(12, {"revisit": "stalest"})
+    builder = slam.builder
+    builder.config.loop.refine_iterations = 6
+    shifted = {i: T.copy() for i, T in builder.poses.items()}
+    for i in shifted:
+        if i >= 5:                                    # the correction moved frames 5.. by 2 cm
+            shifted[i][0, 3] += 0.02
+    assert moved_frames(builder.poses, shifted, 0.0005) == set(range(5, 12))
+    builder.closer.apply = lambda proposal, *args: proposal        # the correction as given
+    visited = []
+    refine = builder.revisits.refine
+
+    def recording(*args, **kwargs):
+        report = refine(*args, **kwargs)
+        visited.extend(report.visited)
+        return report
+
+    builder.revisits.refine = recording
+    result = builder.apply_loop(LoopClosureResult(11, 0, True, poses=shifted))
+    assert len(visited) == 6 and set(visited) == {5, 7, 10}           # the stored frames that moved
+    assert result.seconds["refine_map"] > 0
+    np.testing.assert_allclose(builder.poses[7], shifted[7])
