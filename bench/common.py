@@ -141,6 +141,8 @@ CLAIMS: dict[str, Claims] = {
         Figure("encoder_ate_cm_mid", "encoder alone ATE (cm)", 3),
         PSNR, PSNR_MID, Figure("psnr_db_other", "PSNR other views (dB)", 1, at_least=(1.0, 1.0)),
         Figure("ssim_keyframes", "SSIM keyframes", 3), DEPTH_L1,
+        Figure("psnr_db_keyframes_before_refine", "PSNR keyframes before refinement (dB)", 1),
+        Figure("refine_end_s", "end-of-scan refinement (s)", 1),
         Figure("loops_closed", "loops closed (F_i-F_j)", value=_closed_pairs),
         Figure("loop_seconds", "closure (s)", 1),
         Figure("gaussians", "Gaussians", 0),

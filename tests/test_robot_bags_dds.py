@@ -20,3 +20,23 @@ def test_rig_driver_replays_a_robot_recorded_bag_with_a_calibration_file(tmp_pat
         "wait_for_subscribers": 1}, until=4, reliable=True)
     assert result["counts"]["/rig/frame"] == 4, (result["counts"], log)
     assert result["last"]["/rig/frame"]["cameras"] == ["up", "mid", "down"]
+
+
+def test_bag_play_waits_for_subscribers_on_compressed_image_topics_too(tmp_path, ros):
+    """`rigsplat bag play --wait-for-subscribers` holds the first message until each image
+    topic has a subscriber: a robot bag's images are image_transport's compressed topics."""
+    import time
+    from rigsplat.bag_player import BagPlayer
+    source = simulated(frames=2, width=80, height=60)
+    bag = tmp_path / "robot_bag"
+    write_robot_bag(bag, source.rig, list(source.frames()))
+    ros()
+    player = BagPlayer(str(bag), wait_for_subscribers=1, wait_timeout_s=0.3)
+    try:
+        images = player._image_topics
+        assert len(images) == 6 and all(t.endswith(("/compressed", "/compressedDepth")) for t in images), images
+        started = time.monotonic()
+        player._wait_for_subscribers()              # nobody subscribes: it waits out its timeout
+        assert time.monotonic() - started >= 0.3
+    finally:
+        player.destroy_node()

@@ -196,3 +196,18 @@ def test_a_target_with_trainable_gaussians_renders_all_and_changes_only_those():
     for name, p in gmap.parameters().items():
         assert torch.equal(p.detach()[~trainable], before[name][~trainable]), name
     assert not torch.equal(gmap.colors.detach()[trainable], before["colors"][trainable])
+
+
+def test_detail_densification_back_projects_every_pixel_where_the_colour_changes_fast():
+    from gs_core.config import DensifyConfig
+    from gs_core.mapping import sample_grids
+    rig = default_rig(32, 24)
+    color = torch.zeros(24, 32, 3)
+    color[:, 16:] = 1.0                               # one vertical edge between columns 15 and 16
+    view = View(rig.camera("mid"), color, torch.full((24, 32), 2.0))
+    (coarse, k), = sample_grids(view, DensifyConfig(subsample=2))
+    assert k == 2.0 and int(coarse.sum()) == 12 * 16
+    (coarse, k), (fine, one) = sample_grids(view, DensifyConfig(subsample=2, detail_gradient=0.1))
+    assert (k, one) == (2.0, 1.0)
+    assert bool(fine[:, 14:17].all()) and int(fine.sum()) == 24 * 3      # the edge and its neighbours
+    assert not bool((coarse & fine).any()) and int(coarse.sum()) == 12 * 16 - 12      # grid column 15 gone

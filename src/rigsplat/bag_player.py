@@ -14,6 +14,7 @@ import time
 
 from gs_conversions import names, rosmsg
 from gs_conversions.bagio import BagError, RigBag
+from gs_conversions.image_transport import COMPRESSED_IMAGE_TYPE
 from gs_core.pacing import Pacer
 from rigsplat.node_base import CountingNode
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type
@@ -36,6 +37,9 @@ class BagPlayer(CountingNode):
         self.wait_for_subscribers, self.wait_timeout_s = wait_for_subscribers, wait_timeout_s
         stream_qos = RELIABLE_QOS if (lockstep if reliable is None else reliable) else SENSOR_QOS
         self._topic_publishers = {}
+        # Raw and compressed (image_transport) image topics alike: what discovery must reach first.
+        self._image_topics = [topic for topic, (typename, _) in self.bag.topic_summary().items()
+                              if typename in (names.IMAGE_TYPE, COMPRESSED_IMAGE_TYPE)]
         for topic, (typename, _) in self.bag.topic_summary().items():
             latched = topic == names.TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES)
             self._topic_publishers[topic] = self.create_publisher(message_type(typename), topic,
@@ -56,7 +60,7 @@ class BagPlayer(CountingNode):
     def _wait_for_subscribers(self) -> None:
         """Hold the first message until every image topic has that many subscribers: what is
         published before discovery completes is lost, even to reliable subscribers."""
-        images = [t for t in self._topic_publishers if t.endswith(("/image_raw", "/image_rect_raw"))]
+        images = self._image_topics
         deadline = time.monotonic() + self.wait_timeout_s
         while self.wait_for_subscribers and not self._stop.is_set() and any(
                 self._topic_publishers[t].get_subscription_count() < self.wait_for_subscribers for t in images):
