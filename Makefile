@@ -39,7 +39,7 @@ bench-raster: setup
 	$(PY) -m bench.bench_raster
 
 # The whole turn on room3, office3, room3n1, office3n1 at 320x240, rigsplat and the
-# SplaTAM-like baseline: about 5 s a frame, so well over an hour on this machine.
+# SplaTAM-like baseline: about 3.6 s a frame alone (bench/results/profile.json), so well over an hour.
 bench-slam: setup
 	$(PY) -m bench.bench_slam
 

@@ -533,6 +533,21 @@ def _by(renders: list, kernel: dict, frames: int, key: Callable[[str], str]) -> 
             for name in _ordered(set(groups) | set(kernels))}
 
 
+def accuracy(metrics: dict) -> dict:
+    """The same run's pose and map figures, beside its speed (None where the source has no truth)."""
+    trajectory = metrics.get("trajectory") or {}
+    views = (metrics.get("views") or {}).get("summary") or {}
+
+    def cm(entry):
+        return None if not entry else round(100 * entry["rmse_m"], 4)
+    return {"ate_cm_mid_first_pose_known": cm(trajectory.get("mid_unaligned")),
+            "rot_err_deg": (trajectory.get("rotation") or {}).get("rmse_deg"),
+            "psnr_db_keyframes": (views.get("keyframe") or {}).get("psnr_db"),
+            "psnr_db_other": (views.get("non_keyframe") or {}).get("psnr_db"),
+            "ssim_keyframes": (views.get("keyframe") or {}).get("ssim"),
+            "depth_l1_cm_keyframes": (views.get("keyframe") or {}).get("depth_l1_cm")}
+
+
 def summarise(profiler: Profiler, metrics: dict, wall: float, source_open_s: float, region_cost: float,
               facts: dict, config, backend: str, threads: int) -> dict[str, Any]:
     frames = profiler.frames
@@ -593,6 +608,7 @@ def summarise(profiler: Profiler, metrics: dict, wall: float, source_open_s: flo
         },
         "peak_rss_mb": round(_peak_rss_mb(), 1),
         "gaussians_end": metrics.get("gaussians"),
+        "accuracy": accuracy(metrics),
         "run": {"frames_processed": metrics.get("frames_processed"),
                 "frames_skipped": metrics.get("frames_skipped"),
                 "keyframes": sum(1 for f in frames if f.extra.get("kind") == "keyframe"),

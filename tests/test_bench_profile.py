@@ -85,6 +85,8 @@ def test_the_profile_of_a_tiny_simulated_run(tmp_path):
         assert renders["all"]["backward_kernel_calls"] > 0 and renders["all"]["backward_kernel_s"] > 0
     assert result["peak_rss_mb"] > 100 and result["gaussians_end"] == frames["gaussians_map"][-1] > 0
     assert max(frames["peak_rss_mb"]) <= result["peak_rss_mb"]
+    accuracy = result["accuracy"]       # the speed comes with the same run's accuracy
+    assert accuracy["ate_cm_mid_first_pose_known"] is not None and accuracy["psnr_db_keyframes"] > 10
     # Nothing patched is left behind.
     after = (render, mapping.render, mapping.Mapper.optimise, runner.SequenceRun.step, runner.evaluation_views)
     assert all(a is b for a, b in zip(before, after))
