@@ -126,3 +126,22 @@ def test_after_a_loop_closure_the_map_is_refined_over_the_frames_the_correction_
     assert len(visited) == 6 and set(visited) == {5, 7, 10}           # the stored frames that moved
     assert result.seconds["refine_map"] > 0
     np.testing.assert_allclose(builder.poses[7], shifted[7])
+
+
+def test_a_fixed_refinement_count_follows_every_frame_so_a_replay_stays_deterministic():
+    source = simulated("room", 3.0, None, 6, 96, 72, 0)
+    config = SlamConfig.from_dict({"loop": {"enabled": False}, "mapping": {
+        "iterations": 1, "iterations_keyframe": 1, "refine_end_seconds": 0, "refine_per_frame": 3}})
+    slam = RigSlam(source.rig, config)
+    steps = []
+    refine = slam.builder.revisits.refine
+
+    def recording(*args, **kwargs):
+        report = refine(*args, **kwargs)
+        steps.append(report.steps)
+        return report
+
+    slam.builder.revisits.refine = recording
+    for frame in source.frames():
+        slam.process(frame, frame.T_world_rig_gt if not slam.poses else None)
+    assert steps == [3] * 6

@@ -256,13 +256,12 @@ class MapBuilder:
         kind = self.keyframes.add(frame, T)
         losses = self._map(frame, mapped, T, kind)
         self.poses[frame.index] = T
+        self.timestamps[frame.index] = frame.timestamp
+        self.motor_angles[frame.index] = frame.motor_angle
         if self.config.mapping.refine_per_frame:
             self.refine(RefineBudget(iterations=self.config.mapping.refine_per_frame))
         if frame.index % self.config.mapping.prune_every == 0:
             self.mapper.prune(self.map)
-        self.poses[frame.index] = T
-        self.timestamps[frame.index] = frame.timestamp
-        self.motor_angles[frame.index] = frame.motor_angle
         return added, kind, losses
 
     def apply_loop(self, proposal: LoopClosureResult) -> LoopClosureResult:
