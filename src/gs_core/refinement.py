@@ -13,7 +13,6 @@ the frames whose poses moved, and per frame (a fixed count, so a replay stays de
 """
 from __future__ import annotations
 
-import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -29,7 +28,6 @@ from .mapping import Mapper, MappingTarget, camera_weight, frame_target
 from .rig import Rig
 from .views import frame_views
 
-log = logging.getLogger("rigsplat.refine")
 REVISIT_MODES = ("random", "stalest")
 REVISIT_UPDATES = ("novel", "all")
 
