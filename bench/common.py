@@ -183,11 +183,16 @@ CLAIMS: dict[str, Claims] = {
     )),
     "transport": Claims("runs", ("fastdds_profile", "width", "height"), (
         Figure("frames_sent", "frames sent", 0),
+        Figure("repeats", "runs", 0),
         Figure("images_lost", "images lost", 0),
         Figure("lost_fraction", "lost fraction", 3, at_most=(1.0, 0.005),
                where=(("fastdds_profile", "rigsplat (64 MB shared memory)"),)),
         Figure("latency_ms_p50", "latency p50 (ms)", 1, at_most=(3.0, 1.0)),
-        Figure("latency_ms_p95", "latency p95 (ms)", 1),
+        Figure("latency_ms_p95", "latency p95 (ms)", 1, at_most=(1.0, 15.0),
+               where=(("fastdds_profile", "rigsplat (64 MB shared memory)"),)),
+        Figure("latency_ms_p95_first_frames", "p95 first 10 frames (ms)", 1),
+        Figure("latency_ms_p95_later_frames", "p95 later frames (ms)", 1),
+        Figure("build_ms_p50", "building a frame's 6 messages, p50 (ms)", 1),
     )),
 }
 # The results file each claim is read from (a claim's own name where absent).

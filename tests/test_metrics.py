@@ -82,6 +82,38 @@ def test_ssim_gradient_is_finite_and_matches_finite_differences():
     assert torch.autograd.gradcheck(lambda x: ssim(x, b), (a.detach().clone().requires_grad_(),))
 
 
+@pytest.mark.parametrize("dtype, value_tol, grad_tol", [(torch.float64, 1e-12, 1e-12), (torch.float32, 1e-6, 1e-4)])
+def test_fused_ssim_gives_the_reference_value_and_gradient(monkeypatch, dtype, value_tol, grad_tol):
+    """The compiled kernel the mapping loss takes (one (H, W, C) CPU pair) computes
+    ssim_map's rule: same mean, same gradient as autograd through the reference."""
+    calls = []
+    module = metrics._fused_ssim_module()
+    assert module is not None, "the compiled kernels are built by make setup"
+
+    class Spy:
+        def mean_ssim(self, *args):
+            calls.append(args[2])
+            return module.mean_ssim(*args)
+
+    monkeypatch.setattr(metrics, "_fused_ssim_module", lambda: Spy())
+    a, b = _images((37, 53, 3), 0.15, seed=11, dtype=dtype)
+    a.requires_grad_(True)
+    fused = ssim(a, b)
+    (fused_grad,) = torch.autograd.grad(2.0 * fused, a)
+    reference = ssim_map(a, b).mean()
+    (reference_grad,) = torch.autograd.grad(2.0 * reference, a)
+    assert calls == [True]
+    assert float(fused) == pytest.approx(float(reference), abs=value_tol)
+    scale = float(reference_grad.abs().max())
+    assert float((fused_grad - reference_grad).abs().max()) <= grad_tol * scale
+    with torch.no_grad():
+        assert float(ssim(a, b)) == pytest.approx(float(reference), abs=value_tol)
+    assert calls == [True, False]
+    ssim(a, b, torch.ones(37, 53, dtype=torch.bool))        # masked: the reference path
+    ssim(a[None], b[None])                                  # batched: the reference path
+    assert calls == [True, False]
+
+
 def test_ssim_mask_selects_window_centres():
     a, b = _images((30, 40, 3), 0.2, seed=6)
     b[:, :24] = a[:, :24]                   # identical left part, noisy right part

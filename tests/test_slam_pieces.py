@@ -178,6 +178,34 @@ def test_mapping_lowers_the_mapping_loss():
     assert losses[-1] < 0.8 * losses[0], losses
 
 
+@pytest.mark.parametrize("share, iterations, expected", [
+    (0, 4, [4, 4, 4, 4]),      # every target every iteration (the paper's schedule)
+    (1, 6, [6, 2, 2, 2]),      # one other target a step, in turn
+    (2, 3, [3, 2, 2, 2]),
+    (1, 2, [2, 2, 1, 1]),      # too few steps for one a step: each still renders once
+    (5, 2, [2, 2, 2, 2]),      # more than there are: all
+])
+def test_targets_per_iteration_takes_the_others_in_turn_and_each_at_least_once(monkeypatch, share, iterations,
+                                                                                expected):
+    import gs_core.mapping as mapping
+    from gs_core.mapping import MappingTarget
+    _, (frame,), (views,), config, gmap, mapper = room_with_mapper(1, 48, 36, cameras=("mid",))
+    mapper.densify(gmap, views, frame.T_world_rig_gt, 0, frame.timestamp)
+    mapper.config.targets_per_iteration = share
+    targets = [MappingTarget([views["mid"]], frame.T_world_rig_gt.copy(), [1.0]) for _ in range(4)]
+    rendered = []
+    real_render = mapping.render
+
+    def counting(gaussians, cameras, T_world_rig, **kwargs):
+        rendered.append(next(i for i, t in enumerate(targets) if t.T_world_rig is T_world_rig))
+        return real_render(gaussians, cameras, T_world_rig, **kwargs)
+
+    monkeypatch.setattr(mapping, "render", counting)
+    losses = mapper.optimise(gmap, targets, iterations)
+    assert len(losses) == iterations
+    assert [rendered.count(i) for i in range(4)] == expected
+
+
 def test_a_target_with_trainable_gaussians_renders_all_and_changes_only_those():
     """The anti-forgetting rule with forgetting_render 'all': history Gaussians occlude and
     blend as usual but keep their parameters; only the trainable (novel) ones move."""
@@ -205,7 +233,7 @@ def test_detail_densification_back_projects_every_pixel_where_the_colour_changes
     color = torch.zeros(24, 32, 3)
     color[:, 16:] = 1.0                               # one vertical edge between columns 15 and 16
     view = View(rig.camera("mid"), color, torch.full((24, 32), 2.0))
-    (coarse, k), = sample_grids(view, DensifyConfig(subsample=2))
+    (coarse, k), = sample_grids(view, DensifyConfig(subsample=2, detail_gradient=0.0))   # the paper's grid
     assert k == 2.0 and int(coarse.sum()) == 12 * 16
     (coarse, k), (fine, one) = sample_grids(view, DensifyConfig(subsample=2, detail_gradient=0.1))
     assert (k, one) == (2.0, 1.0)

@@ -188,6 +188,13 @@ class MappingConfig:
     # What a stalest-first revisit may change: "novel" (the paper's rule for views that hold
     # history and novel Gaussians) or "all".
     revisit_updates: str = "all"
+    # How many of a frame's other targets (the overlapping keyframe, the revisits) join each
+    # mapping iteration beside the frame itself, taken in turn; 0: all of them, every
+    # iteration (the paper's schedule). Measured, 320x240, first 40 frames, end-of-scan
+    # refinement 400 steps, keyframe PSNR: room3 35.18 (0) -> 34.87 dB (1), office3 33.63 ->
+    # 33.23 dB, for half the mapping renders (1.4-2.1x less mapping time, loaded machine);
+    # with densify.detail_gradient 0.1 beside it 35.71 and 34.87 dB.
+    targets_per_iteration: int = 1
     # Map refinement (stalest first, one stored frame per step): steps after every frame
     # (a fixed count keeps a replay deterministic), and at the end of a scan (`rigsplat run`,
     # `rigsplat launch`, /gs_loop/optimise) within seconds and, if non-zero, steps.
@@ -205,8 +212,11 @@ class DensifyConfig:
     depth_error_factor: float = 50.0      # ... or where the observation is nearer by > 50 x median error
     subsample: int = 2                    # back-project every n-th pixel (radius grows to match)
     # Where the colour changes by more than this per pixel (0..1), every pixel, one pixel wide
-    # (0: off; mapping.sample_grids).
-    detail_gradient: float = 0.0
+    # (0: off, the paper's uniform grid; mapping.sample_grids). Measured with
+    # mapping.targets_per_iteration 1, first 40 frames, keyframe PSNR: room3 34.87 (off) ->
+    # 35.71 dB, office3 33.23 -> 34.87 dB (SSIM 0.962 -> 0.971, depth L1 0.21 -> 0.18 cm);
+    # office3's whole turn (all targets every iteration): 256k -> 384k Gaussians.
+    detail_gradient: float = 0.1
     initial_opacity: float = 0.5
     max_depth: float = 8.0                # metres: beyond this, depth is not trusted
 
@@ -319,7 +329,7 @@ class SlamConfig:
 def baseline_splatam_like() -> SlamConfig:
     """The comparison baseline: the middle camera only (tracked, densified and mapped),
     render-and-compare tracking at constant velocity of the pose, the whole map rendered (no
-    timestamps), no loop."""
+    timestamps), no loop, SplaTAM's uniform densification grid."""
     from .rig import MIDDLE_CAMERA
     config = SlamConfig()
     config.tracking.method = "render"
@@ -329,6 +339,7 @@ def baseline_splatam_like() -> SlamConfig:
     config.loop.enabled = False
     config.loop.timestamps = False
     config.mapping.anti_forgetting = False
+    config.densify.detail_gradient = 0.0
     return config
 
 
@@ -391,6 +402,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "mapping.lr_scales": _POSITIVE_RATE, "mapping.overlap_threshold": _FRACTION, "mapping.prune_every": (1, 100_000),
     "mapping.min_opacity": _FRACTION, "mapping.max_scale": (1e-6, 100.0),
     "mapping.max_unseen_frames": (1, 100_000), "mapping.revisits_min": (0, 1000),
+    "mapping.targets_per_iteration": (0, 1000),
     "mapping.refine_per_frame": _ITERATIONS, "mapping.refine_end_seconds": (0.0, 86_400.0),
     "mapping.refine_end_iterations": (0, 10_000_000), "loop.refine_moved_m": (0.0, 100.0),
     "densify.silhouette_threshold": _FRACTION, "densify.depth_error_factor": (0.0, 1e6),

@@ -125,7 +125,17 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask=None) -> torch.Tensor:
 
     mask: (H, W) (or (B, H, W) for a batch) bool; the mean covers the map entries whose
     window centre pixel is selected. NaN for an image whose mask selects no such pixel.
+
+    One unmasked (H, W, C) pair of CPU images, of which only `a` may need a gradient (the
+    mapping loss's case), goes to the compiled kernel (raster/ssim_kernel.cpp), which
+    computes this same rule with its gradient in one pass, about 4x faster; everything else,
+    or a tree whose kernels are not built, takes ssim_map.
     """
+    if mask is None and _fused_ssim_applies(a, b):
+        fused = _fused_ssim_module()
+        if fused is not None:
+            _check_pair(a, b)
+            return _FusedSsim.apply(a, b, fused, torch.is_grad_enabled() and a.requires_grad)
     values = ssim_map(a, b)
     if mask is not None:
         m = SSIM_MARGIN
@@ -134,6 +144,34 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask=None) -> torch.Tensor:
             mask = mask[..., None]
     per_image = tuple(range(1, values.ndim)) if a.ndim == 4 else None
     return masked_mean(values, mask, per_image)
+
+
+def _fused_ssim_applies(a: torch.Tensor, b: torch.Tensor) -> bool:
+    return (a.ndim == 3 and a.shape == b.shape and a.device.type == "cpu" and b.device.type == "cpu"
+            and a.dtype == b.dtype and a.dtype in (torch.float32, torch.float64)
+            and min(a.shape[:2]) >= SSIM_WINDOW and not b.requires_grad)
+
+
+@functools.cache
+def _fused_ssim_module():
+    from .raster.cpu_backend import RasterizerNotBuilt, load_extension
+    try:
+        return load_extension()
+    except RasterizerNotBuilt:
+        return None
+
+
+class _FusedSsim(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, a, b, module, with_grad):
+        outputs = module.mean_ssim(a.contiguous(), b.contiguous(), with_grad)
+        ctx.save_for_backward(outputs[1] if len(outputs) > 1 else None)
+        return outputs[0]
+
+    @staticmethod
+    def backward(ctx, grad_value):
+        (grad_a,) = ctx.saved_tensors
+        return grad_value * grad_a, None, None, None
 
 
 # --- PSNR and depth -----------------------------------------------------------------------

@@ -2,6 +2,8 @@
 that shuts down cleanly on SIGINT / SIGTERM."""
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
 import sys
 import threading
@@ -62,6 +64,34 @@ def from_rclpy(message):
     return rosmsg.deserialize(serialize_message(message), rclpy_typename(message))
 
 
+# glibc malloc: a freed block above the mmap threshold (128 kB, raised by glibc to the largest
+# block freed so far) goes back to the kernel, and so does a free heap top above twice that.
+# An image message (0.9 MB at 640x480 rgb8, a rig frame 4.6 MB) is allocated and freed on
+# every take and publish (rmw's serialised buffer, the Python bytes), so each one was mapped
+# afresh and every page of it faulted on its first write: on the subscriber of
+# bench/bench_transport.py, 1.3 s of system time per 1800 images (10 s at 30 Hz), 0.15 s with
+# the thresholds below. Sizes up to 16 MB stay on the heap and up to 64 MB of freed heap is kept.
+MALLOC_MMAP_THRESHOLD = 16 << 20
+MALLOC_TRIM_THRESHOLD = 64 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3          # glibc's mallopt parameters
+
+
+def keep_message_buffers() -> bool:
+    """Make glibc's malloc keep freed message-sized blocks mapped (MALLOC_MMAP_THRESHOLD,
+    MALLOC_TRIM_THRESHOLD). Whoever set MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ in
+    the environment keeps theirs. False where there is no glibc mallopt (musl, macOS) or it
+    was left alone."""
+    if os.environ.get("MALLOC_MMAP_THRESHOLD_") or os.environ.get("MALLOC_TRIM_THRESHOLD_"):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD)) and \
+        bool(mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD))
+
+
 def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None = None,
              on_ready: Callable[[Node], None] | None = None) -> int:
     """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive.
@@ -79,6 +109,7 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     if parameters is not None and ("--help" in own or "-h" in own):
         print(parameter_help(program, parameters), end="")
         return 0
+    keep_message_buffers()
     rclpy.init(args=argv)
     try:
         node = make_node()

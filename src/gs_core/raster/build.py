@@ -1,7 +1,9 @@
-"""Builds the compiled CPU rasterizer: `python -m gs_core.raster.build` (run by `make setup`).
+"""Builds the compiled CPU kernels: `python -m gs_core.raster.build` (run by `make setup`).
+
+The kernels are the rasterizer and the fused SSIM of the mapping loss.
 
 The extension lands in <repo>/build/raster_ext/<name>/<name>.so (or under
-$RIGSPLAT_BUILD_DIR/raster_ext), where <name> hashes the source, the compiler flags, torch,
+$RIGSPLAT_BUILD_DIR/raster_ext), where <name> hashes the sources, the compiler flags, torch,
 Python and the CPU's instruction set (the code is compiled for this machine with
 -march=native): a stale or foreign build is never loaded, and rebuilding an unchanged tree
 costs nothing.
@@ -18,7 +20,8 @@ from pathlib import Path
 
 import torch
 
-SOURCE = Path(__file__).with_name("cpu_kernel.cpp")
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("cpu_kernel.cpp", "ssim_kernel.cpp"))
+HEADERS = (Path(__file__).with_name("ssim_kernel.h"),)
 # -ffp-contract=off: the backward recomputes the forward's coverage tests and must get
 # bit-identical answers, which fused multiply-adds chosen per call site would not guarantee.
 CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fopenmp")
@@ -44,7 +47,8 @@ def _cpu_features() -> str:
 
 def module_name() -> str:
     digest = hashlib.sha256()
-    digest.update(SOURCE.read_bytes())
+    for source in SOURCES + HEADERS:
+        digest.update(source.read_bytes())
     digest.update(" ".join(CFLAGS + LDFLAGS).encode())
     digest.update(f"{torch.__version__} {sys.version_info[:2]} {_cpu_features()}".encode())
     return f"gs_raster_{digest.hexdigest()[:12]}"
@@ -64,7 +68,7 @@ def build(verbose: bool = False) -> Path:
 
     name = module_name()
     path.parent.mkdir(parents=True, exist_ok=True)
-    load(name=name, sources=[str(SOURCE)], extra_cflags=list(CFLAGS), extra_ldflags=list(LDFLAGS),
+    load(name=name, sources=[str(source) for source in SOURCES], extra_cflags=list(CFLAGS), extra_ldflags=list(LDFLAGS),
          build_directory=str(path.parent), verbose=verbose)
     for stale in build_root().iterdir():
         if stale.is_dir() and stale.name != name:

@@ -19,6 +19,8 @@
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 
+#include "ssim_kernel.h"
+
 #include <algorithm>
 #include <array>
 #include <atomic>
@@ -734,5 +736,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
         "Render one camera: [color, depth, silhouette] (+ the state backward needs)");
   m.def("backward", &backward, py::call_guard<py::gil_scoped_release>(),
         "Gradients [means, scales, colors, opacities, viewmat] of one camera's render");
+  m.def("mean_ssim", &ssim_kernel::mean_ssim, py::call_guard<py::gil_scoped_release>(),
+        "[mean SSIM] (+ its gradient with respect to the first image) of two (H, W, C) images");
   m.attr("TILE_SIZE") = kTile;
 }
