@@ -16,7 +16,7 @@ then writes the wall-clock stamp into its CDR header and publishes it; the messa
 in the same order and pace as when the stamp was taken before building. The serialiser is
 run once before the first frame (rosbags generates its code on the first call: 70-240 ms,
 which the first frame's images used to carry). Both processes keep freed message buffers
-mapped as the nodes do (rosutil.keep_message_buffers), and the subscriber spins a
+mapped as the launched nodes do (rosutil.keep_message_buffers), and the subscriber spins a
 SingleThreadedExecutor as rosutil.run_node does. Each configuration runs `repeats` times:
 a row has the images lost over all its runs and the median over runs of each latency
 figure, the first 10 frames (warm-up) and the later ones also apart; `repeat_runs` lists

@@ -50,3 +50,11 @@ def test_freed_message_buffers_stay_mapped():
 def test_a_malloc_setting_in_the_environment_is_left_alone():
     applied, _ = _churn("keep", MALLOC_TRIM_THRESHOLD_="131072")
     assert applied == "False"
+
+
+def test_the_launcher_environment_carries_the_thresholds_unless_the_user_set_one():
+    from rigsplat.ros_env import MALLOC_MMAP_THRESHOLD, ros_environment
+    env = ros_environment(base={})
+    assert env["MALLOC_MMAP_THRESHOLD_"] == str(MALLOC_MMAP_THRESHOLD) and int(env["MALLOC_TRIM_THRESHOLD_"]) > 0
+    mine = ros_environment(base={"MALLOC_TRIM_THRESHOLD_": "131072"})
+    assert mine["MALLOC_TRIM_THRESHOLD_"] == "131072" and "MALLOC_MMAP_THRESHOLD_" not in mine

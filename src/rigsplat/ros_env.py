@@ -30,6 +30,12 @@ def _is_ours(profile: str | None) -> bool:
         return False
 
 
+# glibc malloc thresholds for every process the launcher starts (see rosutil.keep_message_buffers
+# for the measurement): image-sized blocks stay on the heap instead of being mapped afresh.
+MALLOC_MMAP_THRESHOLD = 16 << 20
+MALLOC_TRIM_THRESHOLD = 64 << 20
+
+
 def ros_environment(domain_id: int | None = None, localhost_only: bool = False,
                     ros_home: str | os.PathLike | None = None,
                     base: dict[str, str] | None = None, transport: str = "shm") -> dict[str, str]:
@@ -52,6 +58,9 @@ def ros_environment(domain_id: int | None = None, localhost_only: bool = False,
     for name in _PROFILE_VARIABLES:
         env[name] = profile
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if not (env.get("MALLOC_MMAP_THRESHOLD_") or env.get("MALLOC_TRIM_THRESHOLD_")):
+        env["MALLOC_MMAP_THRESHOLD_"] = str(MALLOC_MMAP_THRESHOLD)
+        env["MALLOC_TRIM_THRESHOLD_"] = str(MALLOC_TRIM_THRESHOLD)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     if localhost_only:

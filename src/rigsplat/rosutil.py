@@ -15,6 +15,8 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
+from .ros_env import MALLOC_MMAP_THRESHOLD, MALLOC_TRIM_THRESHOLD
+
 # Sensor streams: best effort, keep last (a late image is worth less than the next one).
 SENSOR_QOS = qos_profile_sensor_data
 # Frames in lockstep replay and acknowledgements: nothing may be lost.
@@ -71,8 +73,8 @@ def from_rclpy(message):
 # afresh and every page of it faulted on its first write: on the subscriber of
 # bench/bench_transport.py, 1.3 s of system time per 1800 images (10 s at 30 Hz), 0.15 s with
 # the thresholds below. Sizes up to 16 MB stay on the heap and up to 64 MB of freed heap is kept.
-MALLOC_MMAP_THRESHOLD = 16 << 20
-MALLOC_TRIM_THRESHOLD = 64 << 20
+# The nodes get them from the environment the launcher gives them (ros_env.ros_environment);
+# this sets them in a running process (the transport benchmark's).
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3          # glibc's mallopt parameters
 
 
@@ -109,7 +111,6 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     if parameters is not None and ("--help" in own or "-h" in own):
         print(parameter_help(program, parameters), end="")
         return 0
-    keep_message_buffers()
     rclpy.init(args=argv)
     try:
         node = make_node()
