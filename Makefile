@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bags clean
+.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -23,7 +23,7 @@ readme: setup
 	$(PY) scripts/parameter_tables.py
 	$(PY) scripts/readme_figures.py
 
-bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile
+bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -51,6 +51,12 @@ bench-ablation: setup
 # Other runs: make bench-profile PROFILE_ARGS="--sequence bags/sample_room3_160x120 --threads 1".
 bench-profile: setup
 	$(PY) -m bench.bench_profile $(PROFILE_ARGS)
+
+# The node suite's speed on the demo bag: `rigsplat run` (offline), `rigsplat launch --lockstep`
+# alone, and the launch beside one competing single-threaded process (bench/results/suite.json).
+# Other runs: make bench-suite SUITE_ARGS="--repeats 3 --node-threads default 2".
+bench-suite: setup
+	$(PY) -m bench.bench_suite $(SUITE_ARGS)
 
 # Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
 bags: setup

@@ -16,11 +16,15 @@ import time
 
 import numpy as np
 import rclpy
+from rclpy.duration import Duration
 
 import fuzz_cdr          # beside this script
 from gs_conversions import rosmsg
 from gs_conversions.sources import from_path
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, to_rclpy
+
+MATCH_TIMEOUT_S = 60.0
+ACK_TIMEOUT_S = 60.0
 
 
 def main() -> int:
@@ -47,15 +51,35 @@ def fuzz(node, frame, rig) -> dict[str, int]:
     for name, (topic, typename, data) in fuzz_cdr.samples(frame, rig).items():
         qos = LATCHED_QOS if name == "calibration" else RELIABLE_QOS
         publisher = node.create_publisher(message_type(typename), topic, qos)
-        time.sleep(0.5)                     # matched before the first sample goes out
+        wait_for_readers(node, publisher, topic)
         for kind, payload in fuzz_cdr.mutations(data, typename, rig, rng):
             publisher.publish(payload)
             counts[f"{name}/{kind}"] = counts.get(f"{name}/{kind}", 0) + 1
             time.sleep(0.05)
-        time.sleep(0.5)
+        # Destroyed with samples unacknowledged, a reliable writer takes them back from a busy
+        # reader's queue: the count would then depend on the machine's load.
+        if not publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
+            raise SystemExit(f"fuzz_slam_inputs: {topic}: not acknowledged within {ACK_TIMEOUT_S} s")
         # Latched: a node started later must not get the fuzzer's last calibration.
         node.destroy_publisher(publisher)
     return counts
+
+
+def wait_for_readers(node, publisher, topic: str) -> None:
+    """Until every node subscribed to the topic has matched the new writer: on a loaded
+    machine discovery takes longer than any fixed sleep, and what goes out before a reader
+    matched never reaches it."""
+    deadline = time.monotonic() + MATCH_TIMEOUT_S
+    seen, since = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        readers = node.count_subscribers(topic)
+        if readers != seen:                 # the graph is still learning of readers
+            seen, since = readers, time.monotonic()
+        if readers and publisher.get_subscription_count() >= readers and time.monotonic() - since > 1.0:
+            return
+        time.sleep(0.05)
+    raise SystemExit(f"fuzz_slam_inputs: {topic}: {publisher.get_subscription_count()} of "
+                     f"{node.count_subscribers(topic)} readers matched within {MATCH_TIMEOUT_S} s")
 
 
 def refused_services(node, frame) -> dict[str, list]:

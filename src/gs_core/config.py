@@ -298,7 +298,7 @@ class LoopConfig:
 class SlamConfig:
     device: str = "auto"                  # auto | cpu | cuda
     backend: str = "auto"                 # rasterizer: auto | cpu | reference | gsplat
-    threads: int = 0                      # torch threads; 0: all cores (`rigsplat run`), half of them per node (suite)
+    threads: int = 0                      # torch threads; 0: follow the free cores (gs_core/threads.py)
     max_frames: int = 0                   # 0 = the whole sequence
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)

@@ -71,8 +71,10 @@ class GaussianMap:
         groups = [{"name": name, "params": [getattr(self, name)], "lr": rate}
                   for name, rate in lr.items()]
         # eps as in 3DGS / SplaTAM: per-Gaussian gradients are tiny, and the default 1e-8
-        # would swamp their second moments and stall the update.
-        return torch.optim.Adam(groups, eps=1e-15)
+        # would swamp their second moments and stall the update. fused: one kernel for the
+        # whole update (355k Gaussians on 2 CPU threads: 7.7 -> 1.2 ms a step, the same
+        # values to float rounding); a mapping frame takes 8-20 steps, the refinement 400.
+        return torch.optim.Adam(groups, eps=1e-15, fused=True)
 
     # --- adding and removing ------------------------------------------------------------
     def append(self, means: torch.Tensor, log_scales: torch.Tensor, colors: torch.Tensor,

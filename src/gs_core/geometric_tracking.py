@@ -56,6 +56,21 @@ class CameraGeometry:
     gradient: torch.Tensor    # (H, W, 2): d/du, d/dv
 
     stack: torch.Tensor       # (H, W, 7): points, normals, validity in one tensor (bilinear association)
+    shading: torch.Tensor     # (H, W, 3): intensity and gradient in one tensor (photometric sampling)
+
+    def selected(self) -> "ValidPixels":
+        return ValidPixels(self.points[self.valid], self.normals[self.valid], self.smooth_depth[self.valid],
+                           self.intensity[self.valid])
+
+
+@dataclass
+class ValidPixels:
+    """A current frame's valid pixels of one camera and level, gathered once for all the
+    level's iterations (and not kept: the frame becomes a reference, which needs none)."""
+    points: torch.Tensor      # (N, 3)
+    normals: torch.Tensor     # (N, 3)
+    smooth_depth: torch.Tensor
+    intensity: torch.Tensor
 
 
 def camera_geometry(view: View, config: TrackingConfig) -> CameraGeometry:
@@ -83,13 +98,16 @@ def camera_geometry(view: View, config: TrackingConfig) -> CameraGeometry:
     valid[0, :] = valid[-1, :] = False
     valid[:, 0] = valid[:, -1] = False
     grey = view.color.mean(dim=-1).to(depth.dtype)
-    gradient = torch.zeros((H, W, 2), dtype=depth.dtype, device=depth.device)
-    gradient[:, 1:-1, 0] = 0.5 * (grey[:, 2:] - grey[:, :-2])
-    gradient[1:-1, :, 1] = 0.5 * (grey[2:] - grey[:-2])
+    shading = torch.zeros((H, W, 3), dtype=depth.dtype, device=depth.device)
+    shading[..., 0] = grey
+    shading[:, 1:-1, 1] = 0.5 * (grey[:, 2:] - grey[:, :-2])
+    shading[1:-1, :, 2] = 0.5 * (grey[2:] - grey[:-2])
     normals = torch.where(valid[..., None], normals, torch.zeros_like(normals))
-    # points and normals are views of the stack: a kept reference frame holds them once.
+    # points and normals are views of the stack (intensity and gradient of shading): a kept
+    # reference frame holds them once.
     stack = torch.cat([points, normals, valid[..., None].to(points.dtype)], dim=-1)
-    return CameraGeometry(cam, stack[..., :3], stack[..., 3:6], valid, smooth[..., 2], grey, gradient, stack)
+    return CameraGeometry(cam, stack[..., :3], stack[..., 3:6], valid, smooth[..., 2], shading[..., 0],
+                          shading[..., 1:], stack, shading)
 
 
 def _away_from_edges(depth: torch.Tensor, jump: float, radius: int) -> torch.Tensor:
@@ -223,10 +241,11 @@ class GeometricTracker:
         result = TrackingResult(T)
         for factor, iterations in zip(c.icp_factors, c.icp_iterations):
             now = current.geometry(factor)
+            selected = {name: now[name].selected() for name in self.camera_names}
             refs = [ref.geometry(factor) for ref in references]
             converged = False
             for _ in range(iterations):
-                normal = self._normal_equations(now, refs, references, T)
+                normal = self._normal_equations(now, selected, refs, references, T)
                 if normal.pixels < MIN_LEVEL_PAIRS:
                     break
                 H, g = normal.H, normal.g
@@ -250,8 +269,9 @@ class GeometricTracker:
         result.T_world_rig = T
         return result
 
-    def _normal_equations(self, now: dict[str, CameraGeometry], refs: list[dict[str, CameraGeometry]],
-                          references: list[RigDepthFrame], T_world_rig: np.ndarray) -> _Normal:
+    def _normal_equations(self, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
+                          refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
+                          T_world_rig: np.ndarray) -> _Normal:
         c = self.config
         H = np.zeros((6, 6))
         g = np.zeros(6)
@@ -259,9 +279,9 @@ class GeometricTracker:
         for name in self.camera_names:
             geometry = now[name]
             T_base_cam = geometry.camera.T_base_cam
-            p_cam = geometry.points[geometry.valid]
-            n_cam = geometry.normals[geometry.valid]
-            sigma_now = self._sigma(geometry.smooth_depth[geometry.valid])
+            current = selected[name]
+            p_cam, n_cam = current.points, current.normals
+            sigma_now = self._sigma(current.smooth_depth)
             if p_cam.shape[0] == 0:
                 continue
             dtype, device = p_cam.dtype, p_cam.device
@@ -315,13 +335,13 @@ class GeometricTracker:
                 pixels += int(ok.sum())
                 if c.icp_photometric_sigma > 0:
                     R_cam_rig = torch.as_tensor(R_world_ref.T @ T_world_rig[:3, :3], device=device)
-                    Hp, gp, costp = self._photometric(geometry, target, ok, p, q, R_cam_rig)
+                    Hp, gp, costp = self._photometric(current, target, ok, p, q, R_cam_rig)
                     H += Hp
                     g += gp
                     cost += costp
         return _Normal(H, g, cost / max(pixels, 1), pixels, chi2)
 
-    def _photometric(self, geometry: CameraGeometry, target: CameraGeometry, ok: torch.Tensor, p: torch.Tensor,
+    def _photometric(self, current: ValidPixels, target: CameraGeometry, ok: torch.Tensor, p: torch.Tensor,
                      q: torch.Tensor, R_cam_rig: torch.Tensor) -> tuple[np.ndarray, np.ndarray, float]:
         """Grey-level residuals of the pairs the depth term associated: the current pixel's grey
         against the reference image at the point's (continuous) projection. On a wall, depth
@@ -332,8 +352,8 @@ class GeometricTracker:
         z = p[:, 2]
         u = p[:, 0] / z * cam.fx + cam.cx
         v = p[:, 1] / z * cam.fy + cam.cy
-        sampled = _bilinear(torch.cat([target.intensity[..., None], target.gradient], dim=-1), u, v)
-        grey_now = geometry.intensity[geometry.valid][ok]
+        sampled = _bilinear(target.shading, u, v)
+        grey_now = current.intensity[ok]
         r = (sampled[:, 0] - grey_now).double()
         gu, gv = sampled[:, 1].double(), sampled[:, 2].double()
         keep = (gu * gu + gv * gv) > c.icp_photometric_min_gradient ** 2
@@ -365,10 +385,15 @@ def _bilinear(image: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Te
     H, W = image.shape[:2]
     u = u.clamp(0, W - 1.001)
     v = v.clamp(0, H - 1.001)
-    u0, v0 = u.floor().long(), v.floor().long()
+    u0, v0 = u.floor(), v.floor()
     fu, fv = (u - u0)[:, None], (v - v0)[:, None]
-    return ((1 - fu) * (1 - fv) * image[v0, u0] + fu * (1 - fv) * image[v0, u0 + 1]
-            + (1 - fu) * fv * image[v0 + 1, u0] + fu * fv * image[v0 + 1, u0 + 1])
+    # Rows of the flattened image by one index each: a third of the time of image[v, u]
+    # (the tracker's largest single cost, called per camera, reference and iteration).
+    flat = image.reshape(H * W, -1)
+    i = (v0 * W + u0).long()
+    top = torch.lerp(flat.index_select(0, i), flat.index_select(0, i + 1), fu)
+    bottom = torch.lerp(flat.index_select(0, i + W), flat.index_select(0, i + W + 1), fu)
+    return torch.lerp(top, bottom, fv)
 
 
 def _t(array: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:

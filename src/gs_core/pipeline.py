@@ -12,7 +12,6 @@ logic; whoever composes them only passes data along.
 from __future__ import annotations
 
 import logging
-import os
 from collections import Counter
 from dataclasses import dataclass
 
@@ -41,19 +40,6 @@ class FrameRejected(ValueError):
     def __init__(self, reason: str, detail: str):
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
-
-
-def apply_threads(config: SlamConfig, sharing: int | None = None) -> int:
-    """Torch's thread count for this process, which it returns: `threads` if set; with 0, the
-    cores divided among `sharing` processes that compute at once, or (sharing None) torch's
-    own choice, left as it is. The node suite's tracker and mapper run side by side
-    (sharing 2): each starting one thread per core oversubscribes the cores, and OpenMP then
-    runs small ops many times slower."""
-    if config.threads > 0:
-        torch.set_num_threads(config.threads)
-    elif sharing:
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // sharing))
-    return torch.get_num_threads()
 
 
 def pick_device(name: str) -> torch.device:

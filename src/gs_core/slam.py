@@ -18,9 +18,10 @@ from .config import SlamConfig
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .loop import LoopClosureResult, LoopDetector
-from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, apply_threads, pick_device
+from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, pick_device
 from .refinement import RefineBudget, RefineReport
 from .rig import Rig
+from .threads import CoreShare, apply_threads
 from .tracking import TrackingResult
 
 log = logging.getLogger("rigsplat.slam")
@@ -45,6 +46,7 @@ class RigSlam:
         self.rig = rig
         self.config = config or SlamConfig()
         apply_threads(self.config)
+        self.core_share = CoreShare.for_config(self.config)
         self.device = pick_device(self.config.device)
         self.builder = MapBuilder(rig, self.config, self.device)
         self.frontend = FrameTracker(rig, self.config, self.device)
@@ -75,6 +77,10 @@ class RigSlam:
 
     def process(self, frame: RigFrameData, T_world_rig0: np.ndarray | None = None) -> FrameResult | None:
         """Track and map one frame. Returns None (and counts why) if the frame is unusable."""
+        with self.core_share.working():
+            return self._process(frame, T_world_rig0)
+
+    def _process(self, frame: RigFrameData, T_world_rig0: np.ndarray | None) -> FrameResult | None:
         try:
             self.frontend.validate(frame)
         except FrameRejected as exc:
@@ -106,7 +112,13 @@ class RigSlam:
     def refine_end(self, progress=None) -> RefineReport:
         """The end-of-scan map refinement, within mapping.refine_end_seconds / _iterations."""
         c = self.config.mapping
-        return self.builder.refine(RefineBudget(c.refine_end_seconds, c.refine_end_iterations), progress=progress)
+
+        def adapting(report: RefineReport) -> None:
+            self.core_share.checkpoint()
+            if progress is not None:
+                progress(report)
+        with self.core_share.working():
+            return self.builder.refine(RefineBudget(c.refine_end_seconds, c.refine_end_iterations), progress=adapting)
 
     def _close(self, proposal: LoopClosureResult) -> LoopClosureResult:
         result = self.builder.apply_loop(proposal) if proposal.accepted else proposal

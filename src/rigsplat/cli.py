@@ -378,7 +378,8 @@ def cmd_launch(args) -> int:
                         domain_id=domain_id, localhost_only=not args.live,
                         allow_remote_reset=args.allow_remote_reset or not args.live,
                         stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport,
-                        mapper_netns=args.mapper_netns, lifecycle=args.lifecycle)
+                        mapper_netns=args.mapper_netns, lifecycle=args.lifecycle,
+                        node_log_level=args.node_log_level)
     except (LaunchError, DomainLockError) as exc:
         print(f"rigsplat launch: error: {exc}", file=sys.stderr)
         return 2
@@ -544,6 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--stop-grace", type=_seconds, default=60.0, metavar="S",
                         help="at the end, SIGKILL a node only after S seconds without progress in its log or "
                              "(the mapper) its outputs (default 60; a large map takes longer to save)")
+    launch.add_argument("--node-log-level", choices=("debug", "info", "warn", "error"), default=None,
+                        help="each node's own logger at this level (debug: the tracker's and the mapper's seconds "
+                             "per frame in their logs); default: the nodes' (info)")
     launch.add_argument("--out", type=Path, required=True)
     _overwrite_option(launch)
     launch.set_defaults(func=cmd_launch)

@@ -58,10 +58,15 @@ READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC:
 
 
 def node_command(module: str, parameters: dict[str, Any], params_file: str | None,
-                 namespace: str | None = None) -> list[str]:
+                 namespace: str | None = None, log_level: str | None = None) -> list[str]:
+    """log_level: the node's own logger at that level (debug: the tracker's and the mapper's
+    seconds per frame); rcl's and rmw's loggers stay as they are."""
     command = [sys.executable, "-m", f"{module}.node", "--ros-args"]
     if namespace:
         command += ["-r", f"__ns:={namespaced(namespace)}"]
+    if log_level:
+        logger = ".".join([*namespaced(namespace)[1:].split("/"), module] if namespace else [module])
+        command += ["--log-level", f"{logger}:={log_level}"]
     if params_file:
         command += ["--params-file", params_file]
     for key, value in parameters.items():
@@ -150,7 +155,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
            stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
            namespace: str | None = None, transport: str = "shm", mapper_netns: str | None = None,
-           lifecycle: bool = False) -> dict[str, Any]:
+           lifecycle: bool = False, node_log_level: str | None = None) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
@@ -164,6 +169,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     only), the other processes here; every process on a UDPv4-only profile naming the two
     addresses of the link between them (netns_addresses), written to OUT/fastdds_profile_netns.xml.
     lifecycle: lifecycle nodes, configured and activated by the launcher (see the module).
+    node_log_level: every node's own logger at that level (node_command).
     A run that cannot go on raises LaunchError."""
     if namespace:
         namespace = namespaced(namespace)
@@ -211,7 +217,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
 
     def start(name: str, parameters: dict) -> None:
         parameters = {**parameters, **({"lifecycle": True} if lifecycle else {}), **overrides.get(name, {})}
-        command = prefix.get(name, []) + node_command(name, parameters, params_file, namespace)
+        command = prefix.get(name, []) + node_command(name, parameters, params_file, namespace, node_log_level)
         processes[name] = subprocess.Popen(command, env=env,
                                            stdout=logs[name], stderr=subprocess.STDOUT)
         started_at[name] = time.monotonic()

@@ -4,6 +4,8 @@ on /diagnostics every second (every node: levels, input rates, silent inputs), t
 parameter and the rig from rig_driver's latched calibration."""
 from __future__ import annotations
 
+import contextlib
+
 import json
 import time
 from collections import Counter, deque
@@ -24,8 +26,8 @@ from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.config import ConfigError, SlamConfig
 from gs_core.durable import atomic_write_text
 from gs_core.map_sync import MapGap, MapReplica
-from gs_core.pipeline import apply_threads
 from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
+from gs_core.threads import CoreShare, apply_threads
 from rigsplat.health import HealthMonitor
 from rigsplat.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
 from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
@@ -266,7 +268,8 @@ class CountingNode(LifecycleNodeMixin, Node):
         """callback, with every exception it raises counted as a drop instead of ending the node."""
         def call(*args):
             try:
-                return callback(*args)
+                with self.work_window():
+                    return callback(*args)
             except (KeyboardInterrupt, SystemExit):
                 raise
             except Exception as exc:          # noqa: BLE001 - this is the boundary
@@ -274,6 +277,10 @@ class CountingNode(LifecycleNodeMixin, Node):
                 self.drop(f"error_{type(exc).__name__}", f"{where}: {exc!r}"[:500])
                 return None
         return call
+
+    def work_window(self):
+        """What a callback's work runs inside (SlamNode: its CoreShare window)."""
+        return contextlib.nullcontext()
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, expected: bool = False,
                             any_state: bool = False, **kwargs):
@@ -424,14 +431,29 @@ class SlamNode(CountingNode):
             self.config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
         except ConfigError as exc:
             raise SystemExit(str(exc)) from exc
-        # The tracker and the mapper compute at once; gs_loop mostly waits for them.
+        # Free-running, the tracker and the mapper compute at once (gs_loop mostly waits for
+        # them): each starts on half the cores, and with `threads: 0` follows what is free
+        # (in lockstep they take turns, and each then gets every core).
         self.torch_threads = apply_threads(self.config, sharing=2)
+        self.core_share = CoreShare.for_config(self.config, on_change=self._threads_changed)
+        self.get_logger().info(f"torch threads: {self.torch_threads} (threads {self.config.threads} in the config"
+                               f"{': following the free cores' if self.core_share.enabled else ''})")
         self.rig = None
         self._held: deque = deque()
         # Latched and sent once: taken in any state, or an inactive node would never get it.
         self._calibration_sub = self.create_subscription(message_type(names.STRING_TYPE),
                                                          self.params["calibration_topic"], self._on_calibration,
                                                          LATCHED_QOS, raw=True, any_state=True)
+
+    def work_window(self):
+        share = getattr(self, "core_share", None)
+        return share.working() if share is not None else contextlib.nullcontext()
+
+    def _threads_changed(self, threads: int, others_cores: float) -> None:
+        self.torch_threads = threads
+        self.counts["torch_threads_changed"] += 1
+        self.get_logger().info(f"torch threads: {threads} (other work took {others_cores:.2f} of "
+                               f"{self.core_share.cores} cores while this node computed)")
 
     def cleanup_node(self) -> None:
         self.rig = self.replica = None
