@@ -71,6 +71,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import RESULTS_DIR, machine_facts
+from gs_core.threads import machine_and_own_cpu_s
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BAG = REPO / "bags" / "sample_room3_160x120"
@@ -111,15 +112,11 @@ class OtherWork:
 
     @staticmethod
     def _sample() -> tuple[float, float] | None:
-        try:
-            fields = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-        except (OSError, ValueError):
+        sample = machine_and_own_cpu_s()
+        if sample is None:
             return None
-        # user nice system idle iowait irq softirq steal (guest time is inside user)
-        busy = (sum(fields[:8]) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
-        own = resource.getrusage(resource.RUSAGE_SELF)
         children = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return busy, own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+        return sample[0], sample[1] + children.ru_utime + children.ru_stime
 
 
 try:

@@ -2,7 +2,7 @@
 
 OpenMP's threads spin at every barrier. Two of them on a 2-core machine beside one busy
 process ran the node suite's 40-frame bag more than 10x slower than one thread did, while on
-an idle machine two threads are 1.4x faster than one. The count that wins therefore depends
+an idle machine two threads are 1.3-1.5x faster than one. The count that wins therefore depends
 on what else runs, and that changes: in lockstep the tracker and the mapper take turns (each
 may use every core), free-running they compute at once, and a robot runs other work beside
 them. `CoreShare` measures, over each window of this process's own work, the CPU time the
