@@ -170,6 +170,43 @@ def test_equal_depths_composite_in_index_order():
     torch.testing.assert_close(color, rasterize_reference(means, scales, red_first, opacities, view, INTR)[0])
 
 
+def test_a_large_map_mostly_out_of_view_renders_alike_on_any_thread_count():
+    """Only the visible Gaussians are kept after the projection, chunk by chunk in parallel:
+    the result must not depend on how the map was split, and equal depths still composite
+    in index order across chunks."""
+    gen = torch.Generator().manual_seed(7)
+    n = 40_000
+    view = _view(2, torch.float64)
+    p = _in_view(gen, n, 1.0, 5.0, margin=3.0)          # most of them beside the image
+    p[n // 2:, 2] *= -1                                   # half behind the camera
+    stack = [123, 20_001 - 1, 35_000 - n // 2]            # coincident, equal depth, far apart
+    p[stack] = torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)
+    scene = [_world(view, p), 0.01 + 0.05 * torch.rand(n, generator=gen, dtype=torch.float64),
+             torch.rand(n, 3, generator=gen, dtype=torch.float64),
+             0.2 + 0.7 * torch.rand(n, generator=gen, dtype=torch.float64), view]
+    scene[1][stack], scene[3][stack] = 0.2, 0.95
+    scene[2][stack] = torch.eye(3, dtype=torch.float64)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = outputs_and_grads(rasterize_cpu, scene, torch.float64)
+        torch.set_num_threads(2)
+        two = outputs_and_grads(rasterize_cpu, scene, torch.float64)
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(one[0] + one[1][:4], two[0] + two[1][:4]):
+        assert torch.equal(a, b)
+    visible = (one[1][2].abs().sum(dim=1) > 0).sum().item()
+    assert 0 < visible < n // 4                           # the case the compaction is for
+    centre = one[0][0][int(INTR.cy), int(INTR.cx)]
+    assert centre[0] > 5 * max(centre[1].item(), centre[2].item())   # index 123 (red) in front
+    ref = outputs_and_grads(rasterize_reference, scene, torch.float64)
+    for a, b in zip(one[0], ref[0]):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
+    for g, g_ref in zip(one[1][:4], ref[1][:4]):
+        assert_close_relative(g, g_ref, 1e-8, "gradient")
+
+
 def test_mask_renders_the_subset_and_leaves_the_rest_without_gradient():
     scene = make_scene("random")
     mask = torch.rand(len(scene[0]), generator=torch.Generator().manual_seed(3)) < 0.4

@@ -89,6 +89,34 @@ def test_refinement_keeps_to_its_step_and_time_budget_and_improves_the_map():
     assert keyframe_psnr() > before + 0.2
 
 
+def test_refinement_steps_fall_to_lr_final_and_mapping_gets_its_step_sizes_back():
+    slam, _ = _mapped_slam(6, {"revisit": "stalest"})
+    mapper = slam.builder.mapper
+    groups = mapper.optimizer.param_groups
+    base = [group["lr"] for group in groups]
+    factors = []
+    original = mapper.optimise
+
+    def recording(gmap, targets, iterations):
+        factors.append([group["lr"] / lr for group, lr in zip(groups, base)])
+        return original(gmap, targets, iterations)
+
+    mapper.optimise = recording
+    assert slam.builder.refine(RefineBudget(iterations=5, lr_final=0.01)).steps == 5
+    np.testing.assert_allclose(np.array(factors), np.repeat(0.01 ** (np.arange(5) / 5)[:, None], len(groups), 1))
+    assert [group["lr"] for group in groups] == base
+    factors.clear()
+    slam.builder.refine(RefineBudget(iterations=3))            # lr_final 1: the mapping rates
+    assert np.array(factors).tolist() == [[1.0] * len(groups)] * 3
+
+    # Whichever bound is nearer sets the pace.
+    assert RefineBudget(seconds=10, iterations=100).spent(10, 5.0) == 0.5
+    assert RefineBudget(seconds=10, iterations=100).spent(80, 5.0) == 0.8
+    assert RefineBudget(iterations=4).spent(8, 1e9) == 1.0
+    mapping = SlamConfig.from_dict({"mapping": {"refine_end_lr_final": 0.2, "refine_end_seconds": 7}}).mapping
+    assert RefineBudget.end_of_scan(mapping) == RefineBudget(7, mapping.refine_end_iterations, 0.2)
+
+
 def test_rigsplat_run_refines_at_the_end_and_reports_what_it_bought(tmp_path):
     from gs_core.runner import run_sequence
     source = simulated("room", 3.0, None, 10, 96, 72, 0)

@@ -200,7 +200,15 @@ class MappingConfig:
     # `rigsplat launch`, /gs_loop/optimise) within seconds and, if non-zero, steps.
     refine_per_frame: int = 0
     refine_end_seconds: float = 60.0
-    refine_end_iterations: int = 400
+    refine_end_iterations: int = 800
+    # The end-of-scan refinement's step sizes fall geometrically to this fraction of the
+    # mapping ones as its budget (steps or seconds, whichever is nearer) is spent; 1 keeps
+    # them constant. Measured on room3's whole turn, 320x240, from one saved state
+    # (keyframe PSNR / other views / SSIM): constant, 400 steps 36.70 / 36.08 dB / 0.973;
+    # 400 steps to 0.3x 37.16 / 36.48 / 0.976, 0.1x 37.13, 0.03x 37.06; 800 steps to 0.1x
+    # 37.32 / 36.54 / 0.977 (50 s on 2 cores); 1200 steps 37.46 (74 s: over the 60 s bound).
+    # With constant steps, more than 400 had lowered PSNR again.
+    refine_end_lr_final: float = 0.1
     prune_every: int = 5
     min_opacity: float = 0.005
     max_scale: float = 0.1                # metres (sigma)
@@ -404,7 +412,8 @@ RANGES: dict[str, tuple[float, float]] = {
     "mapping.max_unseen_frames": (1, 100_000), "mapping.revisits_min": (0, 1000),
     "mapping.targets_per_iteration": (0, 1000),
     "mapping.refine_per_frame": _ITERATIONS, "mapping.refine_end_seconds": (0.0, 86_400.0),
-    "mapping.refine_end_iterations": (0, 10_000_000), "loop.refine_moved_m": (0.0, 100.0),
+    "mapping.refine_end_iterations": (0, 10_000_000), "mapping.refine_end_lr_final": (1e-6, 1.0),
+    "loop.refine_moved_m": (0.0, 100.0),
     "densify.silhouette_threshold": _FRACTION, "densify.depth_error_factor": (0.0, 1e6),
     "densify.detail_gradient": (0.0, 1.0),
     "densify.subsample": (1, 64), "densify.initial_opacity": (1e-6, 1.0 - 1e-6), "densify.max_depth": (1e-3, 1000.0),

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 import torch
 
-from .config import SlamConfig
+from .config import MappingConfig, SlamConfig
 from .gaussian_map import GaussianMap
 from .keyframes import KeyframeDatabase, StoredFrame
 from .mapping import Mapper, MappingTarget, camera_weight, frame_target
@@ -35,13 +36,25 @@ REVISIT_UPDATES = ("novel", "all")
 @dataclass
 class RefineBudget:
     """At most `seconds` of wall time and at most `iterations` steps; 0 leaves a bound out
-    (both 0: nothing to do)."""
+    (both 0: nothing to do). The optimiser's step sizes fall geometrically from their own
+    values to `lr_final` times them as the budget is spent (1: constant)."""
     seconds: float = 0.0
     iterations: int = 0
+    lr_final: float = 1.0
+
+    @classmethod
+    def end_of_scan(cls, mapping: MappingConfig) -> "RefineBudget":
+        return cls(mapping.refine_end_seconds, mapping.refine_end_iterations, mapping.refine_end_lr_final)
 
     @property
     def empty(self) -> bool:
         return self.seconds <= 0 and self.iterations <= 0
+
+    def spent(self, steps: int, seconds: float) -> float:
+        """The fraction of the budget used, by whichever bound is nearer."""
+        fractions = [steps / self.iterations if self.iterations > 0 else 0.0,
+                     seconds / self.seconds if self.seconds > 0 else 0.0]
+        return min(1.0, max(fractions))
 
 
 @dataclass
@@ -137,24 +150,44 @@ class Revisits:
             return report
         started = last_progress = time.perf_counter()
         visited = set()
-        while True:
-            elapsed = time.perf_counter() - started
-            if (budget.iterations and report.steps >= budget.iterations) or (budget.seconds and
-                                                                               elapsed >= budget.seconds):
-                break
-            stored = min(pool, key=lambda s: (s.visit_order, s.index))
-            self.keyframes.mark_mapped(stored, at_index)
-            loss = mapper.optimise(gmap, [self.stored_target(stored)], 1)[0]
-            report.first_loss = loss if report.first_loss is None else report.first_loss
-            report.last_loss = loss
-            report.steps += 1
-            visited.add(stored.index)
-            report.visited.append(stored.index)
-            report.seconds = time.perf_counter() - started
-            if progress is not None and report.seconds - (last_progress - started) >= progress_every:
-                last_progress = time.perf_counter()
-                report.frames = len(visited)
-                progress(report)
+        with _decaying_steps(mapper, budget) as decay:
+            while True:
+                elapsed = time.perf_counter() - started
+                if (budget.iterations and report.steps >= budget.iterations) or (budget.seconds and
+                                                                                   elapsed >= budget.seconds):
+                    break
+                decay(budget.spent(report.steps, elapsed))
+                stored = min(pool, key=lambda s: (s.visit_order, s.index))
+                self.keyframes.mark_mapped(stored, at_index)
+                loss = mapper.optimise(gmap, [self.stored_target(stored)], 1)[0]
+                report.first_loss = loss if report.first_loss is None else report.first_loss
+                report.last_loss = loss
+                report.steps += 1
+                visited.add(stored.index)
+                report.visited.append(stored.index)
+                report.seconds = time.perf_counter() - started
+                if progress is not None and report.seconds - (last_progress - started) >= progress_every:
+                    last_progress = time.perf_counter()
+                    report.frames = len(visited)
+                    progress(report)
         report.frames = len(visited)
         report.seconds = time.perf_counter() - started
         return report
+
+
+@contextmanager
+def _decaying_steps(mapper: Mapper, budget: RefineBudget):
+    """Yields decay(fraction): sets every parameter group's step to its own value times
+    lr_final ** fraction; the values are restored on exit, so mapping goes on unchanged."""
+    groups = mapper.optimizer.param_groups if mapper.optimizer is not None else []
+    base = [group["lr"] for group in groups]
+
+    def decay(fraction: float) -> None:
+        factor = budget.lr_final ** fraction
+        for group, lr in zip(groups, base):
+            group["lr"] = lr * factor
+    try:
+        yield decay if budget.lr_final != 1.0 else (lambda fraction: None)
+    finally:
+        for group, lr in zip(groups, base):
+            group["lr"] = lr

@@ -118,7 +118,7 @@ class RigSlam:
             if progress is not None:
                 progress(report)
         with self.core_share.working():
-            return self.builder.refine(RefineBudget(c.refine_end_seconds, c.refine_end_iterations), progress=adapting)
+            return self.builder.refine(RefineBudget.end_of_scan(c), progress=adapting)
 
     def _close(self, proposal: LoopClosureResult) -> LoopClosureResult:
         result = self.builder.apply_loop(proposal) if proposal.accepted else proposal

@@ -111,7 +111,7 @@ class MapperServices:
             response.success, response.message = False, "no map yet"
             return response
         c = self.config.mapping
-        budget = RefineBudget(c.refine_end_seconds, c.refine_end_iterations)
+        budget = RefineBudget.end_of_scan(c)
         if budget.empty:
             response.success, response.message = True, "refinement is switched off (mapping.refine_end_seconds 0)"
             return response

@@ -7,15 +7,17 @@
 //   front to back by camera depth (ties by index) and stop before the first one that would
 //   take the transmittance below 1e-4.
 //
-// Layout of the work: Gaussians are projected in parallel, sorted once by depth (radix sort)
-// and binned into 16x16 tiles in that order, so every tile list is already depth sorted.
+// Layout of the work: Gaussians are projected in parallel and only those that can cover a
+// pixel are kept (in index order: a view holds a tenth of a room's map, and nothing after
+// the projection pays for the rest), sorted once by depth (radix sort) and binned into
+// 16x16 tiles in that order, so every tile list is already depth sorted.
 // Each tile is then composited *Gaussian by Gaussian*: for every splat in the list only the
 // tile rows its ellipse reaches are visited, each row as one branch-free 16-lane vector
 // operation, instead of testing every splat at every pixel. Per-pixel state lives in small
 // tile-local arrays, so threads (one tile at a time, dynamically scheduled) never share
 // writes. The backward pass walks each tile list back to front, recovering the transmittance
 // from the forward's final value, writes one gradient record per (Gaussian, tile) entry, and
-// a per-Gaussian pass sums the records and carries them through the projection.
+// a pass over the visible Gaussians sums the records and carries them through the projection.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 
@@ -27,6 +29,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <mutex>
 #include <type_traits>
 #include <vector>
 
@@ -111,25 +114,33 @@ inline bool finite3(const T* v) {
 template <typename T>
 bool project_gaussian(const T* mean, T scale, const T* rgb, T opacity, const View<T>& view,
                       const Camera& cam, T* splat, int32_t* rect) {
-  if (!(opacity >= Rules<T>::kMinAlpha) || !std::isfinite(opacity) || !std::isfinite(scale) ||
-      !finite3(mean) || !finite3(rgb))
-    return false;
+  if (!(opacity >= Rules<T>::kMinAlpha)) return false;
   T p[3];
   view.apply(mean, p);
+  // Most of a map is behind the camera or beside the view: those leave at the cheapest test
+  // that can tell (a non-finite mean fails the depth test).
   if (!(p[2] > T(cam.near) && p[2] < T(cam.far))) return false;
   const T rz = T(1) / p[2];
   const T xn = p[0] * rz, yn = p[1] * rz;
+  const T u = T(cam.fx) * xn + T(cam.cx), v = T(cam.fy) * yn + T(cam.cy);
+  if (!std::isfinite(u) || !std::isfinite(v) || !std::isfinite(opacity) || !std::isfinite(scale) ||
+      !finite3(rgb))
+    return false;
   const T xh = std::min(T(cam.lim_x_pos), std::max(T(-cam.lim_x_neg), xn));
   const T yh = std::min(T(cam.lim_y_pos), std::max(T(-cam.lim_y_neg), yn));
   const T s2 = scale * scale;
   const T gx = T(cam.fx) * rz, gy = T(cam.fy) * rz;
   const T A = s2 * gx * gx * (T(1) + xh * xh) + T(cam.eps2d);
-  const T B = s2 * gx * gy * xh * yh;
   const T C = s2 * gy * gy * (T(1) + yh * yh) + T(cam.eps2d);
+  // The largest footprint (reach 9) first: beside the view, skip the logarithm below.
+  const double rx_max = padded(std::sqrt(double(Rules<T>::kCutoff) * double(A)));
+  const double ry_max = padded(std::sqrt(double(Rules<T>::kCutoff) * double(C)));
+  if (double(u) + rx_max < 0.0 || double(u) - rx_max > double(cam.width - 1) ||
+      double(v) + ry_max < 0.0 || double(v) - ry_max > double(cam.height - 1))
+    return false;
+  const T B = s2 * gx * gy * xh * yh;
   const T det = A * C - B * B;
   if (!(det > T(0)) || !std::isfinite(det)) return false;
-  const T u = T(cam.fx) * xn + T(cam.cx), v = T(cam.fy) * yn + T(cam.cy);
-  if (!std::isfinite(u) || !std::isfinite(v)) return false;
   // Beyond q = 2 ln(255 opacity) alpha is below 1/255: low-opacity splats cover less.
   const T reach = std::min(Rules<T>::kCutoff, T(2) * std::log(T(255) * opacity));
   const double rx = padded(std::sqrt(double(reach) * double(A)));
@@ -237,8 +248,17 @@ inline typename Row<T>::V exp_nonpositive(typename Row<T>::V x) {
   T inv_factorial[R::kDegree + 1];
   inv_factorial[0] = T(1);
   for (int k = 1; k <= R::kDegree; ++k) inv_factorial[k] = inv_factorial[k - 1] / T(k);
-  V p = broadcast<T>(inv_factorial[R::kDegree]);
-  for (int k = R::kDegree - 1; k >= 0; --k) p = p * r + inv_factorial[k];
+  // Estrin's scheme, not Horner's: the same polynomial in a dependency chain of log2(degree)
+  // steps instead of degree steps. The compositing loops are bound by this chain's latency.
+  V terms[R::kDegree + 1];
+  for (int k = 0; k <= R::kDegree; ++k) terms[k] = broadcast<T>(inv_factorial[k]);
+  V power = r;
+  for (int count = R::kDegree + 1; count > 1; count = (count + 1) / 2) {
+    for (int i = 0; i < count / 2; ++i) terms[i] = terms[2 * i] + terms[2 * i + 1] * power;
+    if (count % 2) terms[count / 2] = terms[count - 1];
+    power = power * power;
+  }
+  const V p = terms[0];
   const I bits = (__builtin_convertvector(n, I) + R::kBias) << R::kMantissa;
   return p * (V)bits;  // a same-size vector cast reinterprets the bits
 }
@@ -265,6 +285,22 @@ inline typename Row<T>::I splat_alpha(const T* s, const typename Row<T>::V& dx, 
   alpha = raw < Rules<T>::kMaxAlpha ? raw : broadcast<T>(Rules<T>::kMaxAlpha);
   return (q <= Rules<T>::kCutoff) & (alpha >= Rules<T>::kMinAlpha);
 }
+
+// splat_alpha for rows y0..y1 of a tile (index y - row0), in a pass of its own: the rows are
+// independent, so their exponentials overlap in the pipeline, where interleaved with the
+// compositing each row would wait for the one before.
+template <typename T>
+struct RowCoverage {
+  typename Row<T>::V gauss[kTile], alpha[kTile];
+  typename Row<T>::I covers[kTile];
+
+  void compute(const T* s, const typename Row<T>::V& dx, int y0, int y1, int row0) {
+    for (int y = y0; y <= y1; ++y) {
+      const int r = y - row0;
+      covers[r] = splat_alpha(s, dx, T(y) - s[kV], gauss[r], alpha[r]);
+    }
+  }
+};
 
 // Runs f(tile) for every tile, threads taking the next tile as they finish one: tile costs
 // vary a lot (walls vs. ceiling), so a static split would leave a core idle.
@@ -303,22 +339,20 @@ void sort_by_depth(std::vector<T>& keys, std::vector<int32_t>& ids) {
 
 struct Binning {
   torch::Tensor tile_offsets;   // (tiles + 1) int64: tile t's splats are tile_ids[offsets[t]..]
-  torch::Tensor tile_ids;       // (entries) int32 Gaussian indices, depth ordered per tile
-  torch::Tensor entry_offsets;  // (N + 1) int64: Gaussian g's entries, in entry_pos
+  torch::Tensor tile_ids;       // (entries) int32 splat indices, depth ordered per tile
+  torch::Tensor entry_offsets;  // (visible + 1) int64: splat g's entries, in entry_pos
   torch::Tensor entry_pos;      // (entries) int64: where each entry of g sits in tile_ids
 };
 
 template <typename T>
-Binning bin_splats(const T* splats, const int32_t* rects, const std::vector<uint8_t>& visible,
-                   const Camera& cam, bool with_entries) {
-  const int64_t n = static_cast<int64_t>(visible.size());
+Binning bin_splats(const T* splats, const int32_t* rects, int64_t n, const Camera& cam,
+                   bool with_entries) {
   const int64_t tiles_x = cam.tiles_x(), tiles = tiles_x * cam.tiles_y();
-  std::vector<T> depths;
-  std::vector<int32_t> order;
+  std::vector<T> depths(n);
+  std::vector<int32_t> order(n);
   for (int64_t i = 0; i < n; ++i) {
-    if (!visible[i]) continue;
-    depths.push_back(splats[i * kSplatFields + kDepth]);
-    order.push_back(static_cast<int32_t>(i));
+    depths[i] = splats[i * kSplatFields + kDepth];
+    order[i] = static_cast<int32_t>(i);
   }
   sort_by_depth(depths, order);
 
@@ -343,7 +377,7 @@ Binning bin_splats(const T* splats, const int32_t* rects, const std::vector<uint
     entry_pos = bins.entry_pos.data_ptr<int64_t>();
     for (int64_t g = 0; g < n; ++g) {
       const int32_t* r = rects + 4 * g;
-      const int64_t count = visible[g] ? int64_t(r[1] - r[0] + 1) * (r[3] - r[2] + 1) : 0;
+      const int64_t count = int64_t(r[1] - r[0] + 1) * (r[3] - r[2] + 1);
       entry_offsets[g + 1] = entry_offsets[g] + count;
     }
   }
@@ -388,6 +422,7 @@ void composite_tile(int64_t tile, const Camera& cam, const T* splats, const int6
   }
   int64_t open = int64_t(width) * rows;
 
+  RowCoverage<T> coverage;
   const int64_t begin = offsets[tile], end = offsets[tile + 1];
   for (int64_t k = begin; k < end && open > 0; ++k) {
     const T* s = splats + int64_t(ids[k]) * kSplatFields;
@@ -395,12 +430,12 @@ void composite_tile(int64_t tile, const Camera& cam, const T* splats, const int6
     const T red = s[kRed], green = s[kGreen], blue = s[kBlue], z = s[kDepth];
     const V dx = lane_x - s[kU];
     const auto [y0, y1] = covered_rows(s, box);
+    coverage.compute(s, dx, y0, y1, box.y0);
     I stopped{};
     for (int y = y0; y <= y1; ++y) {
       const int r = y - box.y0;
-      V gauss, alpha;
-      const I covers = splat_alpha(s, dx, T(y) - s[kV], gauss, alpha) & ~done[r];
-      const V a = covers ? alpha : V{};
+      const I covers = coverage.covers[r] & ~done[r];
+      const V a = covers ? coverage.alpha[r] : V{};
       const V next = trans[r] * (T(1) - a);
       const I stop = covers & (next < Rules<T>::kMinTransmittance);
       const I take = covers & ~stop;
@@ -472,6 +507,7 @@ void composite_tile_backward(int64_t tile, const Camera& cam, const T* splats,
     }
   }
 
+  RowCoverage<T> coverage;
   const int64_t begin = offsets[tile], end = offsets[tile + 1];
   for (int64_t k = end - 1; k >= begin; --k) {
     const T* s = splats + int64_t(ids[k]) * kSplatFields;
@@ -481,12 +517,13 @@ void composite_tile_backward(int64_t tile, const Camera& cam, const T* splats,
     const V dx = lane_x - s[kU];
     V g[kGradFields] = {};
     const auto [y0, y1] = covered_rows(s, box);
+    coverage.compute(s, dx, y0, y1, box.y0);
     for (int y = y0; y <= y1; ++y) {
       const int r = y - box.y0;
       const T dy = T(y) - s[kV];
-      V gauss, alpha;
-      const I covers = splat_alpha(s, dx, dy, gauss, alpha) & (index <= last_local[r]);
-      const V a = covers ? alpha : V{};
+      const V gauss = coverage.gauss[r];
+      const I covers = coverage.covers[r] & (index <= last_local[r]);
+      const V a = covers ? coverage.alpha[r] : V{};
       const V inv_keep = T(1) / (T(1) - a);
       const V t_before = trans[r] * inv_keep;
       const V w = a * t_before;
@@ -552,22 +589,58 @@ std::vector<torch::Tensor> forward_impl(const torch::Tensor& means, const torch:
   const int64_t n = means.size(0);
   const auto opts = means.options();
   const View<T> view(viewmat);
-  torch::Tensor splats = torch::empty({n, kSplatFields}, opts);
-  std::vector<int32_t> rects(4 * n);
-  std::vector<uint8_t> visible(n);
+  // Only the visible Gaussians (often a tenth of the map) go on: every later pass, forward
+  // and backward, is over them alone. Each chunk of the parallel projection keeps its own
+  // list, and the lists are joined in index order, so splat order (the tie rule) does not
+  // depend on the thread count.
+  struct Chunk {
+    int64_t begin;
+    std::vector<T> splats;
+    std::vector<int32_t> rects, ids;
+  };
+  std::vector<Chunk> chunks;
+  std::mutex chunks_lock;
   const T* m = means.data_ptr<T>();
   const T* sc = scales.data_ptr<T>();
   const T* col = colors.data_ptr<T>();
   const T* op = opacities.data_ptr<T>();
   const bool* keep = mask.numel() ? mask.data_ptr<bool>() : nullptr;
-  T* sp = splats.data_ptr<T>();
-  at::parallel_for(0, n, 2048, [&](int64_t b, int64_t e) {
+  at::parallel_for(0, n, 4096, [&](int64_t b, int64_t e) {
+    Chunk chunk{b, {}, {}, {}};
+    // A view holds a fraction of the map; reserve for a quarter and let the rare rest grow.
+    const size_t expected = static_cast<size_t>((e - b) / 4 + 16);
+    chunk.splats.reserve(expected * kSplatFields);
+    chunk.rects.reserve(expected * 4);
+    chunk.ids.reserve(expected);
+    T splat[kSplatFields];
+    int32_t rect[4];
     for (int64_t i = b; i < e; ++i) {
-      visible[i] = (!keep || keep[i]) &&
-                   project_gaussian(m + 3 * i, sc[i], col + 3 * i, op[i], view, cam,
-                                    sp + i * kSplatFields, rects.data() + 4 * i);
+      if ((keep && !keep[i]) ||
+          !project_gaussian(m + 3 * i, sc[i], col + 3 * i, op[i], view, cam, splat, rect))
+        continue;
+      chunk.splats.insert(chunk.splats.end(), splat, splat + kSplatFields);
+      chunk.rects.insert(chunk.rects.end(), rect, rect + 4);
+      chunk.ids.push_back(static_cast<int32_t>(i));
     }
+    const std::lock_guard<std::mutex> guard(chunks_lock);
+    chunks.push_back(std::move(chunk));
   });
+  std::sort(chunks.begin(), chunks.end(),
+            [](const Chunk& a, const Chunk& b) { return a.begin < b.begin; });
+  int64_t visible = 0;
+  for (const Chunk& chunk : chunks) visible += static_cast<int64_t>(chunk.ids.size());
+  torch::Tensor splats = torch::empty({visible, kSplatFields}, opts);
+  torch::Tensor splat_ids = torch::empty({visible}, torch::kInt32);
+  std::vector<int32_t> rects(4 * visible);
+  T* sp = splats.data_ptr<T>();
+  int32_t* sid = splat_ids.data_ptr<int32_t>();
+  int64_t at = 0;
+  for (const Chunk& chunk : chunks) {
+    std::copy(chunk.splats.begin(), chunk.splats.end(), sp + at * kSplatFields);
+    std::copy(chunk.rects.begin(), chunk.rects.end(), rects.begin() + 4 * at);
+    std::copy(chunk.ids.begin(), chunk.ids.end(), sid + at);
+    at += static_cast<int64_t>(chunk.ids.size());
+  }
   Binning bins = bin_splats(sp, rects.data(), visible, cam, for_backward);
 
   const int64_t h = cam.height, w = cam.width;
@@ -590,14 +663,15 @@ std::vector<torch::Tensor> forward_impl(const torch::Tensor& means, const torch:
     composite_tile(tile, cam, static_cast<const T*>(sp), offsets, ids, out_c, out_d, out_s, out_t, out_l);
   });
   if (!for_backward) return {color, depth, silhouette};
-  return {color, depth, silhouette, splats, bins.tile_offsets, bins.tile_ids,
+  return {color, depth, silhouette, splats, splat_ids, bins.tile_offsets, bins.tile_ids,
           bins.entry_offsets, bins.entry_pos, final_t, last};
 }
 
 template <typename T>
 std::vector<torch::Tensor> backward_impl(const torch::Tensor& means, const torch::Tensor& scales,
                                          const torch::Tensor& viewmat, const Camera& cam,
-                                         const torch::Tensor& splats, const torch::Tensor& tile_offsets,
+                                         const torch::Tensor& splats, const torch::Tensor& splat_ids,
+                                         const torch::Tensor& tile_offsets,
                                          const torch::Tensor& tile_ids, const torch::Tensor& entry_offsets,
                                          const torch::Tensor& entry_pos, const torch::Tensor& final_t,
                                          const torch::Tensor& last, const torch::Tensor& grad_color,
@@ -631,18 +705,19 @@ std::vector<torch::Tensor> backward_impl(const torch::Tensor& means, const torch
   const int64_t* eo = entry_offsets.data_ptr<int64_t>();
   const int64_t* ep = entry_pos.data_ptr<int64_t>();
   const View<T> view(viewmat);
+  const int32_t* sid = splat_ids.data_ptr<int32_t>();
   std::vector<std::array<double, 12>> view_grads(at::get_num_threads(), std::array<double, 12>{});
 
-  at::parallel_for(0, n, 1024, [&](int64_t b, int64_t e) {
+  at::parallel_for(0, splat_ids.numel(), 1024, [&](int64_t b, int64_t e) {
     std::array<double, 12>& vg = view_grads[at::get_thread_num()];
-    for (int64_t i = b; i < e; ++i) {
-      if (eo[i] == eo[i + 1]) continue;
+    for (int64_t c = b; c < e; ++c) {
       T g[kGradFields] = {};
-      for (int64_t j = eo[i]; j < eo[i + 1]; ++j) {
+      for (int64_t j = eo[c]; j < eo[c + 1]; ++j) {
         const T* rec = eg + ep[j] * kGradFields;
         for (int f = 0; f < kGradFields; ++f) g[f] += rec[f];
       }
-      const T* splat = sp + i * kSplatFields;
+      const T* splat = sp + c * kSplatFields;
+      const int64_t i = sid[c];
       gcol[3 * i] = g[gRed];
       gcol[3 * i + 1] = g[gGreen];
       gcol[3 * i + 2] = g[gBlue];
@@ -709,7 +784,7 @@ std::vector<torch::Tensor> backward(const torch::Tensor& means, const torch::Ten
                                     const torch::Tensor& viewmat, double fx, double fy, double cx,
                                     double cy, int64_t width, int64_t height, double near,
                                     double far, double eps2d, const torch::Tensor& splats,
-                                    const torch::Tensor& tile_offsets, const torch::Tensor& tile_ids,
+                                    const torch::Tensor& splat_ids, const torch::Tensor& tile_offsets, const torch::Tensor& tile_ids,
                                     const torch::Tensor& entry_offsets, const torch::Tensor& entry_pos,
                                     const torch::Tensor& final_t, const torch::Tensor& last,
                                     const torch::Tensor& grad_color, const torch::Tensor& grad_depth,
@@ -722,7 +797,7 @@ std::vector<torch::Tensor> backward(const torch::Tensor& means, const torch::Ten
   TORCH_CHECK(grad_color.numel() == height * width * 3 && grad_depth.numel() == height * width &&
               grad_sil.numel() == height * width, "output gradients do not match the image size");
   return AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "rasterize_backward", [&] {
-    return backward_impl<scalar_t>(means, scales, viewmat, cam, splats, tile_offsets, tile_ids,
+    return backward_impl<scalar_t>(means, scales, viewmat, cam, splats, splat_ids, tile_offsets, tile_ids,
                                    entry_offsets, entry_pos, final_t, last, grad_color, grad_depth,
                                    grad_sil);
   });
