@@ -152,11 +152,10 @@ class Revisits:
         visited = set()
         with _decaying_steps(mapper, budget) as decay:
             while True:
-                elapsed = time.perf_counter() - started
-                if (budget.iterations and report.steps >= budget.iterations) or (budget.seconds and
-                                                                                   elapsed >= budget.seconds):
+                spent = budget.spent(report.steps, time.perf_counter() - started)
+                if spent >= 1.0:
                     break
-                decay(budget.spent(report.steps, elapsed))
+                decay(spent)
                 stored = min(pool, key=lambda s: (s.visit_order, s.index))
                 self.keyframes.mark_mapped(stored, at_index)
                 loss = mapper.optimise(gmap, [self.stored_target(stored)], 1)[0]
@@ -187,7 +186,7 @@ def _decaying_steps(mapper: Mapper, budget: RefineBudget):
         for group, lr in zip(groups, base):
             group["lr"] = lr * factor
     try:
-        yield decay if budget.lr_final != 1.0 else (lambda fraction: None)
+        yield decay
     finally:
         for group, lr in zip(groups, base):
             group["lr"] = lr
