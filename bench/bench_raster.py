@@ -1,7 +1,8 @@
 """Rasterizer forward+backward timings: `python -m bench.bench_raster` -> bench/results/raster.json.
 
---short: the compiled kernel at 160x120 with 10k Gaussians only, no reference (what `make test`
-checks); --check: see bench/common.py.
+--short: the compiled kernel at 160x120 with 10k Gaussians only, no reference; --results NAME:
+write bench/results/NAME.json instead (another CPU's figures beside the claimed ones);
+--check: see bench/common.py.
 
 The scene is a textured box room with a crate in it, back-projected from one view into N
 Gaussians of one-pixel footprint at a resolution where N pixels cover the image, then
@@ -158,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="torch / kernel threads (default: torch's, one per core)")
     parser.add_argument("--short", action="store_true",
                         help="only the kernel at 160x120 with 10k Gaussians (no reference, no speed-up)")
+    parser.add_argument("--results", default="raster",
+                        help="results name: bench/results/<name>.json (another CPU's figures beside the claimed ones)")
     add_check_option(parser)
     args = parser.parse_args(argv)
     if args.repeats < 5 or args.reference_repeats < 5:
@@ -185,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         figures["speedup_vs_reference"] = round(reference["fwd_bwd_ms"] / fast["fwd_bwd_ms"], 1)
         figures["speedup_case"] = {"width": w, "height": h, "gaussians": n}
         print(f"speedup vs reference at {w}x{h}, {n}: {figures['speedup_vs_reference']}x")
-    print(f"wrote {write_results('raster', figures, args.check)}")
+    print(f"wrote {write_results(args.results, figures, args.check)}")
     return finish(figures, args.check, "raster", *(() if args.short else ("raster_speedup",)))
 
 

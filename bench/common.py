@@ -14,6 +14,7 @@ import datetime as _dt
 import json
 import os
 import platform
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -22,12 +23,28 @@ RESULTS_DIR = Path(__file__).resolve().parent / "results"
 CHECKS_DIR = RESULTS_DIR / "checks"
 
 
+def cpu_facts() -> dict:
+    """The CPU's model and its widest vector extension: the compiled rasterizer's tile width
+    follows it (16 lanes with AVX-512, 8 elsewhere), so its timings compare only alike."""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            info = handle.read()
+    except OSError:
+        return {}
+    model = re.search(r"^model name\s*:\s*(.+)$", info, re.M)
+    flags_line = re.search(r"^flags\s*:\s*(.+)$", info, re.M)
+    flags = set(flags_line.group(1).split()) if flags_line else set()
+    vector = next((name for name in ("avx512f", "avx2", "sse4_2") if name in flags), None)
+    return {"cpu_model": model.group(1).strip() if model else None, "vector_isa": vector}
+
+
 def machine_facts() -> dict:
     facts = {
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
         "processor": platform.processor() or platform.machine(),
         "python": platform.python_version(),
+        **cpu_facts(),
     }
     try:
         import torch

@@ -15,7 +15,8 @@ from gs_core.raster.cpu_backend import rasterize_cpu
 from gs_core.raster.reference import rasterize_reference
 from gs_core.rig import default_rig
 
-# 48 x 36 pixels: 3 x 3 tiles of 16, the last tile row and column partial.
+# 48 x 36 pixels: the last tile row partial with the kernel's tiles of 16 (AVX-512) and of
+# 8 (elsewhere), the last tile column partial with tiles of 16.
 INTR = Intrinsics(40.0, 42.0, 23.5, 17.5, 48, 36)
 
 
@@ -127,6 +128,20 @@ def test_kernel_matches_reference_in_float64(name):
     scene = make_scene(name)
     ref_out, ref_grads = outputs_and_grads(rasterize_reference, scene, torch.float64)
     out, grads = outputs_and_grads(rasterize_cpu, scene, torch.float64)
+    for a, b, what in zip(out, ref_out, ("color", "depth", "silhouette")):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10, msg=f"{name}: {what}")
+    for a, b, what in zip(grads, ref_grads, ("means", "scales", "colors", "opacities", "viewmat")):
+        assert_close_relative(a, b, 1e-8, f"{name}: d/d{what}")
+
+
+@pytest.mark.parametrize("name", ["random", "image_border"])
+def test_kernel_matches_reference_where_the_image_ends_inside_a_tile_column(name, monkeypatch):
+    # 52 = 3 x 16 + 4 = 6 x 8 + 4: a partial last tile column with either tile width.
+    monkeypatch.setitem(globals(), "INTR", Intrinsics(40.0, 42.0, 25.5, 17.5, 52, 36))
+    scene = make_scene(name)
+    ref_out, ref_grads = outputs_and_grads(rasterize_reference, scene, torch.float64)
+    out, grads = outputs_and_grads(rasterize_cpu, scene, torch.float64)
+    assert out[0].shape == (36, 52, 3) and float(out[2][:, 48:].sum()) > 0     # the partial column is drawn
     for a, b, what in zip(out, ref_out, ("color", "depth", "silhouette")):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-10, msg=f"{name}: {what}")
     for a, b, what in zip(grads, ref_grads, ("means", "scales", "colors", "opacities", "viewmat")):

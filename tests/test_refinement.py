@@ -114,7 +114,23 @@ def test_refinement_steps_fall_to_lr_final_and_mapping_gets_its_step_sizes_back(
     assert RefineBudget(seconds=10, iterations=100).spent(80, 5.0) == 0.8
     assert RefineBudget(iterations=4).spent(8, 1e9) == 1.0
     mapping = SlamConfig.from_dict({"mapping": {"refine_end_lr_final": 0.2, "refine_end_seconds": 7}}).mapping
-    assert RefineBudget.end_of_scan(mapping) == RefineBudget(7, mapping.refine_end_iterations, 0.2)
+    assert RefineBudget.end_of_scan(mapping) == RefineBudget(7, mapping.refine_end_iterations, 0.2, densify=True)
+
+
+def test_only_a_densifying_budget_first_adds_splats_where_the_stored_views_miss_their_texture():
+    slam, _ = _mapped_slam(6, {"revisit": "stalest"})
+    builder, densify = slam.builder, slam.config.densify
+    densify.residual_threshold, densify.residual_max_fraction = 0.05, 0.5
+    size = len(builder.map)
+    assert builder.refine(RefineBudget(iterations=1)).added == 0 and len(builder.map) == size
+    report = builder.refine(RefineBudget(iterations=1, densify=True))
+    assert 0 < report.added <= 0.5 * size and len(builder.map) == size + report.added
+    assert set(builder.map.anchor_frame[size:].tolist()) <= {s.index for s in slam.keyframes.all_frames()}
+    size = len(builder.map)
+    densify.residual_max_fraction = 0.001                   # fewer than any one view's pixels
+    assert builder.refine(RefineBudget(iterations=1, densify=True)).added == 0
+    densify.residual_max_fraction, densify.residual_threshold = 0.5, 0.0      # switched off
+    assert builder.refine(RefineBudget(iterations=1, densify=True)).added == 0 and len(builder.map) == size
 
 
 def test_rigsplat_run_refines_at_the_end_and_reports_what_it_bought(tmp_path):

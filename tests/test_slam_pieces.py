@@ -239,3 +239,33 @@ def test_detail_densification_back_projects_every_pixel_where_the_colour_changes
     assert (k, one) == (2.0, 1.0)
     assert bool(fine[:, 14:17].all()) and int(fine.sum()) == 24 * 3      # the edge and its neighbours
     assert not bool((coarse & fine).any()) and int(coarse.sum()) == 12 * 16 - 12      # grid column 15 gone
+
+
+def test_residual_densification_adds_one_pixel_splats_where_the_map_has_the_surface_but_not_its_texture():
+    rig = default_rig(32, 24)
+    cam = rig.camera("mid")
+    config = SlamConfig()
+    config.densify.detail_gradient = 0.0
+    config.densify.residual_threshold = 0.1
+    gmap = GaussianMap()
+    mapper = Mapper(rig, config.mapping, config.densify, backend="reference")
+    mapper.bind(gmap)
+    plain = View(cam, torch.full((24, 32, 3), 0.5), torch.full((24, 32), 2.0))
+    mapper.densify(gmap, {"mid": plain}, np.eye(4), 0, 0.0)        # 2-pixel splats, one grey
+    observed = View(cam, plain.color.clone(), plain.depth.clone())
+    stripes = torch.arange(32) % 2 == 0
+    observed.color[:, stripes] = 0.9                                # texture finer than the splats ...
+    observed.depth[12:, :] = 1.5                                    # ... and, below, a surface the map lacks
+    before = len(gmap)
+    added = mapper.densify_residual(gmap, {"mid": observed}, np.eye(4), 7, 0.7, limit=10_000)
+    new = gmap.anchor_frame == 7
+    assert added > 0 and int(new.sum()) == added and len(gmap) == before + added
+    # only on the plane the map has (not on the nearer surface below), one pixel wide, and
+    # with the observed colour of the stripes it missed
+    plane_x = 2.0 + cam.T_base_cam[0, 3]
+    assert torch.allclose(gmap.means.detach()[new][:, 0], torch.tensor(plane_x, dtype=torch.float32), atol=0.01)
+    assert torch.allclose(gmap.log_scales.detach()[new].exp(), torch.tensor(2.0 / (0.5 * (cam.fx + cam.fy))), rtol=1e-4)
+    assert torch.allclose(gmap.colors.detach()[new], torch.tensor(0.9))
+    assert 0.6 * 12 * 16 <= added <= 12 * 16                         # the top half's stripes, less the rim
+    # a limit the view's pixels would pass adds nothing
+    assert mapper.densify_residual(gmap, {"mid": observed}, np.eye(4), 8, 0.8, limit=added // 2) == 0

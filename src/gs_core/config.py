@@ -225,6 +225,19 @@ class DensifyConfig:
     # 35.71 dB, office3 33.23 -> 34.87 dB (SSIM 0.962 -> 0.971, depth L1 0.21 -> 0.18 cm);
     # office3's whole turn (all targets every iteration): 256k -> 384k Gaussians.
     detail_gradient: float = 0.1
+    # Residual densification, once at the start of the end-of-scan refinement: where a
+    # stored view's render misses the colour by more than this (mean absolute over the
+    # channels, 0..1) on a surface the map already has (silhouette > 0.9, depth within
+    # `residual_depth_tolerance` of the observed), one-pixel splats are back-projected there
+    # (0: off), at most `residual_max_fraction` of the map's size in all. Off by default:
+    # measured on office3's whole turn, 320x240, from one saved state, 800 refinement steps
+    # (keyframe PSNR / other views): off 35.81 / 34.27 dB; 0.05 35.96 / 34.33; 0.1 35.99 /
+    # 34.35, each adding the 30 % the bound allows (389k -> 506k Gaussians, past the 500k a
+    # turn the map may hold), and 0.05's 800 steps took 19 % longer: texture finer than the
+    # splats is not what holds office3 below 37 dB.
+    residual_threshold: float = 0.0
+    residual_depth_tolerance: float = 0.05
+    residual_max_fraction: float = 0.3
     initial_opacity: float = 0.5
     max_depth: float = 8.0                # metres: beyond this, depth is not trusted
 
@@ -415,7 +428,8 @@ RANGES: dict[str, tuple[float, float]] = {
     "mapping.refine_end_iterations": (0, 10_000_000), "mapping.refine_end_lr_final": (1e-6, 1.0),
     "loop.refine_moved_m": (0.0, 100.0),
     "densify.silhouette_threshold": _FRACTION, "densify.depth_error_factor": (0.0, 1e6),
-    "densify.detail_gradient": (0.0, 1.0),
+    "densify.detail_gradient": (0.0, 1.0), "densify.residual_threshold": (0.0, 1.0),
+    "densify.residual_depth_tolerance": (0.0, 1.0), "densify.residual_max_fraction": (0.0, 10.0),
     "densify.subsample": (1, 64), "densify.initial_opacity": (1e-6, 1.0 - 1e-6), "densify.max_depth": (1e-3, 1000.0),
     "keyframes.every": (1, 100_000), "keyframes.rand_list_per_interval": (0, 1000),
     "loop.tau_t": (1, 10_000_000), "loop.tau_r": (0.0, 1e6), "loop.tau_ssim": (0.0, 100.0),

@@ -91,6 +91,24 @@ class Mapper:
                                              opacity=self.densify_config.initial_opacity, optimizer=self.optimizer)
         return added
 
+    def densify_residual(self, gmap: GaussianMap, views: dict[str, View], T_world_rig: np.ndarray,
+                         frame_index: int, timestamp: float, limit: int) -> int:
+        """One-pixel splats where the map has the surface but not its colour
+        (`residual_mask`), anchored to the stored frame; none once `limit` would be passed."""
+        with torch.no_grad():
+            outputs = render(gmap, [v.camera for v in views.values()], T_world_rig, backend=self.backend)
+        added = 0
+        for out, view in zip(outputs, views.values()):
+            mask = residual_mask(out, view, self.densify_config)
+            count = int(mask.sum())
+            if not count or added + count > limit:
+                continue
+            added += gmap.add_from_depth(view.depth.cpu().numpy(), view.color.cpu().numpy(), view.camera,
+                                         T_world_rig @ view.camera.T_base_cam, frame_index, timestamp,
+                                         mask=mask.cpu().numpy(), radius_factor=1.0,
+                                         opacity=self.densify_config.initial_opacity, optimizer=self.optimizer)
+        return added
+
     def observation_splats(self, views: dict[str, View]) -> Gaussians:
         return observation_splats(views, self.densify_config, self.optimizer_device())
 
@@ -186,6 +204,17 @@ def sample_grids(view: View, densify: DensifyConfig) -> list[tuple[torch.Tensor,
     change[:-1, :] = torch.maximum(change[:-1, :], (gray[1:, :] - gray[:-1, :]).abs())
     detail = torch.nn.functional.max_pool2d(change[None, None], 3, stride=1, padding=1)[0, 0] > densify.detail_gradient
     return [(grid & valid & ~detail, float(k)), (detail & valid, 1.0)]
+
+
+def residual_mask(out, view: View, densify: DensifyConfig) -> torch.Tensor:
+    """The pixels whose colour the render misses by more than densify.residual_threshold
+    where its surface agrees with the observed one: the texture there is finer than the
+    splats, and new geometry is the silhouette mask's job (densification_mask)."""
+    silhouette = out.silhouette
+    surface = out.depth / silhouette.clamp(min=1e-6)
+    agrees = (surface - view.depth).abs() <= densify.residual_depth_tolerance * view.depth
+    error = (out.color - view.color).abs().mean(dim=-1)
+    return (view.depth > 0) & (silhouette > 0.9) & agrees & (error > densify.residual_threshold)
 
 
 def frame_target(views: dict[str, View], T_world_rig: np.ndarray, lambda_side: float,

@@ -37,14 +37,18 @@ REVISIT_UPDATES = ("novel", "all")
 class RefineBudget:
     """At most `seconds` of wall time and at most `iterations` steps; 0 leaves a bound out
     (both 0: nothing to do). The optimiser's step sizes fall geometrically from their own
-    values to `lr_final` times them as the budget is spent (1: constant)."""
+    values to `lr_final` times them as the budget is spent (1: constant). `densify`: first
+    add splats where the stored views' renders miss their texture (densify.residual_*),
+    only at the end of a scan, since mapping and tracking go on after the others."""
     seconds: float = 0.0
     iterations: int = 0
     lr_final: float = 1.0
+    densify: bool = False
 
     @classmethod
     def end_of_scan(cls, mapping: MappingConfig) -> "RefineBudget":
-        return cls(mapping.refine_end_seconds, mapping.refine_end_iterations, mapping.refine_end_lr_final)
+        return cls(mapping.refine_end_seconds, mapping.refine_end_iterations, mapping.refine_end_lr_final,
+                   densify=True)
 
     @property
     def empty(self) -> bool:
@@ -62,12 +66,13 @@ class RefineReport:
     steps: int = 0
     seconds: float = 0.0
     frames: int = 0                     # distinct stored frames visited
+    added: int = 0                      # Gaussians the residual densification added
     first_loss: float | None = None
     last_loss: float | None = None
     visited: list[int] = field(default_factory=list)
 
     def summary(self) -> dict:
-        return {"steps": self.steps, "seconds": round(self.seconds, 3), "frames": self.frames,
+        return {"steps": self.steps, "seconds": round(self.seconds, 3), "frames": self.frames, "added": self.added,
                 "first_loss": self.first_loss, "last_loss": self.last_loss}
 
 
@@ -149,6 +154,8 @@ class Revisits:
         if not pool:
             return report
         started = last_progress = time.perf_counter()
+        if budget.densify:
+            report.added = self.densify_residual(mapper, gmap, pool)
         visited = set()
         with _decaying_steps(mapper, budget) as decay:
             while True:
@@ -172,6 +179,21 @@ class Revisits:
         report.frames = len(visited)
         report.seconds = time.perf_counter() - started
         return report
+
+
+    def densify_residual(self, mapper: Mapper, gmap: GaussianMap, pool: list[StoredFrame]) -> int:
+        """Residual densification over the stored frames, within densify.residual_max_fraction
+        of the map's size (Mapper.densify_residual); 0 when densify.residual_threshold is 0."""
+        densify = self.config.densify
+        if densify.residual_threshold <= 0:
+            return 0
+        limit = int(densify.residual_max_fraction * len(gmap))
+        added = 0
+        for stored in pool:
+            views = frame_views(self.rig, stored.frame, self.device, densify.max_depth, self.mapped)
+            added += mapper.densify_residual(gmap, views, stored.T_world_rig, stored.index, stored.timestamp,
+                                             limit - added)
+        return added
 
 
 @contextmanager

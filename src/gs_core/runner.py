@@ -91,8 +91,8 @@ class SequenceRun:
         report = self.slam.refine_end(show)
         bar.update(report.steps - shown[0])
         bar.close()
-        log.info("end-of-scan refinement: %d steps over %d stored frames in %.1f s", report.steps, report.frames,
-                 report.seconds)
+        log.info("end-of-scan refinement: %d steps over %d stored frames in %.1f s, %d Gaussians added by "
+                 "residual densification", report.steps, report.frames, report.seconds, report.added)
         return {**report.summary(), "views_before": before.summary(),
                 "psnr_along_turn_before": {"keyframe": psnr_by_frame(before, True),
                                            "other": psnr_by_frame(before, False)}}

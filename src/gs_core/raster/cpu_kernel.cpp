@@ -10,9 +10,9 @@
 // Layout of the work: Gaussians are projected in parallel and only those that can cover a
 // pixel are kept (in index order: a view holds a tenth of a room's map, and nothing after
 // the projection pays for the rest), sorted once by depth (radix sort) and binned into
-// 16x16 tiles in that order, so every tile list is already depth sorted.
+// kTile x kTile tiles in that order, so every tile list is already depth sorted.
 // Each tile is then composited *Gaussian by Gaussian*: for every splat in the list only the
-// tile rows its ellipse reaches are visited, each row as one branch-free 16-lane vector
+// tile rows its ellipse reaches are visited, each row as one branch-free vector
 // operation, instead of testing every splat at every pixel. Per-pixel state lives in small
 // tile-local arrays, so threads (one tile at a time, dynamically scheduled) never share
 // writes. The backward pass walks each tile list back to front, recovering the transmittance
@@ -35,7 +35,14 @@
 
 namespace {
 
+// A tile row is one vector of the target's widest registers: 16 floats with AVX-512; 8
+// elsewhere, where a 16-lane row would take two registers per value, spill the compositing
+// loops' working set to the stack and run several times slower (AVX2).
+#if defined(__AVX512F__)
 constexpr int kTile = 16;
+#else
+constexpr int kTile = 8;
+#endif
 // Footprint bounds (for binning and row ranges) are computed in double from other
 // intermediates than the per-pixel test, and must never cut a pixel that the test keeps;
 // this slack covers the rounding (rows beyond the ellipse just fail the test).
@@ -169,14 +176,14 @@ bool project_gaussian(const T* mean, T scale, const T* rgb, T opacity, const Vie
   return true;
 }
 
-// One tile row as a 16-lane vector (GCC/Clang vector extensions: AVX-512, AVX2 or SSE code
+// One tile row as a kTile-lane vector (GCC/Clang vector extensions: AVX-512, AVX2 or SSE code
 // as the target allows), with the matching integer mask type; comparisons give -1 / 0 lanes.
 template <typename T>
 struct Row;
 template <>
 struct Row<float> {
-  typedef float V __attribute__((vector_size(64)));
-  typedef int32_t I __attribute__((vector_size(64)));
+  typedef float V __attribute__((vector_size(kTile * sizeof(float))));
+  typedef int32_t I __attribute__((vector_size(kTile * sizeof(float))));
   static constexpr float kRoundMagic = 12582912.0f;  // 1.5 * 2^23
   static constexpr int kMantissa = 23, kBias = 127;
   static constexpr float kLog2e = 1.44269504f, kLn2Hi = 0.693359375f, kLn2Lo = -2.12194440e-4f;
@@ -184,8 +191,8 @@ struct Row<float> {
 };
 template <>
 struct Row<double> {
-  typedef double V __attribute__((vector_size(128)));
-  typedef int64_t I __attribute__((vector_size(128)));
+  typedef double V __attribute__((vector_size(kTile * sizeof(double))));
+  typedef int64_t I __attribute__((vector_size(kTile * sizeof(double))));
   static constexpr double kRoundMagic = 6755399441055744.0;  // 1.5 * 2^52
   static constexpr int kMantissa = 52, kBias = 1023;
   static constexpr double kLog2e = 1.4426950408889634, kLn2Hi = 6.93145751953125e-1,
