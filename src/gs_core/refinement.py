@@ -180,7 +180,6 @@ class Revisits:
         report.seconds = time.perf_counter() - started
         return report
 
-
     def densify_residual(self, mapper: Mapper, gmap: GaussianMap, pool: list[StoredFrame]) -> int:
         """Residual densification over the stored frames, within densify.residual_max_fraction
         of the map's size (Mapper.densify_residual); 0 when densify.residual_threshold is 0."""
