@@ -120,3 +120,39 @@ def test_novel_references_leave_out_frames_older_than_tau_t():
         chosen[max_age] = [k.index for k in references.select(pose(3.0 * 125), 125)]
     assert min(chosen[0]) < 10                        # 375 degrees = the first turn's 15 degrees
     assert all(125 - index <= 60 for index in chosen[60])
+
+
+@pytest.mark.parametrize("association", ["bilinear", "nearest"])
+def test_compiled_normal_equations_match_the_torch_rule(noisy, association):
+    """The kernel (raster/icp_kernel.cpp) against the torch specification, from a pose a few
+    millimetres and a tenth of a degree off: the same pairs, H, g and cost to float32's
+    precision, and the same tracked pose."""
+    from gs_core.geometric_tracking import GeometricTracker, RigDepthFrame, _icp_module
+    from gs_core.views import frame_views
+    assert _icp_module() is not None, "the compiled kernels are not built (make setup)"
+    config = SlamConfig()
+    rig, first = noisy[0]
+    _, second = noisy[3]
+    views = [frame_views(rig, f, torch.device("cpu"), config.densify.max_depth, list(rig.camera_names))
+             for f in (first, second)]
+    reference = RigDepthFrame(0, first.T_world_rig_gt, views[0], config.tracking)
+    current = RigDepthFrame(3, second.T_world_rig_gt, views[1], config.tracking)
+    T = second.T_world_rig_gt.copy()
+    T[:3, 3] += [0.003, -0.002, 0.001]
+    results = {}
+    for solver in ("auto", "torch"):
+        c = dataclasses.replace(config.tracking, icp_normal_equations=solver, icp_association=association)
+        tracker = GeometricTracker(rig, c)
+        now = current.geometry(1)
+        selected = {name: now[name].selected() for name in tracker.camera_names}
+        normal = tracker._normal_equations(now, selected, [reference.geometry(1)], [reference], T)
+        tracked = tracker.track(current, [reference], T)
+        results[solver] = normal, tracked.T_world_rig
+    (kernel, T_kernel), (spec, T_spec) = results["auto"], results["torch"]
+    assert spec.pixels > 10000
+    assert abs(kernel.pixels - spec.pixels) <= 1e-3 * spec.pixels
+    assert np.allclose(kernel.H, spec.H, rtol=2e-3, atol=1e-3 * np.abs(spec.H).max())
+    assert np.allclose(kernel.g, spec.g, rtol=2e-3, atol=2e-3 * np.abs(spec.g).max())
+    assert kernel.cost == pytest.approx(spec.cost, rel=2e-3)
+    translation, angle = pose_error(T_spec, T_kernel)
+    assert translation < 2e-5 and angle < 2e-3

@@ -38,6 +38,22 @@ def test_equal_stamps_make_one_frame_with_interpolated_motor_angle():
     assert not sum(a.drops.values())
 
 
+def test_free_running_encoder_is_interpolated_across_a_frame_period_and_extrapolated_past_the_newest():
+    # readings at 3 Hz, half a period off the images: none within the 0.1 s tolerance
+    a = assembler()
+    for k in range(3):
+        a.add_motor(int((k + 0.5) * 333 * MS), 0.1 * k)
+    assert math.isclose(a.motor_angle_at(333 * MS), 0.05, rel_tol=1e-9)
+    # past the newest reading (the next is not in yet): the last two readings' rate goes on
+    assert math.isclose(a.motor_angle_at(int(2.5 * 333 * MS) + 100 * MS), 0.2 + 0.1 * 100 / 333, rel_tol=1e-9)
+    # further than one reading interval past the newest, or readings too far apart: no angle
+    assert math.isnan(a.motor_angle_at(int(2.5 * 333 * MS) + 400 * MS))
+    sparse = assembler()
+    sparse.add_motor(0, 0.0)
+    sparse.add_motor(3000 * MS, 1.0)
+    assert math.isnan(sparse.motor_angle_at(1500 * MS))
+
+
 def test_nearest_within_tolerance_groups_free_running_cameras():
     a = assembler(tolerance_s=0.005)
     assert len(feed(a, 1000 * MS, jitter_ns=2 * MS)) == 1

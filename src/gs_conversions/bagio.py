@@ -63,8 +63,15 @@ def new_writer(path: str | Path, storage: str = "mcap") -> Writer:
 
 
 def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storage: str = "mcap",
-              topics: RigTopics = RigTopics()) -> int:
-    """Write a rig sequence as a bag; returns the number of frames written."""
+              topics: RigTopics = RigTopics(), encoder_readings: int = 0) -> int:
+    """Write a rig sequence as a bag; returns the number of frames written.
+
+    encoder_readings 0: one JointState per frame, at the frame's stamp (a triggered encoder).
+    N > 0: N a frame period, at (j + 0.5) / N of the period after each frame (j < N), none at
+    an image's stamp, their angles between the frames' readings: a free-running encoder, whose
+    reading at an image's time has to be interpolated."""
+    if encoder_readings < 0:
+        raise ValueError(f"encoder_readings must be 0 or more, got {encoder_readings}")
     store = rosmsg.typestore()
     count = 0
     with new_writer(path, storage) as writer:
@@ -75,15 +82,51 @@ def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storag
         connections = {topic: connect(topic, message.__msgtype__, latched=True) for topic, message in description}
         connections.update({topic: connect(topic, typename)
                             for topic, typename in rosmsg.sensor_topic_types(rig, topics).items()})
+
+        def write(messages, stamp):
+            for topic, message in messages:
+                writer.write(connections[topic], _stamp_of(message, stamp), rosmsg.serialize(message))
+
+        previous = None
         for frame in frames:
             stamp = rosmsg.stamp_to_ns(frame.timestamp)
             messages = rosmsg.sensor_messages(frame, rig, topics)
+            if encoder_readings:
+                messages = [m for m in messages if m[0] != topics.motor]
+                if previous is not None:
+                    messages = _encoder_between(previous, frame, encoder_readings, topics) + messages
             if count == 0:
                 messages = rosmsg.rig_description(rig, stamp, topics) + messages
-            for topic, message in messages:
-                writer.write(connections[topic], stamp, rosmsg.serialize(message))
+            write(messages, stamp)
+            previous = frame
             count += 1
+        if encoder_readings and previous is not None:
+            # after the last frame, the readings go on at its rate
+            period = 1.0 / max(rig.frame_rate_hz, 1e-9)
+            rate = rig.rate_rad_per_s if np.isfinite(previous.motor_angle) else 0.0
+            ahead = RigFrameData(previous.index + 1, previous.timestamp + period,
+                                 previous.motor_angle + rate * period)
+            write(_encoder_between(previous, ahead, encoder_readings, topics), rosmsg.stamp_to_ns(ahead.timestamp))
     return count
+
+
+def _stamp_of(message, default: int) -> int:
+    header = getattr(message, "header", None)
+    return rosmsg.header_ns(header) if header is not None else default
+
+
+def _encoder_between(before: RigFrameData, after: RigFrameData, readings: int,
+                     topics: RigTopics) -> list[tuple[str, object]]:
+    """The JointStates of a free-running encoder between two frames (linear in time between
+    their readings)."""
+    t0, t1 = before.timestamp, after.timestamp
+    messages = []
+    for j in range(readings):
+        fraction = (j + 0.5) / readings
+        angle = before.motor_angle + fraction * (after.motor_angle - before.motor_angle)
+        stamp = rosmsg.stamp_to_ns(t0 + fraction * (t1 - t0))
+        messages.append((topics.motor, rosmsg.joint_state(angle, stamp)))
+    return messages
 
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"

@@ -92,6 +92,10 @@ class TrackingConfig:
     # offset along a slightly wrong normal pulls the same way for every point of a wall).
     icp_association: str = "bilinear"
     icp_symmetric: bool = False           # residual along the mean of both normals (no gain measured)
+    # Who computes the normal equations: "auto" is the compiled kernel (raster/icp_kernel.cpp)
+    # where the tensors are on the CPU and it is built, else torch; "torch" always torch (the
+    # specification the kernel is tested against).
+    icp_normal_equations: str = "auto"
     # Grey-level term on the same pairs (0 switches it off): sigma in [0, 1] grey units, and the
     # least image gradient (per pixel) a pair needs to say anything. Depth alone leaves a slide
     # along a wall loosely held, and on noisy depth that drifts. Measured, whole turn, ATE mid /
@@ -459,7 +463,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "tracking.prior": ("none", "last", "velocity"), "mapping.forgetting_render": ("novel", "all"),
     "loop.bundle_prior": ("pose_graph", "encoder", "none"),
     "tracking.method": ("geometric", "render"), "tracking.encoder_prior": ("increment", "absolute", "none"),
-    "tracking.icp_association": ("bilinear", "nearest"), "tracking.icp_references": ("all", "novel"),
+    "tracking.icp_association": ("bilinear", "nearest"), "tracking.icp_normal_equations": ("auto", "torch"),
+    "tracking.icp_references": ("all", "novel"),
     "loop.edge_method": ("geometric", "render"), "mapping.revisit": ("random", "stalest"),
     "mapping.revisit_updates": ("novel", "all"), "loop.refine_views": ("moved", "all"),
 }

@@ -22,6 +22,7 @@ depth has no such bias, and Gauss-Newton converges in a few iterations where Ada
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,8 +107,9 @@ def camera_geometry(view: View, config: TrackingConfig) -> CameraGeometry:
     # points and normals are views of the stack (intensity and gradient of shading): a kept
     # reference frame holds them once.
     stack = torch.cat([points, normals, valid[..., None].to(points.dtype)], dim=-1)
-    return CameraGeometry(cam, stack[..., :3], stack[..., 3:6], valid, smooth[..., 2], shading[..., 0],
-                          shading[..., 1:], stack, shading)
+    # The smoothed depth is kept contiguous: the compiled normal equations read it by pixel.
+    return CameraGeometry(cam, stack[..., :3], stack[..., 3:6], valid, smooth[..., 2].contiguous(),
+                          shading[..., 0], shading[..., 1:], stack, shading)
 
 
 def _away_from_edges(depth: torch.Tensor, jump: float, radius: int) -> torch.Tensor:
@@ -272,6 +274,45 @@ class GeometricTracker:
     def _normal_equations(self, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
                           refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
                           T_world_rig: np.ndarray) -> _Normal:
+        module = _icp_module() if self.config.icp_normal_equations == "auto" else None
+        first = next(iter(selected.values()), None)
+        if module is not None and first is not None and first.points.device.type == "cpu" \
+                and first.points.dtype == torch.float32:
+            return self._kernel_normal_equations(module, now, selected, refs, references, T_world_rig)
+        return self._torch_normal_equations(now, selected, refs, references, T_world_rig)
+
+    def _kernel_normal_equations(self, module, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
+                                 refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
+                                 T_world_rig: np.ndarray) -> _Normal:
+        c = self.config
+        settings = [float(np.cos(np.deg2rad(c.icp_max_normal_angle_deg))), c.icp_max_distance,
+                    c.icp_outlier_sigmas, c.icp_huber, c.icp_sigma_depth, c.icp_sigma_depth_quadratic,
+                    float(c.icp_symmetric), c.icp_photometric_sigma, c.icp_photometric_min_gradient,
+                    float(c.icp_association == "bilinear")]
+        total = np.zeros(46)
+        for name in self.camera_names:
+            current = selected[name]
+            if current.points.shape[0] == 0:
+                continue
+            T_base_cam = now[name].camera.T_base_cam
+            for ref_geometry, ref in zip(refs, references):
+                target = ref_geometry[name]
+                cam = target.camera
+                T_ref_cam = invert(ref.T_world_rig @ cam.T_base_cam) @ T_world_rig @ T_base_cam
+                R_world_ref = ref.T_world_rig[:3, :3] @ cam.T_base_cam[:3, :3]
+                total += module.icp_normal_equations(
+                    current.points, current.normals, current.smooth_depth, current.intensity,
+                    target.stack, target.smooth_depth, target.shading,
+                    _flat(T_base_cam), _flat(T_ref_cam), _flat(T_world_rig[:3, :3].T @ R_world_ref),
+                    _flat(R_world_ref.T @ T_world_rig[:3, :3]), [cam.fx, cam.fy, cam.cx, cam.cy],
+                    settings).numpy()
+        pixels = int(total[45])
+        return _Normal(total[:36].reshape(6, 6), total[36:42], float(total[43] + total[44]) / max(pixels, 1),
+                       pixels, float(total[42]))
+
+    def _torch_normal_equations(self, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
+                                refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
+                                T_world_rig: np.ndarray) -> _Normal:
         c = self.config
         H = np.zeros((6, 6))
         g = np.zeros(6)
@@ -394,6 +435,21 @@ def _bilinear(image: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Te
     top = torch.lerp(flat.index_select(0, i), flat.index_select(0, i + 1), fu)
     bottom = torch.lerp(flat.index_select(0, i + W), flat.index_select(0, i + W + 1), fu)
     return torch.lerp(top, bottom, fv)
+
+
+def _flat(matrix: np.ndarray) -> list[float]:
+    return [float(x) for x in np.asarray(matrix, dtype=np.float64).ravel()]
+
+
+@functools.cache
+def _icp_module():
+    """The compiled CPU kernels, or None where they are not built (torch computes then)."""
+    from .raster.cpu_backend import RasterizerNotBuilt, load_extension
+    try:
+        module = load_extension()
+    except RasterizerNotBuilt:
+        return None
+    return module if hasattr(module, "icp_normal_equations") else None
 
 
 def _t(array: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:

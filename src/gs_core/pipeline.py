@@ -145,7 +145,7 @@ class FrameTracker:
             T = tracking.T_world_rig
         else:
             c = self.config.tracking
-            T_init = self.predictor.predict(frame.motor_angle)
+            T_init = self.predictor.predict(frame.motor_angle, frame.timestamp)
             splats = None
             if c.target == "splatted":
                 splats = observation_splats({n: views[n] for n in self.mapped}, self.config.densify, self.device)
@@ -153,14 +153,15 @@ class FrameTracker:
             tracking = self.tracker.track(gmap, views, T_init, novel_set(gmap, frame.index, self.config), splats,
                                           T_prior)
             T = tracking.T_world_rig
-        self.predictor.record(T, frame.motor_angle)
+        self.predictor.record(T, frame.motor_angle, frame.timestamp)
         self.last_index = frame.index
         return Tracked(frame.index, T, views, tracking)
 
     def _track_geometric(self, frame: RigFrameData, views: dict[str, View]) -> TrackingResult:
         c = self.config.tracking
         motor = c.use_motor_prior and np.isfinite(frame.motor_angle)
-        T_init = self.predictor.increment(frame.motor_angle) if motor else self.predictor.constant_velocity()
+        T_init = self.predictor.increment(frame.motor_angle) if motor else \
+            self.predictor.constant_velocity(frame.timestamp)
         prior = None
         if motor and c.encoder_prior != "none":
             T_prior = T_init if c.encoder_prior == "increment" else self.predictor.prior(frame.motor_angle)

@@ -33,10 +33,14 @@ class AssembledFrame:
 
 class FrameAssembler:
     def __init__(self, camera_names, tolerance_s: float = 0.005, max_pending: int = 8,
-                 motor_tolerance_s: float = 0.1):
+                 motor_tolerance_s: float = 0.1, motor_max_gap_s: float = 1.0):
+        """motor_max_gap_s: readings up to this far apart are interpolated between (or, past
+        the newest, extrapolated from); motor_tolerance_s: otherwise the nearest reading is
+        taken if it is this close."""
         self.camera_names = tuple(camera_names)
         self.tolerance_ns = int(tolerance_s * 1e9)
         self.motor_tolerance_ns = int(motor_tolerance_s * 1e9)
+        self.motor_max_gap_ns = int(max(motor_max_gap_s, motor_tolerance_s) * 1e9)
         self.max_pending = max_pending
         self.drops: Counter[str] = Counter()            # reason -> images or frames lost
         self.warnings: Counter[str] = Counter()         # reason -> frames kept with a defect
@@ -60,20 +64,31 @@ class FrameAssembler:
             del self._motor_stamps[:1000], self._motor_angles[:1000]
 
     def motor_angle_at(self, stamp_ns: int) -> float:
-        """Linear interpolation between the bracketing readings, or the nearest one within tolerance."""
-        stamps = self._motor_stamps
+        """The encoder's angle at an image's stamp: linear between the bracketing readings,
+        or, past the newest (an image arrives before the reading after it), extrapolated from
+        the two newest, when the readings are at most motor_max_gap_s apart; else the nearest
+        reading within motor_tolerance_s; else NaN. A free-running encoder at the frame rate
+        is never within a few milliseconds of an image, and a NaN angle leaves tracking
+        without its prior."""
+        stamps, angles = self._motor_stamps, self._motor_angles
         if not stamps:
             return float("nan")
         position = bisect.bisect_left(stamps, stamp_ns)
         if 0 < position < len(stamps):
-            t0, t1 = stamps[position - 1], stamps[position]
-            a0, a1 = self._motor_angles[position - 1], self._motor_angles[position]
-            if t1 - t0 <= 2 * self.motor_tolerance_ns:
-                return a0 if t1 == t0 else a0 + (a1 - a0) * (stamp_ns - t0) / (t1 - t0)
+            pair = position - 1, position
+        elif position == len(stamps) and len(stamps) >= 2:
+            pair = position - 2, position - 1
+        else:
+            pair = None
+        if pair is not None:
+            (t0, t1), (a0, a1) = (stamps[i] for i in pair), (angles[i] for i in pair)
+            reach = stamp_ns - t1 if position == len(stamps) else 0
+            if 0 < t1 - t0 <= self.motor_max_gap_ns and reach <= t1 - t0:
+                return a0 + (a1 - a0) * (stamp_ns - t0) / (t1 - t0)
         nearest = min((i for i in (position - 1, position) if 0 <= i < len(stamps)),
                       key=lambda i: abs(stamps[i] - stamp_ns))
         if abs(stamps[nearest] - stamp_ns) <= self.motor_tolerance_ns:
-            return self._motor_angles[nearest]
+            return angles[nearest]
         return float("nan")
 
     def add_image(self, camera: str, kind: str, stamp_ns: int, pixels: np.ndarray) -> list[AssembledFrame]:

@@ -23,7 +23,7 @@ import torch
 
 from .config import TrackingConfig
 from .encoder_model import EncoderScale
-from .geometry import invert
+from .geometry import invert, rotation_about_axis
 from .raster import Gaussians, render, se3_exp
 from .rig import Rig
 from .views import View, downsample
@@ -79,6 +79,7 @@ class PosePredictor:
         self.gated = 0                               # predictions that fell back to the bare prior
         self._poses: list[np.ndarray] = []
         self._angles: list[float] = []
+        self._stamps: list[float] = []                # s; NaN where not given
         self.angle0 = 0.0
         # None: the encoder's scale is taken as exact (the paper's variant).
         self.encoder_scale = EncoderScale(config.encoder_scale_weight) if estimate_scale else None
@@ -106,18 +107,18 @@ class PosePredictor:
             return None
         return self.T_world_base @ self.rig.motor_transform(self.turn(motor_angle))
 
-    def increment(self, motor_angle: float) -> np.ndarray:
+    def increment(self, motor_angle: float, stamp: float = float("nan")) -> np.ndarray:
         """The last pose moved by the encoder's turn since then: blind to where the base is."""
         if self._angles and np.isfinite(self._angles[-1]) and np.isfinite(motor_angle):
             step = invert(self.rig.motor_transform(self.turn(self._angles[-1]))) @ \
                 self.rig.motor_transform(self.turn(motor_angle))
             return self._poses[-1] @ step
-        return self.constant_velocity()
+        return self.constant_velocity(stamp)
 
-    def predict(self, motor_angle: float) -> np.ndarray:
+    def predict(self, motor_angle: float, stamp: float = float("nan")) -> np.ndarray:
         prior = self.prior(motor_angle) if self.config.use_motor_prior else None
         if prior is None:
-            return self.constant_velocity()
+            return self.constant_velocity(stamp)
         mode = self.config.prior
         if mode not in ("none", "last", "velocity"):
             raise ValueError(f"tracking.prior must be none, last or velocity, got {mode!r}")
@@ -140,20 +141,29 @@ class PosePredictor:
             self.gated += 1
         return inside
 
-    def constant_velocity(self) -> np.ndarray:
-        if len(self._poses) >= 2:
-            return self._poses[-1] @ invert(self._poses[-2]) @ self._poses[-1]
-        return self._poses[-1].copy()
+    def constant_velocity(self, stamp: float = float("nan")) -> np.ndarray:
+        """The last motion carried on: for the time since the last frame where the stamps are
+        known (a live tracker skips frames, so the next frame may be several periods on), else
+        for one frame."""
+        if len(self._poses) < 2:
+            return self._poses[-1].copy()
+        step = invert(self._poses[-2]) @ self._poses[-1]
+        t_prev, t_last = (self._stamps[-2], self._stamps[-1]) if len(self._stamps) >= 2 else (np.nan, np.nan)
+        if np.isfinite(stamp) and np.isfinite(t_prev) and np.isfinite(t_last) and t_last > t_prev:
+            step = scaled_motion(step, (stamp - t_last) / (t_last - t_prev))
+        return self._poses[-1] @ step
 
-    def record(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
+    def record(self, T_world_rig: np.ndarray, motor_angle: float, stamp: float = float("nan")) -> None:
         self._poses.append(np.asarray(T_world_rig, dtype=np.float64).copy())
         self._angles.append(motor_angle)
+        self._stamps.append(float(stamp))
         prior = self.prior(motor_angle)
         if prior is not None:
             self._corrections.append(self._poses[-1] @ invert(prior))
             if self.encoder_scale is not None and len(self._poses) > 1:
                 self.encoder_scale.observe(motor_angle - self.angle0, self.tracked_turn(T_world_rig, motor_angle))
         self._poses, self._corrections, self._angles = self._poses[-3:], self._corrections[-3:], self._angles[-3:]
+        self._stamps = self._stamps[-3:]
 
     def tracked_turn(self, T_world_rig: np.ndarray, motor_angle: float) -> float:
         """The turn since the first frame that a tracked pose shows: the encoder's (scaled) turn
@@ -167,12 +177,25 @@ class PosePredictor:
         """After a loop closure moved the last pose: continue from the corrected one."""
         self._poses = [np.asarray(T_world_rig, dtype=np.float64).copy()]
         self._angles = [motor_angle]
+        self._stamps = self._stamps[-1:]
         prior = self.prior(motor_angle)
         self._corrections = [] if prior is None else [self._poses[0] @ invert(prior)]
 
     @property
     def last_pose(self) -> np.ndarray | None:
         return self._poses[-1] if self._poses else None
+
+
+def scaled_motion(T: np.ndarray, fraction: float) -> np.ndarray:
+    """A rigid motion taken `fraction` times (rotation about its own axis, translation scaled:
+    the first order of the screw motion, enough for a prediction)."""
+    rv = rotation_vector(T[:3, :3])
+    angle = float(np.linalg.norm(rv))
+    out = np.eye(4)
+    if angle > 1e-12:
+        out[:3, :3] = rotation_about_axis(rv / angle, fraction * angle)
+    out[:3, 3] = fraction * T[:3, 3]
+    return out
 
 
 def tracking_loss(outputs, views: list[View], config: TrackingConfig) -> tuple[torch.Tensor, int]:

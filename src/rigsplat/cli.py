@@ -128,7 +128,7 @@ def _pair(kind: type, names: str):
 # `rigsplat sim` flag -> SimConfig field; a flag left out leaves the field at its default.
 SIM_OPTIONS = {"depth_noise": "depth_noise", "encoder_scale": "encoder_scale", "encoder_slip": "encoder_slip",
                "base_creep": "base_creep", "rig_spacing": "rig_spacing", "rig_pitch": "rig_pitch_deg",
-               "rig_arm": "rig_arm"}
+               "rig_arm": "rig_arm", "fps": "fps"}
 
 
 def _progress(iterable, total, description):
@@ -201,7 +201,7 @@ def cmd_bag_convert(args) -> int:
     from gs_conversions.bagio import write_bag
     _clear_output(args, args.bag)
     count = write_bag(args.bag, source.rig, _progress(source.frames(), source.length, "convert"),
-                      storage=args.storage)
+                      storage=args.storage, encoder_readings=args.encoder_readings)
     size = sum(p.stat().st_size for p in Path(args.bag).rglob("*") if p.is_file())
     print(f"wrote {count} frames to {args.bag} ({args.storage}, {size / 2**20:.1f} MiB)")
     return 0
@@ -448,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="pitch of the up and down cameras (default 35 degrees)")
     sim.add_argument("--rig-arm", type=float, default=None, metavar="M",
                      help="distance of the cameras from the motor axis (default 0.08 m)")
+    sim.add_argument("--fps", type=_positive, default=None, metavar="HZ",
+                     help="frames a second (default 30): the rig turns DEG x HZ degrees a second, and a bag "
+                          "of it replays at that rate")
     sim.add_argument("--frames", type=_positive_int, default=None, help="default: a little more than one turn")
     sim.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     sim.add_argument("--seed", type=_count, default=0)
@@ -464,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--out", type=Path, default=None, help="write a dataset folder here instead")
     _overwrite_option(convert, "BAG or --out")
     convert.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    convert.add_argument("--encoder-readings", type=_count, default=0, metavar="N",
+                         help="0: one motor JointState per frame at its stamp; N: N a frame period between the "
+                              "frames' stamps (a free-running encoder)")
     _bag_input_options(convert)
     convert.set_defaults(func=cmd_bag_convert)
     info = bag_sub.add_parser("info", help="what a bag holds")

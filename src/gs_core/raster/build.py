@@ -1,6 +1,7 @@
 """Builds the compiled CPU kernels: `python -m gs_core.raster.build` (run by `make setup`).
 
-The kernels are the rasterizer and the fused SSIM of the mapping loss.
+The kernels are the rasterizer, the fused SSIM of the mapping loss and the geometric
+tracker's normal equations.
 
 The extension lands in <repo>/build/raster_ext/<name>/<name>.so (or under
 $RIGSPLAT_BUILD_DIR/raster_ext), where <name> hashes the sources, the compiler flags, torch,
@@ -20,8 +21,8 @@ from pathlib import Path
 
 import torch
 
-SOURCES = tuple(Path(__file__).with_name(name) for name in ("cpu_kernel.cpp", "ssim_kernel.cpp"))
-HEADERS = (Path(__file__).with_name("ssim_kernel.h"),)
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("cpu_kernel.cpp", "ssim_kernel.cpp", "icp_kernel.cpp"))
+HEADERS = tuple(Path(__file__).with_name(name) for name in ("ssim_kernel.h", "icp_kernel.h"))
 # -ffp-contract=off: the backward recomputes the forward's coverage tests and must get
 # bit-identical answers, which fused multiply-adds chosen per call site would not guarantee.
 CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fopenmp")

@@ -21,6 +21,7 @@
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 
+#include "icp_kernel.h"
 #include "ssim_kernel.h"
 
 #include <algorithm>
@@ -820,5 +821,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
         "Gradients [means, scales, colors, opacities, viewmat] of one camera's render");
   m.def("mean_ssim", &ssim_kernel::mean_ssim, py::call_guard<py::gil_scoped_release>(),
         "[mean SSIM] (+ its gradient with respect to the first image) of two (H, W, C) images");
+  m.def("icp_normal_equations", &icp_kernel::normal_equations, py::call_guard<py::gil_scoped_release>(),
+        "[H (36), g (6), chi2, depth cost, photometric cost, pairs] of one camera against one reference");
   m.attr("TILE_SIZE") = kTile;
 }

@@ -56,7 +56,9 @@ class SimConfig:
     degrees): the mount shifts and tilts by that much per turn (ground truth follows, the
     encoder and the calibration do not). `rig_spacing` (m, vertical distance between
     neighbouring cameras), `rig_pitch_deg` (of up and down) and `rig_arm` (m, from the
-    motor axis) set the rig's geometry.
+    motor axis) set the rig's geometry. `fps`: frames a second (the stamps' spacing); the rig
+    turns deg_per_frame * fps degrees a second, so a bag of it replayed in real time arrives
+    at that rate.
     """
     scene: str = "room"
     deg_per_frame: float = 3.0
@@ -72,6 +74,7 @@ class SimConfig:
     rig_spacing: float = DEFAULT_CAMERA_SPACING_M
     rig_pitch_deg: float = DEFAULT_CAMERA_PITCH_DEG
     rig_arm: float = DEFAULT_CAMERA_ARM_M
+    fps: float = 30.0
 
     def __post_init__(self):
         if self.scene not in SCENES:
@@ -80,6 +83,8 @@ class SimConfig:
             raise ValueError(f"unknown noise model {self.noise!r} (choose from {NOISE_MODELS})")
         if not (math.isfinite(self.deg_per_frame) and self.deg_per_frame > 0):
             raise ValueError(f"deg_per_frame must be a positive number, got {self.deg_per_frame!r}")
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be a positive number, got {self.fps!r}")
         if self.frames is not None and self.frames < 1:
             raise ValueError(f"frames must be at least 1, got {self.frames!r}")
         if self.width < 1 or self.height < 1:
@@ -130,7 +135,7 @@ class RigSimulator:
         rig = default_rig(c.width, c.height, spacing=c.rig_spacing, pitch_deg=c.rig_pitch_deg, arm=c.rig_arm)
         # The rig's nominal rate matches the sequence, so a calibration saved from it is consistent.
         self.rig: Rig = dataclasses.replace(
-            rig, rate_rad_per_s=math.radians(self.config.deg_per_frame * rig.frame_rate_hz))
+            rig, frame_rate_hz=float(c.fps), rate_rad_per_s=math.radians(c.deg_per_frame * c.fps))
         self.T_world_base: np.ndarray = self.scene.T_world_base.copy()
         creep = BaseCreep(*self.variant.base_creep)
         self._creep = CreepingBase(creep, self.rig.axis_direction, c.seed) if creep.active else None
