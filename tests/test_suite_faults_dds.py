@@ -11,7 +11,7 @@ import pytest
 from gs_core.config import SlamConfig
 from gs_core.dataset import read_trajectory
 from gs_core.gaussian_map import GaussianMap
-from gs_core.runner import camera_ate_cm, run_sequence
+from gs_core.runner import camera_ate_cm, camera_errors_cm, run_sequence
 from gs_core.sources import simulated
 from gs_conversions.sources import from_path
 from rigsplat.launch import launch
@@ -81,22 +81,48 @@ def test_a_restarted_loop_server_catches_up_with_a_snapshot_and_its_replica_ends
 # --- real-time replay -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def realtime_run(tmp_path_factory, ros_domain_id):
+    """The sample bag (30 frames a second) in real time: far faster than tracking, so the
+    tracker must skip frames live; the mapper is killed after 10 frames and restarted."""
     root = tmp_path_factory.mktemp("realtime")
+    killed = []
+
+    def kill_mapper(acked: int, processes: dict) -> None:
+        if acked >= 10 and not killed:
+            os.kill(processes["gs_mapper"].pid, signal.SIGKILL)
+            killed.append(acked)
+
     result = launch({"source": "bag", "path": str(BAG), "rate": 1.0}, root / "dds", lockstep=False,
-                    config=_config(root, FAST_SLAM), progress=False, timeout_s=600, domain_id=ros_domain_id)
-    return root, result
+                    config=_config(root, FAST_SLAM), progress=False, timeout_s=900, domain_id=ros_domain_id,
+                    on_progress=kill_mapper, node_parameters={"gs_mapper": {"autosave_every": 1}})
+    return root, result, killed
 
 
-def test_real_time_replay_drops_frames_it_cannot_take_counts_them_and_goes_on(realtime_run):
-    _, result = realtime_run
-    tracker = result["counts"]["gs_tracker"]
+def test_real_time_replay_skips_frames_live_and_tracks_them_afterwards(realtime_run):
+    root, result, _ = realtime_run
     assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
-    assert tracker["frames_tracked"] >= 3, tracker                    # it kept tracking
-    # Frames the tracker could not take are counted, never tracked twice...
-    assert tracker["frames_tracked"] + tracker.get("frames_missed_upstream", 0) <= FRAMES
-    # ... and what it tracked is mapped before the launcher stops the suite (it waits for the
-    # mapper to drain its queue).
-    assert result["counts"]["gs_mapper"]["frames_mapped"] == tracker["frames_tracked"], result["counts"]
+    tracker = result["counts"]["gs_tracker"]
+    assert tracker["frames_received"] == FRAMES, tracker
+    # 30 frames a second cannot be tracked live: some were tracked only afterwards, each once
+    assert tracker["frames_tracked_afterwards"] > 0 and tracker["frames_tracked_live"] < FRAMES, tracker
+    assert tracker["frames_tracked"] == FRAMES, tracker
+    live = json.loads((root / "dds" / "live.json").read_text())
+    assert live["frames_tracked_live"] == tracker["frames_tracked_live"] and live["latency_median_s"] > 0
+    # no pose published live was far off (the frames between live ones are 0.1-1 degree apart
+    # at 30 Hz, the encoder exact on this clean bag)
+    errors = camera_errors_cm(from_path(BAG), root / "dds" / "trajectory_live.txt", "mid")
+    assert len(errors) == tracker["frames_tracked_live"] and errors.max() < 1.0, errors
+
+
+def test_real_time_replay_loses_no_received_frame_to_a_killed_mapper(realtime_run):
+    root, result, killed = realtime_run
+    assert killed and result["restarts"]["gs_mapper"] == 1, result["restarts"]
+    # the restarted mapper resumed from its state and was sent what it had not acknowledged
+    assert result["counts"]["gs_tracker"]["frames_resent"] > 0, result["counts"]["gs_tracker"]
+    stamps, _ = read_trajectory(root / "dds" / "trajectory.txt")
+    assert len(stamps) == FRAMES                      # every frame is in the final trajectory
+    offline = run_sequence(from_path(BAG), root / "offline", SlamConfig.from_dict(FAST_SLAM), progress=False)
+    over_dds = camera_ate_cm(from_path(BAG), root / "dds" / "trajectory.txt", "mid")
+    assert over_dds <= 1.5 * 100 * offline["trajectory"]["mid_unaligned"]["rmse_m"] + 0.01
 
 
 # --- a loop closed through the nodes ----------------------------------------------------------

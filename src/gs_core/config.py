@@ -153,6 +153,21 @@ class TrackingConfig:
     encoder_sigma_window: int = 20
     encoder_sigma_floor_translation: float = 0.0001   # m
     encoder_sigma_floor_rotation: float = 0.00003     # rad
+    # Tracking health (gs_core/tracking_health.py): a frame is degraded or lost when its pairs
+    # fall below these fractions of the recent median, its residual variance rises above
+    # these multiples of it, or its pose is this far from the encoder's increment; lost
+    # frames take the encoder's pose. Set from the simulator's turns (no frame of room3,
+    # room3n1 or office3n1 leaves tracking) and a corrupted stream (tests/test_tracking_health.py).
+    health_window: int = 20
+    health_pixels_degraded: float = 0.4
+    health_pixels_lost: float = 0.15
+    health_residual_degraded: float = 4.0
+    health_residual_lost: float = 25.0
+    health_encoder_degraded_m: float = 0.01
+    health_encoder_degraded_deg: float = 1.0
+    health_encoder_lost_m: float = 0.05
+    health_encoder_lost_deg: float = 5.0
+    health_recover_frames: int = 2
 
 
 @dataclass
@@ -453,6 +468,11 @@ RANGES: dict[str, tuple[float, float]] = {
     "tracking.icp_reference_max_deg": (0.0, 360.0), "tracking.icp_reference_count": (1, 1000),
     "tracking.encoder_scale_weight": (0.0, 1e6), "tracking.encoder_sigma_window": (1, 100_000),
     "tracking.encoder_sigma_floor_translation": _SIGMA, "tracking.encoder_sigma_floor_rotation": _SIGMA,
+    "tracking.health_window": (1, 100_000), "tracking.health_pixels_degraded": (0.0, 1.0),
+    "tracking.health_pixels_lost": (0.0, 1.0), "tracking.health_residual_degraded": (1.0, 1e6),
+    "tracking.health_residual_lost": (1.0, 1e6), "tracking.health_encoder_degraded_m": (0.0, 100.0),
+    "tracking.health_encoder_degraded_deg": (0.0, 180.0), "tracking.health_encoder_lost_m": (0.0, 100.0),
+    "tracking.health_encoder_lost_deg": (0.0, 180.0), "tracking.health_recover_frames": (1, 1000),
     "loop.bundle_scales": (1e-3, 1.0), "loop.bundle_odometry_weight": (0.0, 1e6),
     "loop.bundle_sigma_rotation": _SIGMA, "loop.bundle_sigma_translation": _SIGMA,
     "loop.edge_reference_spacing_deg": (0.0, 360.0), "loop.min_correction_sigmas": (0.0, 1e3),

@@ -158,14 +158,17 @@ class ReferenceSet:
         self.keyframes: list[RigDepthFrame] = []
         self.last: RigDepthFrame | None = None
 
-    def add(self, frame: RigDepthFrame) -> None:
+    def add(self, frame: RigDepthFrame, as_last: bool = True) -> None:
+        """Keep the frame if it is far from every kept one; as_last: it is also the last
+        tracked frame (not a frame tracked afterwards, between older ones)."""
         c = self.config
         nearest = min((_angle(k.T_world_rig, frame.T_world_rig) for k in self.keyframes), default=np.inf)
         far = min((np.linalg.norm(k.T_world_rig[:3, 3] - frame.T_world_rig[:3, 3]) for k in self.keyframes),
                   default=np.inf)
         if nearest >= self.spacing or far >= c.icp_reference_spacing_m:
             self.keyframes.append(frame)
-        self.last = frame
+        if as_last:
+            self.last = frame
 
     def select(self, T_world_rig: np.ndarray, index: int | None = None) -> list[RigDepthFrame]:
         """The references for a frame at this pose (and index, which max_age needs)."""

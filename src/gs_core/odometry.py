@@ -19,8 +19,9 @@ class MapOdometry:
         self.last_index: int | None = None
 
     def add(self, index: int, stamp: int, T_map_rig: np.ndarray) -> None:
+        """A tracked frame; one older than the last (tracked afterwards) joins the path only."""
         self.path[index] = (stamp, T_map_rig)
-        self.last_index = index
+        self.last_index = index if self.last_index is None else max(self.last_index, index)
 
     @property
     def poses(self) -> dict[int, np.ndarray]:

@@ -29,7 +29,8 @@ from .loop.closure import NO_PARTNER, NOTHING_TO_CORRECT
 from .mapping import Mapper, frame_target, observation_splats
 from .refinement import RefineBudget, RefineReport, Revisits
 from .rig import Rig
-from .tracking import PosePredictor, RigTracker, TrackingResult
+from .tracking import PosePredictor, RigTracker, TrackingResult, rotation_vector, scaled_motion
+from .tracking_health import LOST, HealthVerdict, TrackingHealth
 from .views import View, frame_views
 
 log = logging.getLogger("rigsplat.slam")
@@ -91,6 +92,17 @@ class Tracked:
     T_world_rig: np.ndarray
     views: dict[str, View]
     tracking: TrackingResult | None      # None for the first frame (its pose is given)
+    health: HealthVerdict | None = None  # the geometric method's; None for the first frame
+    from_encoder: bool = False           # lost: the pose is the encoder's, not an alignment's
+
+
+@dataclass
+class Anchor:
+    """A tracked frame another is tracked from: its pose, encoder reading and stamp."""
+    index: int
+    T_world_rig: np.ndarray
+    motor_angle: float
+    timestamp: float
 
 
 class FrameTracker:
@@ -112,14 +124,18 @@ class FrameTracker:
         self.references = ReferenceSet(c, reference_age_limit(config))
         self.encoder_agreement = EncoderAgreement(c)
         self.predictor = PosePredictor(rig, c, estimate_scale=self.geometric is not None and c.encoder_scale_estimate)
+        self.health = TrackingHealth(c)
         self.last_index: int | None = None
         self.started = False
+        self._last_images: dict[str, np.ndarray] = {}     # the last live frame's depth, per camera
+        self._last_angle = float("nan")
 
-    def validate(self, frame: RigFrameData) -> None:
+    def validate(self, frame: RigFrameData, check_order: bool = True) -> None:
+        """check_order False: a frame older than the last tracked is fine (LiveTracker tracks it afterwards)."""
         missing = set(self.rig.camera_names) - set(frame.images)
         if missing:
             raise FrameRejected("missing_camera", f"frame {frame.index} lacks {sorted(missing)}")
-        if self.last_index is not None and frame.index <= self.last_index:
+        if check_order and self.last_index is not None and frame.index <= self.last_index:
             raise FrameRejected("out_of_order", f"frame {frame.index} after frame {self.last_index}")
         for name in self.rig.camera_names:
             image, cam = frame.images[name], self.rig.camera(name)
@@ -133,7 +149,7 @@ class FrameTracker:
     def track(self, frame: RigFrameData, gmap: GaussianMap, T_world_rig0: np.ndarray | None = None) -> Tracked:
         """The frame's pose; validate() first. The first frame takes T_world_rig0 (or identity)."""
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, list(self.rig.camera_names))
-        tracking = None
+        tracking, health, from_encoder = None, None, False
         if not self.started:
             T = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, dtype=np.float64)
             self.predictor.start(T, frame.motor_angle)
@@ -141,8 +157,8 @@ class FrameTracker:
             if self.geometric is not None:
                 self.references.add(RigDepthFrame(frame.index, T, views, self.config.tracking))
         elif self.geometric is not None:
-            tracking = self._track_geometric(frame, views)
-            T = tracking.T_world_rig
+            tracking, health, T = self._track_geometric(frame, views)
+            from_encoder = health.frame_state == LOST
         else:
             c = self.config.tracking
             T_init = self.predictor.predict(frame.motor_angle, frame.timestamp)
@@ -155,9 +171,13 @@ class FrameTracker:
             T = tracking.T_world_rig
         self.predictor.record(T, frame.motor_angle, frame.timestamp)
         self.last_index = frame.index
-        return Tracked(frame.index, T, views, tracking)
+        self._remember_images(frame)
+        return Tracked(frame.index, T, views, tracking, health, from_encoder)
 
-    def _track_geometric(self, frame: RigFrameData, views: dict[str, View]) -> TrackingResult:
+    def _track_geometric(self, frame: RigFrameData, views: dict[str, View]
+                         ) -> tuple[TrackingResult | None, HealthVerdict, np.ndarray]:
+        """(result, health, pose): a lost frame takes the encoder's pose (or, without an
+        encoder reading, the last motion carried on) and is not kept as a reference."""
         c = self.config.tracking
         motor = c.use_motor_prior and np.isfinite(frame.motor_angle)
         T_init = self.predictor.increment(frame.motor_angle) if motor else \
@@ -167,12 +187,70 @@ class FrameTracker:
             T_prior = T_init if c.encoder_prior == "increment" else self.predictor.prior(frame.motor_angle)
             prior = Prior(T_prior, *self.encoder_agreement.sigmas())
         current = RigDepthFrame(frame.index, T_init, views, c)
-        result = self.geometric.track(current, self.references.select(T_init, frame.index), T_init, prior)
+        try:
+            result = self.geometric.track(current, self.references.select(T_init, frame.index), T_init, prior)
+        except np.linalg.LinAlgError:          # a singular system: no pairs to speak of
+            result = None
+        offset = None
+        if motor and result is not None:
+            relative = np.linalg.inv(T_init) @ result.T_world_rig
+            offset = np.concatenate([relative[:3, 3], rotation_vector(relative[:3, :3])])
+        verdict = self.health.assess(result, offset, self._frozen_cameras(frame))
+        if verdict.frame_state == LOST:
+            return result, verdict, T_init
         if prior is not None:
             self.encoder_agreement.observe(prior.residual(result.T_world_rig))
         current.T_world_rig = result.T_world_rig
         self.references.add(current)
-        return result
+        return result, verdict, result.T_world_rig
+
+    def _frozen_cameras(self, frame: RigFrameData) -> list[str]:
+        """Cameras whose depth is bit for bit the last frame's while the motor turned: a
+        driver repeating its last image (a real sensor's noise never repeats)."""
+        if not self._last_images or not np.isfinite(frame.motor_angle) or not np.isfinite(self._last_angle) \
+                or abs(frame.motor_angle - self._last_angle) < 1e-4:
+            return []
+        return [name for name, image in frame.images.items()
+                if name in self._last_images and np.array_equal(image.depth, self._last_images[name])]
+
+    def _remember_images(self, frame: RigFrameData) -> None:
+        self._last_images = {name: image.depth for name, image in frame.images.items()}
+        self._last_angle = frame.motor_angle
+
+    def track_afterwards(self, frame: RigFrameData, gmap: GaussianMap, anchor: Anchor,
+                         later: Anchor | None = None) -> Tracked:
+        """A frame skipped while live, tracked once there is time: from a tracked neighbour
+        (`anchor`) moved by the encoder's turn (or, without readings, between the anchor and
+        `later` by time), against the references kept since. Leaves the live state (the last
+        pose, the encoder statistics, the health) as it was."""
+        c = self.config.tracking
+        views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, list(self.rig.camera_names))
+        T_anchor = np.asarray(anchor.T_world_rig, dtype=np.float64)
+        motor = c.use_motor_prior and np.isfinite(frame.motor_angle) and np.isfinite(anchor.motor_angle)
+        if motor:
+            T_init = T_anchor @ np.linalg.inv(self.rig.motor_transform(self.predictor.turn(anchor.motor_angle))) @ \
+                self.rig.motor_transform(self.predictor.turn(frame.motor_angle))
+        elif later is not None and later.timestamp != anchor.timestamp:
+            fraction = (frame.timestamp - anchor.timestamp) / (later.timestamp - anchor.timestamp)
+            T_init = T_anchor @ scaled_motion(np.linalg.inv(T_anchor) @ later.T_world_rig, fraction)
+        else:
+            T_init = T_anchor.copy()
+        if self.geometric is None:
+            T_prior = self.predictor.prior(frame.motor_angle) if c.use_motor_prior else None
+            splats = observation_splats({n: views[n] for n in self.mapped}, self.config.densify, self.device) \
+                if c.target == "splatted" else None
+            tracking = self.tracker.track(gmap, views, T_init, novel_set(gmap, frame.index, self.config), splats,
+                                          T_prior)
+            return Tracked(frame.index, tracking.T_world_rig, views, tracking)
+        prior = Prior(T_init, *self.encoder_agreement.sigmas()) if motor and c.encoder_prior != "none" else None
+        current = RigDepthFrame(frame.index, T_init, views, c)
+        try:
+            result = self.geometric.track(current, self.references.select(T_init, frame.index), T_init, prior)
+        except np.linalg.LinAlgError:
+            return Tracked(frame.index, T_init, views, None, None, True)
+        current.T_world_rig = result.T_world_rig
+        self.references.add(current, as_last=False)
+        return Tracked(frame.index, result.T_world_rig, views, result)
 
     def relocalise(self, T_world_rig: np.ndarray, motor_angle: float) -> None:
         """Continue from T_world_rig, however far from the last pose (a pose set by hand).

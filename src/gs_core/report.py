@@ -277,7 +277,7 @@ def _trajectory_metrics(gt: np.ndarray, est: np.ndarray, frame_index: np.ndarray
 def evaluate_run(dataset_root: str | Path, trajectory_path: str | Path, map_path: str | Path,
                  out_dir: str | Path, keyframes: Collection[int] | None = None,
                  view_stride: int = 10, image_frames: int = 3, max_diff: float = DEFAULT_MAX_DIFF,
-                 backend: str = "auto", device: str = "cpu") -> dict:
+                 backend: str = "auto", device: str = "cpu", scored_frames: Collection[int] | None = None) -> dict:
     """Evaluate one run and write its report into out_dir; returns the metrics as written
     to metrics.json (plain JSON data).
 
@@ -289,6 +289,7 @@ def evaluate_run(dataset_root: str | Path, trajectory_path: str | Path, map_path
     dataset's ground truth and are None without it; the plots show the aligned estimate, or
     the estimate as given where alignment is undetermined. The map is loaded onto `device`
     and rendered with `backend` ('auto': gsplat on CUDA, the compiled kernel on the CPU).
+    scored_frames: score these frame indices instead of every view_stride-th.
     """
     if view_stride < 1:
         raise ValueError(f"view_stride must be at least 1, got {view_stride}")
@@ -306,8 +307,10 @@ def evaluate_run(dataset_root: str | Path, trajectory_path: str | Path, map_path
         metrics["trajectory"], files = _trajectory_metrics(dataset.ground_truth[frame_index],
                                                            est_poses[est_index], frame_index, out_dir)
     gaussian_map = GaussianMap.load_ply(map_path, device=device)
-    scored = frame_index[::view_stride]
-    poses = est_poses[est_index[::view_stride]]
+    chosen = np.arange(len(frame_index))[::view_stride] if scored_frames is None else \
+        np.array([k for k, i in enumerate(frame_index) if int(i) in set(scored_frames)], dtype=int)
+    scored = frame_index[chosen]
+    poses = est_poses[est_index[chosen]]
     predicate = None if keyframes is None else {int(k) for k in keyframes}.__contains__
     views = evaluate_views(gaussian_map, dataset.rig, (dataset.frame(int(i)) for i in scored), poses,
                            backend=backend, is_keyframe=predicate)

@@ -129,6 +129,15 @@ def evaluation_frames(slam: RigSlam, held_out: list[RigFrameData]) -> list[RigFr
     return sorted(keyframes[:: max(1, len(keyframes) // 12)] + held_out, key=lambda f: f.index)
 
 
+def evaluation_indices(keyframes: list[int], frames: list[int], eval_stride: int = 10) -> list[int]:
+    """The frames evaluation_frames scores, from indices alone (a run of the node suite, read
+    back from its keyframes.txt): a dozen keyframes, and every eval_stride-th other frame
+    from the first, as SequenceRun holds them out."""
+    keyframes = sorted(keyframes)
+    others = [i for i in sorted(frames) if i not in set(keyframes)]
+    return sorted(keyframes[:: max(1, len(keyframes) // 12)] + others[::eval_stride])
+
+
 def evaluation_views(slam: RigSlam, source: FrameSource, held_out: list[RigFrameData], backend: str):
     keyframe_indices = {k.index for k in slam.keyframes.keyframes}
     frames = evaluation_frames(slam, held_out)
@@ -248,11 +257,25 @@ def _view_images(slam: RigSlam, source: FrameSource, frame: RigFrameData, backen
 def camera_ate_cm(source: FrameSource, trajectory: Path, camera: str) -> float | None:
     """ATE of one camera's positions, frames matched by stamp, without alignment (the rig
     base turns in place, so its own positions say little)."""
+    matched = _matched_camera_poses(source, trajectory, camera)
+    return None if matched is None else 100.0 * ate(*matched, align=False).summary()["rmse_m"]
+
+
+def camera_errors_cm(source: FrameSource, trajectory: Path, camera: str) -> np.ndarray:
+    """Each matched frame's camera position error (cm, no alignment); empty if none matched."""
+    matched = _matched_camera_poses(source, trajectory, camera)
+    if matched is None:
+        return np.zeros(0)
+    gt, est = matched
+    return 100.0 * np.linalg.norm(gt[:, :3, 3] - est[:, :3, 3], axis=1)
+
+
+def _matched_camera_poses(source: FrameSource, trajectory: Path, camera: str):
+    """(truth, estimate) camera poses of the frames in both, matched by stamp; None if none."""
     stamps, poses = read_trajectory(trajectory)
     truth = {round(f.timestamp, 6): f.T_world_rig_gt for f in source.frames() if f.T_world_rig_gt is not None}
     pairs = [(truth[round(t, 6)], T) for t, T in zip(stamps, poses) if round(t, 6) in truth]
     if not pairs:
         return None
     T_base_cam = source.rig.camera(camera).T_base_cam
-    gt, est = (np.stack([pair[k] @ T_base_cam for pair in pairs]) for k in (0, 1))
-    return 100.0 * ate(gt, est, align=False).summary()["rmse_m"]
+    return tuple(np.stack([pair[k] @ T_base_cam for pair in pairs]) for k in (0, 1))

@@ -68,6 +68,12 @@ def pose_covariance(result: TrackingResult | None, R_parent_rig: np.ndarray,
     return 0.5 * (mapped + mapped.T) if np.all(np.isfinite(mapped)) else None
 
 
+def encoder_covariance(config: TrackingConfig) -> np.ndarray:
+    """The covariance of a pose taken from the encoder (tracking lost): its prior's sigmas,
+    the motor axis' wobble, far above what an alignment's covariance says."""
+    return np.diag([config.prior_sigma_translation ** 2] * 3 + [config.prior_sigma_rotation ** 2] * 3)
+
+
 class PosePredictor:
     """Initial rig poses from the motor prior and the history of tracking corrections."""
 

@@ -62,10 +62,19 @@ class GsLoop(SlamNode):
             self.server = LoopServer(rig, self.config, closer)
 
     def _on_frame(self, data: bytes) -> None:
-        parsed = self.parse_tracked_frame(data, self.server.poses)
+        parsed = self.parse_tracked_frame(data, self.server.poses, in_order=False)
         if parsed is None:
             return
         msg, frame, T = parsed
+        if frame.index in self.server.poses:
+            self.counts["duplicates_ignored"] += 1
+            return
+        if self.server.poses and frame.index < max(self.server.poses):
+            # A frame the tracker skipped live and tracked afterwards: its pose joins the
+            # pose graph; detection runs on the live order only (its history split is by time).
+            self.server.poses[frame.index] = T
+            self.counts["frames_recorded_afterwards"] += 1
+            return
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth)
         try:
             proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)

@@ -28,6 +28,12 @@ keyframes.txt, map.ply and tracking_map.ply (the map replicas follow), then the 
 written atomically, and each independently of the others' success.
 Loop closures (from gs_loop, or anyone on the domain) are applied only if every frame moves
 less than max_loop_correction_m / max_loop_correction_deg and the first frame stays put.
+Frames are taken in as they come and mapped one at a time, in any index order (a live
+tracker sends the frames it skipped afterwards): of those waiting, the one whose rig pose is
+turned furthest from every mapped frame's goes first while that is more than
+`coverage_gap_deg` (`order: coverage`), so a map built while the tracker is ahead covers the
+turn evenly; `order: arrival` maps them as they came. A frame
+mapped already is acknowledged again, not mapped twice.
 """
 from __future__ import annotations
 
@@ -38,6 +44,7 @@ import numpy as np
 
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.durable import check_writable, remove_partials
+from gs_core.coverage import next_to_map
 from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.outputs import write_map_outputs
@@ -70,6 +77,10 @@ PARAMETERS = {
                                    (0.0, None)),
     "max_loop_correction_deg": Param(10.0, "a loop closure turning any frame more than this is refused (degrees)",
                                      (0.0, 180.0)),
+    "order": Param("coverage", "which waiting frame is mapped next: coverage (the one furthest in rotation from "
+                   "every mapped frame) or arrival", choices=("coverage", "arrival")),
+    "coverage_gap_deg": Param(30.0, "order coverage: a waiting frame goes first only if it is turned more than "
+                              "this from every mapped frame (else arrival order)", (0.0, 180.0)),
     "min_resync_interval_s": Param(1.0, f"at most one snapshot per this long for {names.MAP_RESYNC_TOPIC} (s)",
                                    (0.0, None)),
 }
@@ -105,6 +116,8 @@ class GsMapper(MapperServices, SlamNode):
         self._last_resync = -float("inf")
         self.create_timer(2.0, self._reacknowledge)
         self._last_frame_at, self._idle_steps = time.monotonic(), 0
+        self._waiting: dict[int, tuple] = {}           # index -> parsed TrackedFrame, not mapped yet
+        self.create_timer(0.02, self._map_next)
         if self.params["idle_refine_s"] > 0:
             self.create_timer(0.1, self._refine_when_idle)
         self._prepare_folders()
@@ -138,10 +151,25 @@ class GsMapper(MapperServices, SlamNode):
             self.builder = MapBuilder(rig, self.config, self.device)
 
     def _on_frame(self, data: bytes) -> None:
-        parsed = self.parse_tracked_frame(data, self.builder.poses)
+        parsed = self.parse_tracked_frame(data, self.builder.poses, in_order=False)
         if parsed is None:
             return
-        msg, frame, T = parsed
+        msg, frame, _ = parsed
+        if frame.index in self.builder.poses:          # a resend: it is mapped (and saved) already
+            self.counts["duplicates_reacknowledged"] += 1
+            self._acknowledge(frame.index, rosmsg.header_ns(msg.header))
+            return
+        self._waiting[frame.index] = parsed
+        self._last_frame_at = time.monotonic()
+
+    def _map_next(self) -> None:
+        if not self._waiting or self.builder is None:
+            return
+        index = next_to_map(self._waiting, self.builder.poses, self.params["order"],
+                            float(self.params["coverage_gap_deg"]))
+        self._map_frame(*self._waiting.pop(index))
+
+    def _map_frame(self, msg, frame, T) -> None:
         self._last_frame_at, self._idle_steps = time.monotonic(), 0
         clock = time.perf_counter()
         try:
@@ -166,9 +194,12 @@ class GsMapper(MapperServices, SlamNode):
         stamp = rosmsg.header_ns(msg.header)
         self._publish_update(stamp)
         self._acknowledge(frame.index, stamp)
-        self.get_logger().debug(f"frame {frame.index} ({kind or 'plain'}): {added} Gaussians added, "
-                                f"{time.perf_counter() - clock:.2f} s")
+        self.get_logger().debug(f"frame {frame.index} ({kind or 'plain'}, {len(self._waiting)} waiting): "
+                                f"{added} Gaussians added, {time.perf_counter() - clock:.2f} s")
         self._maybe_publish_cloud(stamp)
+
+    def diagnostic_values(self) -> dict[str, str]:
+        return {"frames_waiting": str(len(self._waiting))}
 
     def _refine_when_idle(self) -> None:
         """A live rig leaves time between frames (and after the last): spend it on the map, up
@@ -176,7 +207,7 @@ class GsMapper(MapperServices, SlamNode):
         so that a mapper left without frames does not keep a core busy for nothing."""
         c = self.config.mapping
         left = (c.refine_end_iterations or 10**9) - self._idle_steps
-        if self.builder is None or not self.builder.poses or left <= 0 or \
+        if self.builder is None or not self.builder.poses or left <= 0 or self._waiting or \
                 time.monotonic() - self._last_frame_at < self.params["idle_after_s"]:
             return
         report = self.builder.refine(RefineBudget(seconds=self.params["idle_refine_s"], iterations=left))

@@ -19,24 +19,40 @@ Services: ~/pause std_srvs/SetBool (true: frames that arrive are dropped, counte
      before the first frame, the first frame's pose; after, the tracker is re-based there as
      by a loop closure, path and map -> odom with it, so odom -> mount does not jump).
 
-`lockstep`: track frame k+1 only once the map update for frame k has arrived, so a replay
-gives what `rigsplat run` gives. Otherwise the tracker takes the newest frame and the
-replica as they are, and frames it could not take are counted as dropped.
+Frames are taken in by the executor and tracked on a thread of their own (gs_core.live), so
+intake never waits for tracking: the newest frame is tracked live and its pose published at
+once, and the frames it jumped over are tracked afterwards, once no newer frame waits
+(`track_skipped`), and sent to the mapper, so that the final trajectory has every frame.
+`lockstep`: frame k+1 is released only once the map update for frame k has arrived, so a
+replay gives what `rigsplat run` gives.
+Tracking health (gs_core.tracking_health: tracking / degraded / lost) is logged when it
+changes, on /diagnostics (WARN while not tracking), and in the odometry: a lost frame's pose
+is the encoder's, published with the encoder's covariance. With `out_dir`, shutdown writes
+trajectory_live.txt and trajectory_live_<camera>.txt (TUM: the rig's and each camera's poses
+as published live, beside the mapper's trajectory files) and live.json (frames
+received, tracked live and afterwards, encoder poses, the tracker's latency).
 """
 from __future__ import annotations
 
+import json
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
 from gs_conversions import names, rosmsg, rosmsg_map
+from gs_core.dataset import write_trajectory
+from gs_core.durable import atomic_write_text
 from gs_core.keyframes import KeyframeDatabase
+from gs_core.live import LIVE, LiveTracker
 from gs_core.lockstep import LockstepGate
 from gs_core.loop.plausibility import implausible_correction
 from gs_core.odometry import MapOdometry
 from gs_core.pipeline import FrameRejected, FrameTracker, pick_device
 from gs_core.rig import Rig
-from gs_core.tracking import pose_covariance
+from gs_core.tracking import encoder_covariance, pose_covariance
+from gs_core.tracking_health import TRACKING
 from rigsplat.node_base import SlamNode
 from rigsplat.parameters import FRAME_PARAMETERS, REPLICA_PARAMETERS, Param, input_qos_parameters
 from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, stream_qos
@@ -57,6 +73,12 @@ PARAMETERS = {
                            "(the launcher: 2)",
                            (0, None)),
     **REPLICA_PARAMETERS,
+    "track_skipped": Param(True, "track the frames skipped while live once no newer frame waits, and send them "
+                           "to the mapper"),
+    "max_waiting_frames": Param(1000, "frames held for tracking at most; beyond, the oldest skipped one is given up "
+                                "(counted as frames_not_kept)", (1, None)),
+    "out_dir": Param("", "on shutdown: trajectory_live.txt, trajectory_live_<camera>.txt and live.json here "
+                     "(empty: not written)"),
 }
 
 
@@ -72,13 +94,18 @@ class GsTracker(SlamNode):
         self.device = pick_device(self.config.device)
         self.keep_replica(self.device, self._on_update)
         self.frontend = None
+        self.live: LiveTracker | None = None
         self.schedule: KeyframeDatabase | None = None
         self.odometry = MapOdometry()
         self._initial_pose: np.ndarray | None = None     # ~/set_pose before the first frame: the mount's
-        self._last_angle = 0.0                         # the motor angle of the last tracked frame
+        self._last_angle = 0.0                         # the motor angle of the last live frame
         self._angles: dict[int, float] = {}            # each tracked frame's, for the mount's path
+        self._live_poses: dict[int, tuple[float, np.ndarray]] = {}   # index -> (stamp s, T_map_rig) as published
+        self._newest_received: int | None = None
         self._last_tracked: bytes | None = None
-        self._tracking = None                          # the last frame's TrackingResult (the covariance)
+        self._tracking = None                          # the last live frame's TrackingResult (the covariance)
+        self._from_encoder = False
+        self._health_state, self._health_reasons = TRACKING, []
         self._pubs = {
             "pose": self.create_publisher(message_type(names.POSE_STAMPED_TYPE), names.POSE_TOPIC, RELIABLE_QOS),
             "odometry": self.create_publisher(message_type(names.ODOMETRY_TYPE), names.ODOMETRY_TOPIC, RELIABLE_QOS),
@@ -101,15 +128,36 @@ class GsTracker(SlamNode):
             self.create_timer(1.0, self._lockstep_watchdog)
         self.create_pause_service("frames are dropped (dropped_paused), nothing is tracked")
         self.create_service(message_type(names.SET_POSE_TYPE), "~/set_pose", self._set_pose_service)
+        # Tracked frames are kept until the mapper acknowledges them: a mapper that restarts
+        # has lost the frames it held unmapped, and gets them again.
+        self._unacked: dict[int, bytes] = {}
+        self._mappers_seen: set[bytes] = set()
+        self.create_subscription(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, self._on_ack,
+                                 MAP_QOS, raw=True)
+        self.create_timer(1.0, self._resend_to_new_mapper)
+        # The tracking thread; the lock keeps it and the executor's callbacks (loop closures,
+        # ~/set_pose, the replica's updates) from changing the tracker's state under each other.
+        self._core = threading.RLock()
+        self._stop = threading.Event()
+        self._worker = threading.Thread(target=self._work, name="gs_tracker tracking", daemon=True)
+        self._worker.start()
 
     def cleanup_node(self) -> None:
-        self.frontend = self.schedule = None
+        self._stop_worker()
+        self.frontend = self.schedule = self.live = None
         super().cleanup_node()
+
+    def _stop_worker(self) -> None:
+        worker = getattr(self, "_worker", None)
+        if worker is not None and worker.is_alive():
+            self._stop.set()
+            worker.join(timeout=60.0)
 
     def on_rig(self, rig: Rig) -> None:
         if self.frontend is None:
             self.frontend = FrameTracker(rig, self.config, self.device)
             self.schedule = KeyframeDatabase(rig, self.config.keyframes)
+            self.live = LiveTracker(self.frontend, int(self.params["max_waiting_frames"]))
 
     # --- frames ------------------------------------------------------------------------------
     def _on_frame(self, data: bytes) -> None:
@@ -119,7 +167,7 @@ class GsTracker(SlamNode):
         try:
             msg = rosmsg.deserialize(data, names.RIG_FRAME_TYPE)
             frame, _ = rosmsg.rig_frame_from_msg(msg, self.rig)
-            self.frontend.validate(frame)
+            self.frontend.validate(frame, check_order=False)
         except (rosmsg.MessageError, FrameRejected) as exc:
             self.drop(exc.reason, str(exc))
             return
@@ -127,9 +175,25 @@ class GsTracker(SlamNode):
             self.drop("undecodable", str(exc))
             return
         if self.gate is None:
-            self._track((msg, frame))
+            self._offer((msg, frame))
             return
-        self._track(self.gate.offer((msg, frame), self._consumers(), time.monotonic()))
+        with self._core:
+            self._offer(self.gate.offer((msg, frame), self._consumers(), time.monotonic()))
+
+    def _offer(self, released) -> None:
+        """Hand a (message, frame) pair to the tracking thread; None (a frame the gate holds) does nothing."""
+        if released is None:
+            return
+        msg, frame = released
+        newest = self._newest_received
+        if newest is not None and frame.index > newest + 1:
+            self.counts["frames_missed_upstream"] += frame.index - newest - 1
+        refused = self.live.offer(frame, msg)
+        if refused is not None:
+            self.drop(refused, f"frame {frame.index} is already in")
+            return
+        self._newest_received = frame.index if newest is None else max(newest, frame.index)
+        self.counts["frames_received"] += 1
 
     def _consumers(self) -> int:
         return self._pubs["tracked"].get_subscription_count()
@@ -138,43 +202,152 @@ class GsTracker(SlamNode):
         self.get_logger().warning(f"only {matched} of {self.params['min_consumers']} consumers matched "
                                   f"{names.TRACKED_FRAME_TOPIC}; tracking anyway")
 
-    def _track(self, released) -> None:
-        """Track a (message, frame) pair; None (a frame the gate holds) does nothing."""
-        if released is None:
-            return
-        msg, frame = released
-        try:
-            self._track_frame(msg, frame)
-        except Exception as exc:          # one bad frame must not take the node (and its replica) down
-            self.counts["frames_failed"] += 1
-            self.record_failure()
-            self.get_logger().error(f"tracking frame {frame.index} failed: {exc!r}")
+    def _work(self) -> None:
+        """The tracking thread: the newest frame live, the skipped ones when nothing newer waits."""
+        while not self._stop.is_set():
+            live = self.live
+            if live is None:
+                self._stop.wait(0.1)
+                continue
+            if self.paused:
+                self._stop.wait(0.1)
+                continue
+            job = live.take(timeout=0.2, afterwards=bool(self.params["track_skipped"]))
+            if job is None:
+                continue
+            with self._core:
+                if self.paused:           # paused while this job was taken: it waits for the resume
+                    live.put_back(job)
+                    continue
+                try:
+                    self._track_job(job)
+                except Exception as exc:          # one bad frame must not take the node (and its replica) down
+                    self.counts["frames_failed"] += 1
+                    self.record_failure()
+                    self.get_logger().error(f"tracking frame {job.frame.index} failed: {exc!r}")
+            self.counts["frames_not_kept"] = live.counts["not_kept"]
 
-    def _track_frame(self, msg, frame) -> None:
-        last = self.odometry.last_index
-        if last is not None and frame.index > last + 1:
-            self.counts["frames_missed_upstream"] += frame.index - last - 1
+    def _track_job(self, job) -> None:
+        msg, frame = job.payload, job.frame
         T0 = None
-        if last is None:          # the first pose is known: set with ~/set_pose, else the ground truth's
+        if not self.live.anchors:      # the first pose is known: set with ~/set_pose, else the ground truth's
             T0 = frame.T_world_rig_gt if self._initial_pose is None else \
                 self._initial_pose @ np.linalg.inv(self._head_to_mount(frame.motor_angle))
         clock = time.perf_counter()
-        tracked = self.frontend.track(frame, self.replica.map, T0)
+        tracked = self.live.track(job, self.replica.map, T0)
+        live = job.mode == LIVE
         self.counts["frames_tracked"] += 1
+        self.counts["frames_tracked_live" if live else "frames_tracked_afterwards"] += 1
+        if tracked.from_encoder:
+            self.counts["frames_encoder_pose"] += 1
         stamp = rosmsg.stamp_to_ns(frame.timestamp)
         self.odometry.add(frame.index, stamp, tracked.T_world_rig)
-        self._last_angle = frame.motor_angle
         self._angles[frame.index] = frame.motor_angle
         kind = "keyframe" if self.schedule.is_keyframe(frame.index) else \
             "rand" if self.schedule.is_rand_frame(frame.index) else ""
-        self._last_tracked = rosmsg.serialize(
+        serialized = rosmsg.serialize(
             rosmsg_map.tracked_frame(msg, tracked.T_world_rig, kind, stamp, self.frame_id(self.params["map_frame"])))
-        self._pubs["tracked"].publish(self._last_tracked)
+        self._unacked[frame.index] = serialized
+        self._pubs["tracked"].publish(serialized)
+        if not live:
+            self.get_logger().debug(f"frame {frame.index} tracked afterwards in {time.perf_counter() - clock:.2f} s")
+            return
+        self._last_tracked = serialized
         if self.gate is not None:
             self.gate.tracked(stamp, time.monotonic())
-        self._tracking = tracked.tracking
+        self._last_angle = frame.motor_angle
+        self._tracking, self._from_encoder = tracked.tracking, tracked.from_encoder
+        self._live_poses[frame.index] = (frame.timestamp, tracked.T_world_rig)
+        self._note_health(frame.index, tracked.health)
         self._publish_pose(stamp, tracked.T_world_rig, frame.motor_angle)
         self.get_logger().debug(f"frame {frame.index} tracked in {time.perf_counter() - clock:.2f} s")
+
+    def _on_pause(self, request, response):
+        """Under the tracking lock: once paused, no frame is being tracked."""
+        with self._core:
+            return super()._on_pause(request, response)
+
+    def _on_ack(self, data: bytes) -> None:
+        try:
+            index = int(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).frame_index)
+        except Exception:          # noqa: BLE001 - anyone on the domain can publish here
+            return
+        with self._core:
+            self._unacked.pop(index, None)
+
+    def _resend_to_new_mapper(self) -> None:
+        """A mapper (an ack publisher) not seen before, after one that was: the frames sent
+        and not acknowledged go again (a mapper has the ones it saved, and acknowledges those)."""
+        mappers = {bytes(info.endpoint_gid) for info in self.get_publishers_info_by_topic(
+            self.resolve_topic_name(names.FRAME_ACK_TOPIC))}
+        new = mappers - self._mappers_seen
+        restarted = bool(new and self._mappers_seen)
+        self._mappers_seen |= mappers
+        if not restarted:
+            return
+        with self._core:
+            frames = [self._unacked[i] for i in sorted(self._unacked)]
+        for serialized in frames:
+            self._pubs["tracked"].publish(serialized)
+        self.counts["frames_resent"] += len(frames)
+        self.get_logger().info(f"a new mapper on {names.FRAME_ACK_TOPIC}: {len(frames)} unacknowledged frames resent")
+
+    def _note_health(self, index: int, verdict) -> None:
+        if verdict is None:
+            return
+        self._health_state, self._health_reasons = verdict.state, verdict.reasons
+        self.counts[f"frames_{verdict.frame_state}"] += 1
+        if not verdict.changed:
+            return
+        self.counts["health_changes"] += 1
+        text = f"tracking {verdict.state} at frame {index}" + (f": {'; '.join(verdict.reasons)}"
+                                                               if verdict.reasons else "")
+        if verdict.state == TRACKING:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text + ("; poses from the encoder until the view is recognised again"
+                                              if verdict.state == "lost" else ""))
+
+    def health_problems(self, now: float) -> list[str]:
+        problems = super().health_problems(now)
+        if self._health_state != TRACKING:
+            problems.append(f"tracking {self._health_state}: {'; '.join(self._health_reasons)}")
+        return problems
+
+    def diagnostic_values(self) -> dict[str, str]:
+        live = self.live
+        values = {"tracking_state": self._health_state}
+        if live is not None:
+            values.update(frames_waiting=str(live.pending), latency_median_s=f"{live.latency_median_s():.3f}")
+        return values
+
+    def close(self) -> None:
+        self._stop_worker()
+        super().close()
+        out = self.params["out_dir"]
+        if out and self._live_poses and self.rig is not None:
+            try:
+                self._write_live_outputs(Path(out))
+            except OSError as exc:
+                self.get_logger().error(f"writing the live poses to {out} failed: {exc!r}")
+
+    def _write_live_outputs(self, out: Path) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        indices = sorted(self._live_poses)
+        stamps = np.array([self._live_poses[i][0] for i in indices])
+        rig_poses = np.stack([self._live_poses[i][1] for i in indices])
+        write_trajectory(out / "trajectory_live.txt", stamps, rig_poses)
+        for cam in self.rig.cameras:
+            write_trajectory(out / f"trajectory_live_{cam.name}.txt", stamps, rig_poses @ cam.T_base_cam)
+        live = self.live
+        summary = {"frames_received": live.counts["received"], "frames_tracked_live": live.counts["tracked_live"],
+                   "frames_tracked_afterwards": live.counts["tracked_afterwards"],
+                   "frames_encoder_pose": live.counts["encoder_poses"], "frames_not_kept": live.counts["not_kept"],
+                   "frames_waiting_at_stop": live.pending,
+                   "latency_median_s": round(live.latency_median_s(), 4),
+                   "latency_p90_s": round(float(np.percentile(live.latencies_s, 90)), 4) if live.latencies_s else None,
+                   "live_indices": indices}
+        atomic_write_text(out / "live.json", json.dumps(summary, indent=1))
 
     def _head_to_mount(self, angle: float) -> np.ndarray:
         """T_head_mount: the rig pose (the head's) times this is the mount's pose."""
@@ -185,7 +358,8 @@ class GsTracker(SlamNode):
         map_frame, odom_frame, base_frame = (self.frame_id(p[k]) for k in ("map_frame", "odom_frame", "base_frame"))
         T_odom_rig = self.odometry.odom_rig(T_map_rig)
         T_odom_mount = T_odom_rig @ self._head_to_mount(angle)
-        covariance = pose_covariance(self._tracking, T_odom_rig[:3, :3], self._head_to_mount(angle)[:3, 3])
+        covariance = encoder_covariance(self.config.tracking) if self._from_encoder else \
+            pose_covariance(self._tracking, T_odom_rig[:3, :3], self._head_to_mount(angle)[:3, 3])
         self._pubs["pose"].publish(rosmsg.serialize(rosmsg.pose_stamped(T_map_rig @ self._head_to_mount(angle),
                                                                         stamp, map_frame)))
         self._pubs["odometry"].publish(rosmsg.serialize(rosmsg.odometry(T_odom_mount, stamp, odom_frame,
@@ -202,6 +376,10 @@ class GsTracker(SlamNode):
     # --- ~/set_pose ----------------------------------------------------------------------------
     def _set_pose_service(self, request, response):
         """The mount is at request.pose in the map now; the head's pose is it turned by the motor."""
+        with self._core:
+            return self._set_pose(request, response)
+
+    def _set_pose(self, request, response):
         map_frame = self.frame_id(self.params["map_frame"])
         pose = from_rclpy(request.pose)
         given = pose.header.frame_id
@@ -220,6 +398,7 @@ class GsTracker(SlamNode):
             stamp, _ = self.odometry.last
             T_map_rig = T_map_mount @ np.linalg.inv(self._head_to_mount(self._last_angle))
             self.odometry.correct({self.odometry.last_index: T_map_rig})
+            self.live.correct(self.odometry.poses)
             self.frontend.relocalise(T_map_rig, self._last_angle)
             self._publish_pose(stamp, T_map_rig, self._last_angle)
             response.success, response.message = True, f"frame {self.odometry.last_index} re-based; " \
@@ -232,7 +411,8 @@ class GsTracker(SlamNode):
     def _on_update(self, msg) -> None:
         """Lockstep: the update of the last tracked frame releases the next frame."""
         if self.gate is not None:
-            self._track(self.gate.update(rosmsg.header_ns(msg.header), bool(msg.full)))
+            with self._core:
+                self._offer(self.gate.update(rosmsg.header_ns(msg.header), bool(msg.full)))
 
     def _lockstep_watchdog(self) -> None:
         """A frame held for the consumers goes out once they have matched. And a reliable
@@ -241,9 +421,10 @@ class GsTracker(SlamNode):
         the frame (the mapper drops it as out of order if it has it) and ask for a
         snapshot, whose arrival releases the next frame either way."""
         now = time.monotonic()
-        held = self.gate.release(self._consumers(), now)
+        with self._core:
+            held = self.gate.release(self._consumers(), now)
         if held is not None:
-            self._track(held)
+            self._offer(held)
             return
         if not self.gate.overdue(now):
             return
@@ -253,6 +434,10 @@ class GsTracker(SlamNode):
                             f"{self.params['lockstep_timeout_s']:.0f} s; frame resent")
 
     def _on_loop(self, data: bytes) -> None:
+        with self._core:
+            self._apply_loop(data)
+
+    def _apply_loop(self, data: bytes) -> None:
         try:
             accepted, poses = rosmsg_map.loop_closure_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
         except rosmsg.MessageError as exc:
@@ -267,6 +452,7 @@ class GsTracker(SlamNode):
             return
         # Loop corrections go into map -> odom, so odom -> rig_base does not jump (REP-105).
         correction = self.odometry.correct(poses)
+        self.live.correct(self.odometry.poses)
         stamp, T_last = self.odometry.last
         self.frontend.rebase(T_last, self._last_angle)
         self._publish_pose(stamp, T_last, self._last_angle)      # the corrected path and map -> odom

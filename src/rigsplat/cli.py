@@ -332,9 +332,9 @@ def cmd_eval(args) -> int:
 def cmd_launch(args) -> int:
     import json
     from gs_core.dataset import DatasetWriter
-    from gs_core.report import evaluate_run
+    from gs_core.report import evaluate_run, write_metrics_json
     from gs_core.rig import MIDDLE_CAMERA
-    from gs_core.runner import camera_ate_cm
+    from gs_core.runner import camera_ate_cm, evaluation_indices
     from rigsplat.launch import LaunchError, launch
     from rigsplat.ros_env import DomainLockError
     chosen = [flag for flag, given in (("--bag", args.bag is not None), ("--sim", args.sim), ("--live", args.live))
@@ -395,15 +395,47 @@ def cmd_launch(args) -> int:
             for frame in source.frames():
                 writer.write(frame)
         keyframes = [int(v) for v in (args.out / "keyframes.txt").read_text().split()]
-        metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes)
+        # the views `rigsplat run` scores: a dozen keyframes and every tenth other frame
+        scored = evaluation_indices(keyframes, [f.index for f in source.frames()])
+        metrics = evaluate_run(dataset, trajectory, args.out / "map.ply", args.out, keyframes=keyframes,
+                               scored_frames=scored)
         result["ate_cm_mid_first_pose_known"] = camera_ate_cm(source, trajectory, MIDDLE_CAMERA)
         summary = metrics["views"]["summary"]
         if result["ate_cm_mid_first_pose_known"] is not None:
             print(f"ATE (mid camera, first pose known): {result['ate_cm_mid_first_pose_known']:.3f} cm")
         print(f"PSNR keyframes {summary['keyframe']['psnr_db']}, others {summary['non_keyframe']['psnr_db']} dB")
+        result["live"] = live_report(source, args.out, result)
+        metrics["live"] = result["live"]
+        write_metrics_json(args.out / "metrics.json", metrics)
     (args.out / "launch.json").write_text(json.dumps(result, indent=2))
     print(f"outputs in {args.out}")
     return 0 if all(code == 0 for code in result["exit_codes"].values()) else 1
+
+
+def live_report(source, out: Path, result: dict) -> dict:
+    """What the tracker published while the frames came (its live.json and
+    trajectory_live.txt) against the truth and the final trajectory; printed and returned."""
+    import json
+    from gs_core.dataset import read_trajectory
+    from gs_core.rig import MIDDLE_CAMERA
+    from gs_core.runner import camera_ate_cm, camera_errors_cm
+    live_json, live_trajectory = out / "live.json", out / "trajectory_live.txt"
+    if not live_json.exists() or not live_trajectory.exists():
+        print("launch: the tracker wrote no live poses")
+        return {}
+    report = {k: v for k, v in json.loads(live_json.read_text()).items() if k != "live_indices"}
+    errors = camera_errors_cm(source, live_trajectory, MIDDLE_CAMERA)
+    report["live_ate_cm_mid"] = camera_ate_cm(source, live_trajectory, MIDDLE_CAMERA)
+    report["live_max_error_cm_mid"] = float(errors.max()) if errors.size else None
+    report["final_trajectory_frames"] = len(read_trajectory(out / "trajectory.txt")[0])
+    report["source_frames"] = source.length
+    report["last_frame_to_final_map_s"] = result.get("last_frame_to_final_map_s")
+    print(f"live: {report['frames_received']} frames received, {report['frames_tracked_live']} tracked live, "
+          f"{report['frames_tracked_afterwards']} afterwards, {report['frames_encoder_pose']} from the encoder; "
+          f"latency median {report['latency_median_s']:.2f} s; live poses ATE {report['live_ate_cm_mid']:.3f} cm, "
+          f"worst {report['live_max_error_cm_mid']:.3f} cm; final trajectory {report['final_trajectory_frames']} of "
+          f"{source.length} frames")
+    return report
 
 
 def _overwrite_option(command: argparse.ArgumentParser, output: str = "--out") -> None:

@@ -114,6 +114,9 @@ RESTARTABLE = ("gs_mapper", "gs_loop")
 ACTIVATION_ORDER = ("gs_mapper", "gs_loop", "gs_tracker")
 TRANSITION_TIMEOUT_S = 120.0      # a node's ~/change_state: to appear (a node imports torch) and to answer
 DRAIN_QUIET_S = 10.0          # after the source ends: stop once no frame was mapped for this long
+# ... unless the tracker or the mapper says on /diagnostics that frames still wait: then up to
+# this long without an acknowledgement (a stalled mapper), with a warning.
+DRAIN_STALL_S = 300.0
 
 
 class LaunchError(RuntimeError):
@@ -208,7 +211,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     acked_at_start: dict[str, int] = {}
     started = time.monotonic()
     own = {
-        "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2},
+        "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2,
+                       "out_dir": str(out)},
         # Lockstep refines a fixed count per frame (mapping.refine_per_frame), never on idle
         # time, so that a replay gives the offline run's map.
         "gs_mapper": {"out_dir": str(out), **({"idle_refine_s": 0.0} if lockstep else {})},
@@ -297,7 +301,10 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     for name in SLAM_NODES:
         path = out / f"{name}.counts.json"
         counts[name] = json.loads(path.read_text()) if path.exists() else None
+    done = watcher.source_done_at
     return {"frames_acknowledged": acked, "wall_s": time.monotonic() - started,
+            # the source's end to the outputs written (the mapper writes the map as it stops)
+            "last_frame_to_final_map_s": None if done is None else time.monotonic() - done,
             "exit_codes": {name: p.returncode for name, p in processes.items()}, "restarts": restarts,
             "final_optimisation": loops, "final_refinement": refinement,
             "loops_applied": watcher.loops, "counts": counts, "out": str(out),
@@ -363,12 +370,13 @@ class _Watcher:
         self._saved = {k: os.environ.get(k) for k in dds}
         os.environ.update(dds)
         import rclpy
-        from rigsplat.rosutil import MAP_QOS, message_type
+        from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, message_type
         self.rclpy = rclpy
         rclpy.init()
         # In the nodes' namespace: the relative topics below are theirs.
         self.node = rclpy.create_node("rigsplat_launch", namespace=namespace or "")
         self.acked = 0
+        self.source_done_at: float | None = None        # when rig_driver finished
         self._acked_frames: set[int] = set()
         self.applied = 0
         self.loops: list[dict] = []          # the loop closures the mapper applied
@@ -377,6 +385,10 @@ class _Watcher:
                                       MAP_QOS, raw=True)
         self.node.create_subscription(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_APPLIED_TOPIC,
                                       self._on_applied, MAP_QOS, raw=True)
+        self.namespace = namespace or ""
+        self.node_values: dict[str, dict[str, str]] = {}     # node name -> its last /diagnostics values
+        self.node.create_subscription(message_type(names.DIAGNOSTIC_ARRAY_TYPE), names.DIAGNOSTICS_TOPIC,
+                                      self._on_diagnostics, RELIABLE_QOS, raw=True)
         from rclpy.action import ActionClient
         self.GlobalOptimise = message_type(names.GLOBAL_OPTIMISE_TYPE)
         self.optimise_client = ActionClient(self.node, self.GlobalOptimise, "gs_loop/optimise")
@@ -392,6 +404,28 @@ class _Watcher:
         except Exception:          # noqa: BLE001 - anyone on the domain can publish here
             return
         self.acked = len(self._acked_frames)
+
+    def _on_diagnostics(self, data: bytes) -> None:
+        from gs_conversions import rosmsg
+        try:
+            statuses = rosmsg.deserialize(data, names.DIAGNOSTIC_ARRAY_TYPE).status
+            for status in statuses:
+                namespace, _, node = str(status.name).rpartition("/")
+                if namespace.strip("/") == self.namespace.strip("/") and node in SLAM_NODES:
+                    self.node_values[node] = {str(v.key): str(v.value) for v in status.values}
+        except Exception:          # noqa: BLE001 - anyone on the domain can publish here
+            return
+
+    def frames_left(self) -> int:
+        """Frames the tracker took in that are not acknowledged yet, or that the tracker or the
+        mapper report waiting (0 where they have not said)."""
+        def number(node: str, key: str) -> int:
+            try:
+                return int(float(self.node_values.get(node, {}).get(key, 0)))
+            except ValueError:
+                return 0
+        unacknowledged = number("gs_tracker", "frames_received") - number("gs_tracker", "frames_not_kept") - self.acked
+        return max(unacknowledged, number("gs_tracker", "frames_waiting") + number("gs_mapper", "frames_waiting"), 0)
 
     def _on_applied(self, data: bytes) -> None:
         from gs_conversions import rosmsg
@@ -428,15 +462,29 @@ class _Watcher:
                 bar.update(self.acked - bar.n)
                 if on_progress is not None:
                     on_progress(self.acked, processes)
+            self.source_done_at = time.monotonic()
             # The source is done, but frames it sent may still be on their way through the
-            # tracker and the mapper (a real-time replay queues them): wait while acknowledgements
-            # keep coming, until DRAIN_QUIET_S pass without one (or all expected are in).
-            end, seen = time.monotonic() + DRAIN_QUIET_S, self.acked
-            while time.monotonic() < min(end, deadline) and (expected is None or self.acked < expected):
+            # tracker and the mapper (a real-time replay queues them, and the tracker tracks the
+            # frames it skipped): wait while they report frames left or acknowledgements keep
+            # coming, until DRAIN_QUIET_S pass without one and none is left (or all expected
+            # are in); DRAIN_STALL_S without an acknowledgement ends the wait regardless.
+            last_ack, seen = time.monotonic(), self.acked
+            while time.monotonic() < deadline and (expected is None or self.acked < expected):
                 self.rclpy.spin_once(self.node, timeout_sec=0.1)
+                self._restart_dead(processes, restart)
+                if on_progress is not None:
+                    on_progress(self.acked, processes)
+                now = time.monotonic()
                 if self.acked != seen:
-                    end, seen = time.monotonic() + DRAIN_QUIET_S, self.acked
+                    last_ack, seen = now, self.acked
                     bar.update(self.acked - bar.n)
+                quiet = now - last_ack
+                if quiet >= DRAIN_QUIET_S and not self.frames_left():
+                    break
+                if quiet >= DRAIN_STALL_S:
+                    print(f"launch: no frame acknowledged for {quiet:.0f} s while {self.frames_left()} are said to "
+                          "wait; stopping", file=sys.stderr, flush=True)
+                    break
             bar.update(self.acked - bar.n)
         finally:
             bar.close()

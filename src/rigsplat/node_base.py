@@ -393,6 +393,10 @@ class CountingNode(LifecycleNodeMixin, Node):
         dropped = self.counts["dropped_paused"]
         return [f"paused (~/pause): {self._pause_means}" + (f"; {dropped} inputs dropped paused" if dropped else "")]
 
+    def diagnostic_values(self) -> dict[str, str]:
+        """Values beside the counts on /diagnostics (override)."""
+        return {}
+
     def publish_diagnostics(self) -> None:
         now = time.monotonic()
         if self.active:
@@ -403,6 +407,7 @@ class CountingNode(LifecycleNodeMixin, Node):
         else:
             problems = ["inactive (lifecycle): inputs are ignored until it is activated"]
         health = self.health.status(now, dict(self.counts), problems, watch_silence=self.active)
+        health.values.update(self.diagnostic_values())
         status = rosmsg.diagnostic_status(self.get_fully_qualified_name(), health.values, level=health.level,
                                           message=health.message)
         self._diagnostics.publish(rosmsg.serialize(rosmsg.diagnostic_array([status], self.now_ns())))
@@ -515,14 +520,15 @@ class SlamNode(CountingNode):
                           + (f" and {len(self._held)} inputs already held" if hold else ""))
         self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True, expected=expected)
 
-    def parse_tracked_frame(self, data: bytes, handled: dict):
+    def parse_tracked_frame(self, data: bytes, handled: dict, in_order: bool = True):
         """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable
-        or not newer than every frame in `handled` (by index: a resend, or out of order)."""
+        or, with in_order, not newer than every frame in `handled` (by index: a resend, or out
+        of order; without, the caller sorts them out)."""
         try:
             msg = rosmsg.deserialize(data, names.TRACKED_FRAME_TYPE)
             frame, _ = rosmsg.rig_frame_from_msg(msg.frame, self.rig)
             T = rosmsg.pose_from_msg(msg.pose)
-            if handled and frame.index <= max(handled):
+            if in_order and handled and frame.index <= max(handled):
                 self.drop("out_of_order", f"frame {frame.index} after frame {max(handled)}")
                 return None
             return msg, frame, T
