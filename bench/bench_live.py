@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import write_results  # noqa: E402
+from bench.common import RESULTS_DIR, write_results  # noqa: E402
 
 RIGSPLAT = [sys.executable, "-m", "rigsplat.cli"]
 
@@ -54,8 +54,10 @@ def bench_sequence(sequence: Path, work: Path, encoder_readings: int) -> dict:
     live = launch.get("live", {})
     live_kf, live_other = _views(live_metrics)
     offline_kf, offline_other = _views(offline)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).resolve().parents[1]).stdout.strip()
     return {
-        "sequence": str(sequence), "encoder_readings_per_frame": encoder_readings,
+        "sequence": str(sequence), "commit": commit, "encoder_readings_per_frame": encoder_readings,
         "live_poses_ate_cm_mid": live.get("live_ate_cm_mid"),
         "live_poses_worst_cm_mid": live.get("live_max_error_cm_mid"),
         "frames": live.get("source_frames"), "frames_received": live.get("frames_received"),
@@ -83,6 +85,7 @@ def main() -> int:
     parser.add_argument("sequences", nargs="+", type=Path)
     parser.add_argument("--encoder-readings", type=int, default=1)
     parser.add_argument("--save", action="store_true", help="write bench/results/live.json")
+    parser.add_argument("--merge", action="store_true", help="with --save: keep live.json's rows of other sequences")
     args = parser.parse_args()
     runs = []
     for sequence in args.sequences:
@@ -90,6 +93,11 @@ def main() -> int:
             runs.append(bench_sequence(sequence, Path(work), args.encoder_readings))
         print(json.dumps(runs[-1]), flush=True)
     if args.save:
+        if args.merge and (RESULTS_DIR / "live.json").exists():
+            names = {run["sequence"] for run in runs}
+            kept = [run for run in json.loads((RESULTS_DIR / "live.json").read_text())["runs"]
+                    if run["sequence"] not in names]
+            runs = kept + runs
         write_results("live", {"runs": runs})
     return 0
 

@@ -123,6 +123,9 @@ def test_real_time_replay_loses_no_received_frame_to_a_killed_mapper(realtime_ru
     offline = run_sequence(from_path(BAG), root / "offline", SlamConfig.from_dict(FAST_SLAM), progress=False)
     over_dds = camera_ate_cm(from_path(BAG), root / "dds" / "trajectory.txt", "mid")
     assert over_dds <= 1.5 * 100 * offline["trajectory"]["mid_unaligned"]["rmse_m"] + 0.01
+    # and every received frame is on disk, readable as a sequence
+    spooled = from_path(root / "dds" / "received")
+    assert [f.index for f in spooled.frames()] == list(range(FRAMES))
 
 
 # --- a loop closed through the nodes ----------------------------------------------------------

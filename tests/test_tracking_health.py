@@ -77,3 +77,17 @@ def test_a_state_change_is_reported_once_and_recovery_waits_for_good_frames():
     assert health.state == TRACKING
     far = health.assess(good, np.array([0.2, 0, 0, 0, 0, 0]), [])
     assert far.frame_state == LOST and "from the encoder" in far.reasons[0]
+
+
+def test_a_first_frame_without_encoder_reading_is_not_taken_for_disagreement():
+    """Frame 0 without a reading (the encoder's first message came after it), then a jump of
+    two frames: the prediction is no encoder turn, so 6 degrees from it is no disagreement
+    (measured: taken for one, the frame went to the wrong pose and tracking followed it)."""
+    source = simulated("room", 3.0, "n1", 3, 320, 240, 0)
+    frames = list(source.frames())
+    tracker = FrameTracker(source.rig, SlamConfig(), torch.device("cpu"))
+    first = dataclasses.replace(frames[0], motor_angle=float("nan"))
+    tracker.track(first, None, first.T_world_rig_gt)
+    tracked = tracker.track(frames[2], None)
+    assert tracked.health.frame_state != LOST and not tracked.from_encoder, tracked.health
+    assert error_cm(tracked.T_world_rig, frames[2].T_world_rig_gt) < 0.1

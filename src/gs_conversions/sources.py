@@ -8,6 +8,7 @@ from gs_core.rig import Rig
 from gs_core.sources import FrameSource, dataset_source
 
 from .bagio import BagError, bag_source
+from .spool import is_spool, spool_source
 from .topic_map import TopicMap
 
 
@@ -22,6 +23,8 @@ def from_path(path: str | Path, calibration: str | Path | Rig | None = None,
             raise BagError(f"{path}: a dataset has its own rig.yaml and topics; --calibration and --topics are "
                            f"for bags")
         return dataset_source(path)
+    if calibration is None and topics is None and is_spool(path):
+        return spool_source(path)
     if calibration is not None and not isinstance(calibration, Rig):
         calibration = Rig.load(calibration)
     if topics is not None and not isinstance(topics, TopicMap):

@@ -180,8 +180,12 @@ class FrameTracker:
         encoder reading, the last motion carried on) and is not kept as a reference."""
         c = self.config.tracking
         motor = c.use_motor_prior and np.isfinite(frame.motor_angle)
-        T_init = self.predictor.increment(frame.motor_angle) if motor else \
+        T_init = self.predictor.increment(frame.motor_angle, frame.timestamp) if motor else \
             self.predictor.constant_velocity(frame.timestamp)
+        # The encoder's word on this frame: its turn since the last frame (both readings
+        # known), else its absolute pose; None without a reading.
+        T_encoder = T_init if motor and self.predictor.has_increment(frame.motor_angle) else \
+            self.predictor.prior(frame.motor_angle) if motor else None
         prior = None
         if motor and c.encoder_prior != "none":
             T_prior = T_init if c.encoder_prior == "increment" else self.predictor.prior(frame.motor_angle)
@@ -192,12 +196,12 @@ class FrameTracker:
         except np.linalg.LinAlgError:          # a singular system: no pairs to speak of
             result = None
         offset = None
-        if motor and result is not None:
-            relative = np.linalg.inv(T_init) @ result.T_world_rig
+        if T_encoder is not None and result is not None:
+            relative = np.linalg.inv(T_encoder) @ result.T_world_rig
             offset = np.concatenate([relative[:3, 3], rotation_vector(relative[:3, :3])])
         verdict = self.health.assess(result, offset, self._frozen_cameras(frame))
         if verdict.frame_state == LOST:
-            return result, verdict, T_init
+            return result, verdict, T_init if T_encoder is None else T_encoder
         if prior is not None:
             self.encoder_agreement.observe(prior.residual(result.T_world_rig))
         current.T_world_rig = result.T_world_rig

@@ -113,9 +113,14 @@ class PosePredictor:
             return None
         return self.T_world_base @ self.rig.motor_transform(self.turn(motor_angle))
 
+    def has_increment(self, motor_angle: float) -> bool:
+        """Whether increment() is the encoder's turn (a reading at the last frame and this one)."""
+        return bool(self._angles) and bool(np.isfinite(self._angles[-1])) and bool(np.isfinite(motor_angle))
+
     def increment(self, motor_angle: float, stamp: float = float("nan")) -> np.ndarray:
-        """The last pose moved by the encoder's turn since then: blind to where the base is."""
-        if self._angles and np.isfinite(self._angles[-1]) and np.isfinite(motor_angle):
+        """The last pose moved by the encoder's turn since then: blind to where the base is
+        (without both readings, the last motion carried on to `stamp`)."""
+        if self.has_increment(motor_angle):
             step = invert(self.rig.motor_transform(self.turn(self._angles[-1]))) @ \
                 self.rig.motor_transform(self.turn(motor_angle))
             return self._poses[-1] @ step

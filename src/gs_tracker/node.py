@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from gs_conversions import names, rosmsg, rosmsg_map
+from gs_conversions.spool import FrameSpool
 from gs_core.dataset import write_trajectory
 from gs_core.durable import atomic_write_text
 from gs_core.keyframes import KeyframeDatabase
@@ -78,7 +79,9 @@ PARAMETERS = {
     "max_waiting_frames": Param(1000, "frames held for tracking at most; beyond, the oldest skipped one is given up "
                                 "(counted as frames_not_kept)", (1, None)),
     "out_dir": Param("", "on shutdown: trajectory_live.txt, trajectory_live_<camera>.txt and live.json here "
-                     "(empty: not written)"),
+                     "(empty: not written); every received frame goes to <out_dir>/received (a bag)"),
+    "spool_max_mb": Param(4096, "<out_dir>/received holds at most this many MiB of frames (0: no spool); frames "
+                          "past it are counted as frames_not_spooled", (0, None)),
 }
 
 
@@ -102,6 +105,7 @@ class GsTracker(SlamNode):
         self._angles: dict[int, float] = {}            # each tracked frame's, for the mount's path
         self._live_poses: dict[int, tuple[float, np.ndarray]] = {}   # index -> (stamp s, T_map_rig) as published
         self._newest_received: int | None = None
+        self._spool: FrameSpool | None = None
         self._last_tracked: bytes | None = None
         self._tracking = None                          # the last live frame's TrackingResult (the covariance)
         self._from_encoder = False
@@ -158,6 +162,23 @@ class GsTracker(SlamNode):
             self.frontend = FrameTracker(rig, self.config, self.device)
             self.schedule = KeyframeDatabase(rig, self.config.keyframes)
             self.live = LiveTracker(self.frontend, int(self.params["max_waiting_frames"]))
+            self._open_spool(rig)
+
+    def _open_spool(self, rig: Rig) -> None:
+        """<out_dir>/received, or received.1, .2, ... after a restart into the same folder."""
+        p = self.params
+        if not p["out_dir"] or p["spool_max_mb"] <= 0:
+            return
+        folder = Path(p["out_dir"])
+        path = next(folder / name for name in ["received", *(f"received.{k}" for k in range(1, 1000))]
+                    if not (folder / name).exists())
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            self._spool = FrameSpool(path, rig, int(p["spool_max_mb"]) * 2**20)
+        except OSError as exc:
+            self.get_logger().error(f"cannot keep the received frames in {path}: {exc!r}; going on without")
+            return
+        self.get_logger().info(f"every received frame is kept in {path}")
 
     # --- frames ------------------------------------------------------------------------------
     def _on_frame(self, data: bytes) -> None:
@@ -192,8 +213,20 @@ class GsTracker(SlamNode):
         if refused is not None:
             self.drop(refused, f"frame {frame.index} is already in")
             return
+        self._keep(frame, msg)
         self._newest_received = frame.index if newest is None else max(newest, frame.index)
         self.counts["frames_received"] += 1
+
+    def _keep(self, frame, msg) -> None:
+        if self._spool is None:
+            return
+        try:
+            if not self._spool.write(rosmsg.stamp_to_ns(frame.timestamp), rosmsg.serialize(msg)):
+                self.counts["frames_not_spooled"] += 1
+        except OSError as exc:          # a full disk: tracking goes on without the spool
+            self.counts["frames_not_spooled"] += 1
+            self.log_limited("spool", float(self.params["stats_period_s"]), f"spooling frame {frame.index} "
+                             f"failed: {exc!r}")
 
     def _consumers(self) -> int:
         return self._pubs["tracked"].get_subscription_count()
@@ -323,6 +356,8 @@ class GsTracker(SlamNode):
 
     def close(self) -> None:
         self._stop_worker()
+        if self._spool is not None:
+            self._spool.close()
         super().close()
         out = self.params["out_dir"]
         if out and self._live_poses and self.rig is not None:

@@ -211,8 +211,10 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     acked_at_start: dict[str, int] = {}
     started = time.monotonic()
     own = {
+        # Reliable and deep from rig_driver: the tracker takes every frame in at once, but a
+        # burst (frames held while the calibration was on its way) must not overflow DDS.
         "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2,
-                       "out_dir": str(out)},
+                       "out_dir": str(out), "input_reliability": "reliable", "input_depth": 100},
         # Lockstep refines a fixed count per frame (mapping.refine_per_frame), never on idle
         # time, so that a replay gives the offline run's map.
         "gs_mapper": {"out_dir": str(out), **({"idle_refine_s": 0.0} if lockstep else {})},
@@ -274,7 +276,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         # every SLAM node has matched its latched calibration (a short replay can be over
         # before a slow discovery completes, and the calibration leaves with the driver).
         start("rig_driver", {**source_parameters, **({"frame_prefix": common["frame_prefix"]} if namespace else {}),
-                             "lockstep": lockstep, "output_reliability": "reliable",
+                             "lockstep": lockstep, "output_reliability": "reliable", "output_depth": 100,
                              "publish_camera_topics": False, "ack_timeout_s": 120.0, "wait_for_subscribers": 1,
                              "wait_for_calibration_subscribers": len(SLAM_NODES), "wait_timeout_s": 60.0})
         if lifecycle:
