@@ -160,19 +160,22 @@ class FrameTracker:
             tracking, health, T = self._track_geometric(frame, views)
             from_encoder = health.frame_state == LOST
         else:
-            c = self.config.tracking
-            T_init = self.predictor.predict(frame.motor_angle, frame.timestamp)
-            splats = None
-            if c.target == "splatted":
-                splats = observation_splats({n: views[n] for n in self.mapped}, self.config.densify, self.device)
-            T_prior = self.predictor.prior(frame.motor_angle) if c.use_motor_prior else None
-            tracking = self.tracker.track(gmap, views, T_init, novel_set(gmap, frame.index, self.config), splats,
-                                          T_prior)
+            tracking = self._track_render(frame, views, gmap, self.predictor.predict(frame.motor_angle,
+                                                                                     frame.timestamp))
             T = tracking.T_world_rig
         self.predictor.record(T, frame.motor_angle, frame.timestamp)
         self.last_index = frame.index
         self._remember_images(frame)
         return Tracked(frame.index, T, views, tracking, health, from_encoder)
+
+    def _track_render(self, frame: RigFrameData, views: dict[str, View], gmap: GaussianMap,
+                      T_init: np.ndarray) -> TrackingResult:
+        """The paper's render-and-compare against the map's novel set."""
+        c = self.config.tracking
+        splats = observation_splats({n: views[n] for n in self.mapped}, self.config.densify, self.device) \
+            if c.target == "splatted" else None
+        T_prior = self.predictor.prior(frame.motor_angle) if c.use_motor_prior else None
+        return self.tracker.track(gmap, views, T_init, novel_set(gmap, frame.index, self.config), splats, T_prior)
 
     def _track_geometric(self, frame: RigFrameData, views: dict[str, View]
                          ) -> tuple[TrackingResult | None, HealthVerdict, np.ndarray]:
@@ -232,19 +235,14 @@ class FrameTracker:
         T_anchor = np.asarray(anchor.T_world_rig, dtype=np.float64)
         motor = c.use_motor_prior and np.isfinite(frame.motor_angle) and np.isfinite(anchor.motor_angle)
         if motor:
-            T_init = T_anchor @ np.linalg.inv(self.rig.motor_transform(self.predictor.turn(anchor.motor_angle))) @ \
-                self.rig.motor_transform(self.predictor.turn(frame.motor_angle))
+            T_init = T_anchor @ self.predictor.encoder_step(anchor.motor_angle, frame.motor_angle)
         elif later is not None and later.timestamp != anchor.timestamp:
             fraction = (frame.timestamp - anchor.timestamp) / (later.timestamp - anchor.timestamp)
             T_init = T_anchor @ scaled_motion(np.linalg.inv(T_anchor) @ later.T_world_rig, fraction)
         else:
             T_init = T_anchor.copy()
         if self.geometric is None:
-            T_prior = self.predictor.prior(frame.motor_angle) if c.use_motor_prior else None
-            splats = observation_splats({n: views[n] for n in self.mapped}, self.config.densify, self.device) \
-                if c.target == "splatted" else None
-            tracking = self.tracker.track(gmap, views, T_init, novel_set(gmap, frame.index, self.config), splats,
-                                          T_prior)
+            tracking = self._track_render(frame, views, gmap, T_init)
             return Tracked(frame.index, tracking.T_world_rig, views, tracking)
         prior = Prior(T_init, *self.encoder_agreement.sigmas()) if motor and c.encoder_prior != "none" else None
         current = RigDepthFrame(frame.index, T_init, views, c)

@@ -121,10 +121,12 @@ class PosePredictor:
         """The last pose moved by the encoder's turn since then: blind to where the base is
         (without both readings, the last motion carried on to `stamp`)."""
         if self.has_increment(motor_angle):
-            step = invert(self.rig.motor_transform(self.turn(self._angles[-1]))) @ \
-                self.rig.motor_transform(self.turn(motor_angle))
-            return self._poses[-1] @ step
+            return self._poses[-1] @ self.encoder_step(self._angles[-1], motor_angle)
         return self.constant_velocity(stamp)
+
+    def encoder_step(self, from_angle: float, to_angle: float) -> np.ndarray:
+        """The rig's motion (in its own frame) as the encoder turns from one reading to another."""
+        return invert(self.rig.motor_transform(self.turn(from_angle))) @ self.rig.motor_transform(self.turn(to_angle))
 
     def predict(self, motor_angle: float, stamp: float = float("nan")) -> np.ndarray:
         prior = self.prior(motor_angle) if self.config.use_motor_prior else None
