@@ -87,7 +87,8 @@ def realtime_run(tmp_path_factory, ros_domain_id):
     killed = []
 
     def kill_mapper(acked: int, processes: dict) -> None:
-        if acked >= 10 and not killed:
+        # while frames are still unacknowledged (a kill after the last ack would leave nothing to resend)
+        if 10 <= acked <= FRAMES - 10 and not killed:
             os.kill(processes["gs_mapper"].pid, signal.SIGKILL)
             killed.append(acked)
 

@@ -135,7 +135,8 @@ class GsTracker(SlamNode):
         # Tracked frames are kept until the mapper acknowledges them: a mapper that restarts
         # has lost the frames it held unmapped, and gets them again.
         self._unacked: dict[int, bytes] = {}
-        self._mappers_seen: set[bytes] = set()
+        self._consumers_seen: set[bytes] = set()
+        self._new_consumers_seen: set[bytes] = set()
         self.create_subscription(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, self._on_ack,
                                  MAP_QOS, raw=True)
         self.create_timer(1.0, self._resend_to_new_mapper)
@@ -309,21 +310,24 @@ class GsTracker(SlamNode):
             self._unacked.pop(index, None)
 
     def _resend_to_new_mapper(self) -> None:
-        """A mapper (an ack publisher) not seen before, after one that was: the frames sent
-        and not acknowledged go again (a mapper has the ones it saved, and acknowledges those)."""
-        mappers = {bytes(info.endpoint_gid) for info in self.get_publishers_info_by_topic(
-            self.resolve_topic_name(names.FRAME_ACK_TOPIC))}
-        new = mappers - self._mappers_seen
-        restarted = bool(new and self._mappers_seen)
-        self._mappers_seen |= mappers
-        if not restarted:
+        """A consumer of the tracked frames (a subscription) not seen before, after others
+        were: once it has been in the graph for a tick (a frame sent before the writer has
+        matched it is lost), the frames sent and not acknowledged go again. A restarted mapper
+        has the ones it saved, and acknowledges those again."""
+        consumers = {bytes(info.endpoint_gid) for info in self.get_subscriptions_info_by_topic(
+            self.resolve_topic_name(names.TRACKED_FRAME_TOPIC))}
+        due = self._new_consumers_seen
+        self._new_consumers_seen = consumers - self._consumers_seen if self._consumers_seen else set()
+        self._consumers_seen |= consumers
+        if not due or not due <= consumers:
             return
         with self._core:
             frames = [self._unacked[i] for i in sorted(self._unacked)]
         for serialized in frames:
             self._pubs["tracked"].publish(serialized)
         self.counts["frames_resent"] += len(frames)
-        self.get_logger().info(f"a new mapper on {names.FRAME_ACK_TOPIC}: {len(frames)} unacknowledged frames resent")
+        self.get_logger().info(f"a new consumer of {names.TRACKED_FRAME_TOPIC}: {len(frames)} unacknowledged "
+                               "frames resent")
 
     def _note_health(self, index: int, verdict) -> None:
         if verdict is None:
