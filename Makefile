@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bags clean
+.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -23,7 +23,7 @@ readme: setup
 	$(PY) scripts/parameter_tables.py
 	$(PY) scripts/readme_figures.py
 
-bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live
+bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -62,6 +62,11 @@ bench-suite: setup
 # degrees/s) and 15 (45 degrees/s), a free-running encoder (one reading a frame period, none at
 # an image's stamp), `rigsplat launch --bag` without --lockstep beside `rigsplat run`; about
 # 15 minutes a sequence. Other sequences: python -m bench.bench_live DIR [...].
+# The SLAM through real cameras (own clocks, exposure, vignetting, noise, JPEG) against ideal
+# ones, whole turns at 320x240 (bench/results/cameras.json): about an hour.
+bench-cameras: setup
+	$(PY) -m bench.bench_cameras $(CAMERAS_ARGS)
+
 bench-live: setup
 	$(PY) -m rigsplat.cli sim --scene office --deg 3 --noise n1 --fps 3 --rig-arm 0.1 --out $(OUT)/live/office3n1_fps3 --overwrite
 	$(PY) -m rigsplat.cli sim --scene room --deg 3 --noise n1 --fps 15 --rig-pitch 30 --out $(OUT)/live/room3n1_fps15 --overwrite

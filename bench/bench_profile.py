@@ -412,6 +412,7 @@ def profile_run(sequence: str = "room3", size: str = "320x240", frames: int | No
     from gs_core import runner
     from gs_core.pipeline import pick_device
     from gs_core.raster import select_backend
+    from gs_core.vignetting import calibrated_source
 
     config = config_for(loop, threads, overrides or [], config_file)
     device = pick_device(config.device)
@@ -422,6 +423,9 @@ def profile_run(sequence: str = "room3", size: str = "320x240", frames: int | No
     # Everything the run will call is imported before the patching, so that every module that
     # holds a patched function by name is found.
     importlib.import_module("gs_conversions.bagio")
+    # The lens falloff is estimated from a pass over the first frames before the run (outside
+    # the profile: a one-off second or so), so the profiled pass is the run's frame by frame.
+    source = calibrated_source(source, config.exposure, reread=True)
     profiler = Profiler(sync)
     limit = frames if facts["kind"] != "sim" else None
     source = dataclasses.replace(source, frames=profiler.frames_of(source.frames, limit))
@@ -453,7 +457,7 @@ def profile_run(sequence: str = "room3", size: str = "320x240", frames: int | No
         with tempfile.TemporaryDirectory(prefix="bench_profile_") as scratch:
             profiler.started = profiler.setup.start = time.perf_counter()
             metrics = runner.run_sequence(source, Path(out_dir) if out_dir else Path(scratch) / "run", config,
-                                          progress=False)
+                                          progress=False, calibrate=False)
             wall = time.perf_counter() - profiler.started
     finally:
         profiler.restore()

@@ -302,7 +302,7 @@ def test_evaluate_views_without_keyframes_or_depth_reports_none():
     summary = result.summary()
     assert summary["all"]["views"] == 2 and summary["all"]["depth_l1_cm"] is None
     assert summary["keyframe"] == {"views": 0, "psnr_db": None, "ssim": None, "depth_l1_cm": None,
-                                   "lpips": None}
+                                   "lpips": None, "psnr_aligned_db": None}
     assert all(view.keyframe is None and np.isnan(view.depth_l1_cm) for view in result.views)
     assert result.lpips_note == lpips_available()[1]
 

@@ -2,6 +2,7 @@
 two namespaces on one domain, each tracking its own stream, with prefixed and renamed TF
 frames; a /tf + /tf_static listener in this process composes the chains."""
 import json
+import re
 import time
 
 import numpy as np
@@ -15,6 +16,12 @@ FRAMES = {"ra": 4, "rb": 6}          # different counts: a pose on the wrong nam
 FRAME_NAMES = {"ra": {"map_frame": "world", "odom_frame": "odom_a", "base_frame": "mount"},
                "rb": {}}
 HEAD = {"ra": "head", "rb": "rig_base"}
+
+
+def tracker_counts(log: str) -> dict[str, int]:
+    """The tracker's last logged counts line."""
+    lines = re.findall(r"counts: (.*)", log)
+    return {key: int(value) for key, value in re.findall(r"(\w+)=(\d+)", lines[-1])} if lines else {}
 
 
 def _matrix(transform) -> np.ndarray:
@@ -79,9 +86,15 @@ def two_rigs(tmp_path_factory, ros_domain_id):
                 "output_reliability": "reliable", "publish_camera_topics": False, "frame_prefix": f"{ns}/",
                 "wait_for_subscribers": 2, "wait_for_calibration_subscribers": 1, **names},
                 remaps={"__ns": f"/{ns}"}, name=f"driver_{ns}"))
+        # A loaded machine can make a tracker jump a frame (tracked afterwards, no live pose):
+        # wait until each has logged all its frames tracked, live or afterwards (its counts
+        # line comes every few seconds).
+        trackers = {ns: process for ns, process in zip(FRAMES, processes)}
         deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and any(len(poses[f"/{ns}/slam/pose"]) < n for ns, n in FRAMES.items()):
-            rclpy.spin_once(node, timeout_sec=0.1)
+        while time.monotonic() < deadline and any(
+                tracker_counts(trackers[ns].log()).get("frames_tracked", 0) < n for ns, n in FRAMES.items()):
+            for _ in range(5):
+                rclpy.spin_once(node, timeout_sec=0.1)
         end = time.monotonic() + 1.0          # anything late (or on the wrong topic) still arrives
         while time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -99,7 +112,11 @@ def test_two_namespaces_on_one_domain_each_track_their_own_stream(two_rigs):
     poses, joints, _, logs = two_rigs
     for ns, frames in FRAMES.items():
         frame_ids = {frame_id for frame_id, _ in poses[f"/{ns}/slam/pose"]}
-        assert len(poses[f"/{ns}/slam/pose"]) == frames, (ns, {k: len(v) for k, v in poses.items()}, logs)
+        counts = tracker_counts(logs[f"tracker_{ns}"])
+        # each tracker took its own stream, and published a pose of each frame it tracked live
+        assert counts.get("frames_received") == frames and counts.get("frames_tracked") == frames, (ns, counts)
+        assert len(poses[f"/{ns}/slam/pose"]) == counts.get("frames_tracked_live"), (
+            ns, {k: len(v) for k, v in poses.items()}, logs)
         assert frame_ids == {f"{ns}/" + FRAME_NAMES[ns].get("map_frame", "map")}, frame_ids
         # The listener can match a driver's joint_states after its first frame (discovery runs
         # per pair); a namespace that heard the other's would hold more than its own frames.

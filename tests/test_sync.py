@@ -87,9 +87,10 @@ def test_stale_stamps_wrong_sizes_and_missing_camera_info_are_counted():
 def test_pending_frames_are_bounded():
     a = assembler(max_pending=3)
     for k in range(10):
-        feed(a, k * 33 * MS, cameras=("up",))
+        feed(a, k * 33 * MS, cameras=("up", "mid"))
     assert a.drops["incomplete_frame"] == 7
-    assert a.drops["missing_down_mid"] == 7
+    assert a.drops["missing_down"] == 7
+    assert len(a._pending) == 3 and all(len(images) <= 8 for images in a._streams.values())
 
 
 def test_no_motor_reading_keeps_the_frame_with_nan_angle():

@@ -13,6 +13,7 @@ A bag holds what a real rig's drivers publish, under the standard type names, so
 """
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
@@ -32,6 +33,8 @@ from .image_transport import image_to_numpy
 from .names import CAMERA_INFO_TYPE, RIG_FRAME, STRING_TYPE, TF_STATIC_TOPIC, RigTopics, camera_frame
 from .topic_map import TopicMap, TopicMapError
 from .undistort import DistortionError, undistorter_for
+
+log = logging.getLogger("rigsplat.bag")
 
 
 class BagError(ValueError):
@@ -162,7 +165,7 @@ class RigBag:
     undistorted (gs_conversions.undistort); their model in `rig` is then pinhole.
     `require_rig=False` opens a bag whose rig cannot be made (`rig` None, `rig_error` why)."""
 
-    def __init__(self, path: str | Path, topics: RigTopics = RigTopics(), tolerance_s: float = 0.005,
+    def __init__(self, path: str | Path, topics: RigTopics = RigTopics(), tolerance_s: float | None = None,
                  calibration: Rig | None = None, topic_map: TopicMap | None = None, require_rig: bool = True):
         self.path = Path(path)
         self.topics = topics
@@ -181,6 +184,7 @@ class RigBag:
         self._undistorters: dict = {}
         self.topic_map: TopicMap | None = None
         self.rig_error = ""
+        self.assembly_problem: str | None = None      # FrameAssembler.diagnosis() after frames()
         try:
             self.rig = self._read_rig(calibration, topic_map)
         except BagError as exc:
@@ -322,7 +326,8 @@ class RigBag:
         if self.rig is None:
             raise BagError(self.rig_error)
         names = self.rig.camera_names
-        assembler = FrameAssembler(names, tolerance_s=self.tolerance_s)
+        assembler = FrameAssembler(names, tolerance_s=self.tolerance_s, reference=self.rig.middle_camera,
+                                   nominal_period_s=1.0 / self.rig.frame_rate_hz)
         for cam in self.rig.cameras:
             assembler.set_camera_size(cam.name, cam.height, cam.width)
         image_topics = self.topic_map.image_topics()
@@ -356,10 +361,16 @@ class RigBag:
             while len(pending) > 1:
                 yield self._frame(pending.pop(0), index, truth)
                 index += 1
+        pending += assembler.finish()
         for assembled in pending:
             yield self._frame(assembled, index, truth)
             index += 1
         self.drops.update(assembler.drops)
+        self.assembly_problem = assembler.diagnosis()
+        if self.assembly_problem and index == 0:
+            raise BagError(f"{self.path}: no rig frame assembled: {self.assembly_problem}")
+        if self.assembly_problem:
+            log.warning("%s: %s", self.path, self.assembly_problem)
 
     def _frame(self, assembled, index: int, truth: dict[int, np.ndarray]) -> RigFrameData:
         gt = truth.get(assembled.stamp_ns)

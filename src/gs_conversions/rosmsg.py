@@ -9,6 +9,8 @@ metres). Names of types, topics and frames: gs_conversions.names.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import sys
 from functools import lru_cache
 from pathlib import Path
@@ -16,8 +18,9 @@ from pathlib import Path
 import numpy as np
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
-from gs_core.frames import CameraImage, RigFrameData
+from gs_core.frames import CameraImage, ImageTime, RigFrameData
 from gs_core.geometry import make_transform, quaternion_to_matrix, transform_to_pose
+from gs_core.image_time import depth_in_color_view, image_times
 from gs_core.rig import MAX_IMAGE_SIDE, CameraModel, Rig
 
 from .names import (CAMERA_INFO_TYPE, CLOCK_TYPE, DIAGNOSTIC_ARRAY_TYPE, FRAME_ACK_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE,
@@ -31,6 +34,9 @@ DEPTH_ENCODINGS = {"16UC1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32FC1":
 MAX_POSITION_M = 1e4
 # A unit quaternion after float32 rounding and a few compositions; (1e-6, 0, 0, 0) is not one.
 QUATERNION_NORM_TOLERANCE = 1e-3
+# An image exposed further than this from its frame's stamp is not of that frame (half a
+# period of a 1 Hz camera).
+MAX_IMAGE_OFFSET_NS = 500_000_000
 
 
 class MessageError(ValueError):
@@ -215,19 +221,26 @@ def diagnostic_array(statuses: list, stamp_ns: int):
 
 
 def camera_messages(cam: CameraModel, image: CameraImage, stamp_ns: int, frame_prefix: str = "") -> tuple:
-    """(CameraInfo, colour Image, depth Image) of one camera's image, in its optical frame."""
+    """(CameraInfo, colour Image, depth Image) of one camera's image, in its optical frame,
+    each stamped when it was exposed (the frame's `stamp_ns` where the image has no time)."""
     frame_id = frame_prefix + camera_frame(cam.name)
-    return (camera_info(cam, stamp_ns, frame_id), color_image(image.rgb, stamp_ns, frame_id),
-            depth_image(image.depth, stamp_ns, frame_id))
+    color_ns = stamp_ns if image.color_time is None else stamp_to_ns(image.color_time.stamp)
+    depth_ns = stamp_ns if image.depth_time is None else stamp_to_ns(image.depth_time.stamp)
+    return (camera_info(cam, color_ns, frame_id), color_image(image.rgb, color_ns, frame_id),
+            depth_image(image.depth, depth_ns, frame_id))
 
 
 def rig_frame(frame: RigFrameData, rig: Rig, head_frame: str = RIG_FRAME, frame_prefix: str = ""):
     stamp_ns = stamp_to_ns(frame.timestamp)
     cameras = []
     for cam in rig.cameras:
-        info, color, depth = camera_messages(cam, frame.images[cam.name], stamp_ns, frame_prefix)
+        image = frame.images[cam.name]
+        info, color, depth = camera_messages(cam, image, stamp_ns, frame_prefix)
+        color_time, depth_time = image_times(image, frame)
         cameras.append(msg_class(RIG_CAMERA_TYPE)(name=cam.name, color=color, depth=depth, info=info,
-                                                  extrinsic=transform_msg(cam.T_base_cam)))
+                                                  extrinsic=transform_msg(cam.T_base_cam),
+                                                  color_motor_angle=float(color_time.motor_angle),
+                                                  depth_motor_angle=float(depth_time.motor_angle)))
     has_gt = frame.T_world_rig_gt is not None
     return msg_class(RIG_FRAME_TYPE)(
         header=header(stamp_ns, frame_prefix + head_frame), frame_index=frame.index,
@@ -346,21 +359,39 @@ def rig_frame_from_msg(msg, reference: Rig | None = None) -> tuple[RigFrameData,
     if not msg.cameras:
         raise MessageError("missing_camera", "rig frame without cameras")
     images, models = {}, []
+    stamp_ns = header_ns(msg.header)
     for cam in msg.cameras:
         rgb = color_to_numpy(cam.color)
         depth = depth_to_numpy(cam.depth)
         check_image_matches_info(rgb, cam.info, f"camera {cam.name} colour")
         check_image_matches_info(depth, cam.info, f"camera {cam.name} depth")
-        images[cam.name] = CameraImage(rgb, depth)
+        images[cam.name] = CameraImage(rgb, depth, _image_time(cam.color, cam.color_motor_angle, stamp_ns),
+                                       _image_time(cam.depth, cam.depth_motor_angle, stamp_ns))
         models.append(camera_model_from_info(cam.info, cam.name, transform_from_msg(cam.extrinsic)))
     if reference is not None:
         missing = set(reference.camera_names) - set(images)
         if missing:
             raise MessageError("missing_camera", f"frame {msg.frame_index} lacks camera(s) {sorted(missing)}")
+        # what CameraInfo cannot carry (the lens falloff, the depth registration) is the calibration's
+        models = [dataclasses.replace(model, vignetting=reference.camera(model.name).vignetting,
+                                      depth_registration_px=reference.camera(model.name).depth_registration_px)
+                  if model.name in reference.camera_names else model for model in models]
         rig = Rig(tuple(models), reference.axis_point, reference.axis_direction, reference.rate_rad_per_s,
                   reference.frame_rate_hz, reference.name)
     else:
         rig = Rig(tuple(models))
     angle = float(msg.motor_angle)
     gt = pose_from_msg(msg.ground_truth) if msg.has_ground_truth else None
-    return RigFrameData(int(msg.frame_index), header_ns(msg.header) * 1e-9, angle, images, gt), rig
+    frame = RigFrameData(int(msg.frame_index), stamp_ns * 1e-9, angle, images, gt)
+    return depth_in_color_view(rig, frame), rig
+
+
+def _image_time(image_msg, motor_angle: float, frame_ns: int) -> ImageTime | None:
+    """An image's own time, None where it is the frame's (one trigger)."""
+    image_ns = header_ns(image_msg.header)
+    if image_ns == frame_ns:
+        return None
+    if abs(image_ns - frame_ns) > MAX_IMAGE_OFFSET_NS:
+        raise MessageError("bad_stamp", f"an image stamped {(image_ns - frame_ns) * 1e-9:+.3f} s from its frame "
+                                        f"(at most {MAX_IMAGE_OFFSET_NS * 1e-9:g} s)")
+    return ImageTime(image_ns * 1e-9, float(motor_angle))

@@ -335,6 +335,23 @@ class LoopConfig:
 
 
 @dataclass
+class ExposureConfig:
+    # Real cameras change their exposure from frame to frame (auto-exposure): each camera
+    # image's gain (observed = gain * radiance) is fitted against the map's render where the
+    # map covers the image, and the image is brought to the map's brightness before tracking
+    # and before mapping (gs_core.exposure; "none": images as recorded, the paper's).
+    mode: str = "gain"
+    render_downsample: int = 4       # the fit compares 1/n-size renders with box-averaged images
+    min_pixels: int = 300            # fewer comparable pixels (a new view): gain 1, bias 0
+    max_gain_change: float = 0.5     # a fit outside 1 +- this is not a brightness change: refused
+    # The lens's falloff (gs_core.vignetting): "estimate" it from the first frames when the
+    # calibration gives none; "calibration": only rig.yaml's.
+    vignetting: str = "estimate"
+    vignetting_frames: int = 16
+    vignetting_min_falloff: float = 0.03     # less darkening at the corners is taken as none
+
+
+@dataclass
 class SlamConfig:
     device: str = "auto"                  # auto | cpu | cuda
     backend: str = "auto"                 # rasterizer: auto | cpu | reference | gsplat
@@ -345,6 +362,7 @@ class SlamConfig:
     densify: DensifyConfig = field(default_factory=DensifyConfig)
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    exposure: ExposureConfig = field(default_factory=ExposureConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -476,6 +494,9 @@ RANGES: dict[str, tuple[float, float]] = {
     "loop.bundle_scales": (1e-3, 1.0), "loop.bundle_odometry_weight": (0.0, 1e6),
     "loop.bundle_sigma_rotation": _SIGMA, "loop.bundle_sigma_translation": _SIGMA,
     "loop.edge_reference_spacing_deg": (0.0, 360.0), "loop.min_correction_sigmas": (0.0, 1e3),
+    "exposure.render_downsample": (1, 64), "exposure.min_pixels": (1, 100_000_000),
+    "exposure.max_gain_change": (0.0, 0.99), "exposure.vignetting_frames": (3, 10_000),
+    "exposure.vignetting_min_falloff": (0.0, 1.0),
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "device": ("auto", "cpu", "cuda"), "backend": ("auto", "cpu", "reference", "gsplat"),
@@ -487,6 +508,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "tracking.icp_references": ("all", "novel"),
     "loop.edge_method": ("geometric", "render"), "mapping.revisit": ("random", "stalest"),
     "mapping.revisit_updates": ("novel", "all"), "loop.refine_views": ("moved", "all"),
+    "exposure.mode": ("gain", "none"), "exposure.vignetting": ("estimate", "calibration"),
 }
 
 

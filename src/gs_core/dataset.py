@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from .durable import atomic_write_text
-from .frames import CameraImage, RigFrameData
+from .frames import CameraImage, ImageTime, RigFrameData
 from .geometry import invert, pose_to_transform, transform_to_pose
 from .rig import MIDDLE_CAMERA, CalibrationError, CameraModel, Rig
 
@@ -31,6 +31,8 @@ MOTOR_FILE = "motor.txt"
 GROUNDTRUTH_FILE = "groundtruth.txt"
 TUM_DEFAULT_K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
 TUM_DEPTH_SCALE = 5000.0
+# A listed image further than this from its frame's stamp is not of that frame.
+MAX_IMAGE_OFFSET_S = 0.5
 
 
 class DatasetError(ValueError):
@@ -131,6 +133,9 @@ class DatasetWriter:
         self._stamps: list[float] = []
         self._angles: list[float] = []
         self._gt_rig: list[np.ndarray] = []
+        # (camera, kind) -> each frame's image stamp: free-running cameras' own times
+        self._image_stamps: dict[tuple[str, str], list[float]] = {
+            (cam.name, kind): [] for cam in rig.cameras for kind in ("rgb", "depth")}
 
     def write(self, frame: RigFrameData) -> None:
         name = format_timestamp(frame.timestamp) + ".png"
@@ -140,6 +145,8 @@ class DatasetWriter:
             image = frame.images[cam.name]
             write_rgb(self.root / cam.name / "rgb" / name, image.rgb)
             write_depth(self.root / cam.name / "depth" / name, image.depth, cam.depth_scale)
+            for kind, time in (("rgb", image.color_time), ("depth", image.depth_time)):
+                self._image_stamps[(cam.name, kind)].append(frame.timestamp if time is None else time.stamp)
         self._stamps.append(frame.timestamp)
         self._angles.append(frame.motor_angle)
         if frame.T_world_rig_gt is not None:
@@ -151,7 +158,8 @@ class DatasetWriter:
             folder = self.root / cam.name
             for kind in ("rgb", "depth"):
                 lines = [f"# timestamp filename ({kind} of camera {cam.name})"]
-                lines += [f"{s} {kind}/{s}.png" for s in stamps]
+                lines += [f"{format_timestamp(t)} {kind}/{s}.png"
+                          for t, s in zip(self._image_stamps[(cam.name, kind)], stamps)]
                 (folder / f"{kind}.txt").write_text("\n".join(lines) + "\n")
             if len(self._gt_rig) == len(self._stamps):
                 write_trajectory(folder / GROUNDTRUTH_FILE, self._stamps,
@@ -175,6 +183,8 @@ class _CameraFiles:
     model: CameraModel
     rgb: list[Path]
     depth: list[Path]
+    rgb_stamps: np.ndarray
+    depth_stamps: np.ndarray
 
 
 class Dataset:
@@ -193,25 +203,30 @@ class Dataset:
         except CalibrationError as exc:
             raise DatasetError(str(exc)) from exc
         self.cameras: dict[str, _CameraFiles] = {}
-        self.timestamps: np.ndarray | None = None
+        rows = {}
         for cam in self.rig.cameras:
             folder = self.root / cam.name
-            rgb_rows = read_list(folder / "rgb.txt", 2)
-            depth_rows = read_list(folder / "depth.txt", 2)
-            if len(rgb_rows) != len(depth_rows):
-                raise DatasetError(f"{folder}: rgb.txt has {len(rgb_rows)} entries, depth.txt {len(depth_rows)}")
-            stamps = np.array([r[0] for r in rgb_rows])
-            if self.timestamps is None:
-                self.timestamps = stamps
-            elif len(stamps) != len(self.timestamps) or not np.allclose(stamps, self.timestamps, atol=1e-6):
-                raise DatasetError(f"{folder / 'rgb.txt'}: {len(stamps)} frames whose timestamps do not match "
-                                   f"the first camera's {len(self.timestamps)}")
-            files = _CameraFiles(cam, [folder / r[1][0] for r in rgb_rows], [folder / r[1][0] for r in depth_rows])
+            rows[cam.name] = read_list(folder / "rgb.txt", 2), read_list(folder / "depth.txt", 2)
+        # A frame's stamp is the reference camera's colour stamp; the others' images are
+        # its by position in their lists, each with its own stamp (free-running cameras).
+        reference = self.rig.middle_camera
+        self.timestamps = np.array([r[0] for r in rows[reference][0]])
+        for cam in self.rig.cameras:
+            folder = self.root / cam.name
+            rgb_rows, depth_rows = rows[cam.name]
+            for kind, kind_rows in (("rgb", rgb_rows), ("depth", depth_rows)):
+                stamps = np.array([r[0] for r in kind_rows])
+                if len(stamps) != len(self.timestamps) or \
+                        (len(stamps) and np.abs(stamps - self.timestamps).max() > MAX_IMAGE_OFFSET_S):
+                    raise DatasetError(f"{folder / (kind + '.txt')}: {len(stamps)} images whose stamps are not "
+                                       f"within {MAX_IMAGE_OFFSET_S} s of camera {reference}'s "
+                                       f"{len(self.timestamps)} colour stamps")
+            files = _CameraFiles(cam, [folder / r[1][0] for r in rgb_rows], [folder / r[1][0] for r in depth_rows],
+                                 np.array([r[0] for r in rgb_rows]), np.array([r[0] for r in depth_rows]))
             for path in files.rgb + files.depth:
                 if not path.exists():
                     raise DatasetError(f"{path}: missing (listed in {folder})")
             self.cameras[cam.name] = files
-        assert self.timestamps is not None
         self.motor_angles = self._read_motor()
         self.ground_truth = self._read_ground_truth()
 
@@ -242,13 +257,29 @@ class Dataset:
         images = {}
         for name, files in self.cameras.items():
             images[name] = CameraImage(read_rgb(files.rgb[index]),
-                                       read_depth(files.depth[index], files.model.depth_scale))
+                                       read_depth(files.depth[index], files.model.depth_scale),
+                                       self._image_time(files.rgb_stamps[index], index),
+                                       self._image_time(files.depth_stamps[index], index))
             if images[name].rgb.shape[:2] != (files.model.height, files.model.width):
                 raise DatasetError(f"{files.rgb[index]}: size {images[name].rgb.shape[1]}x"
                                    f"{images[name].rgb.shape[0]} differs from rig.yaml's "
                                    f"{files.model.width}x{files.model.height}")
         gt = None if self.ground_truth is None else self.ground_truth[index]
         return RigFrameData(index, float(self.timestamps[index]), float(self.motor_angles[index]), images, gt)
+
+    def _image_time(self, stamp: float, index: int) -> ImageTime | None:
+        """An image's own time, None where it is its frame's; the encoder's angle at it is
+        interpolated between the frames' readings (extrapolated past the ends)."""
+        frame_stamp = float(self.timestamps[index])
+        if abs(stamp - frame_stamp) < 1e-7:
+            return None
+        stamps, angles = self.timestamps, self.motor_angles
+        if len(stamps) < 2:
+            return ImageTime(float(stamp), float("nan"))
+        k = int(np.clip(np.searchsorted(stamps, stamp) - 1, 0, len(stamps) - 2))
+        t0, t1 = stamps[k], stamps[k + 1]
+        angle = angles[k] + (angles[k + 1] - angles[k]) * (stamp - t0) / (t1 - t0) if t1 > t0 else float("nan")
+        return ImageTime(float(stamp), float(angle))
 
     def __iter__(self) -> Iterator[RigFrameData]:
         for index in range(len(self)):

@@ -16,6 +16,7 @@ import numpy as np
 from .config import KeyframeConfig
 from .frames import RigFrameData
 from .geometry import invert
+from .image_time import image_camera
 from .rig import Rig
 
 
@@ -83,7 +84,7 @@ class KeyframeDatabase:
         """World points from a sparse grid of every camera's valid depth."""
         points = []
         for name, image in frame.images.items():
-            cam = self.rig.camera(name)
+            cam = image_camera(self.rig, frame, name)
             depth = image.depth[::stride, ::stride]
             v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
             z = depth[v, u].astype(np.float64)
@@ -99,7 +100,7 @@ class KeyframeDatabase:
             return 0.0
         seen = np.zeros(len(points_world), dtype=bool)
         for name in stored.frame.images:
-            cam = self.rig.camera(name)
+            cam = image_camera(self.rig, stored.frame, name)
             T_cam_world = invert(stored.T_world_rig @ cam.T_base_cam)
             local = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
             z = local[:, 2]

@@ -20,6 +20,7 @@ import torch
 
 from .config import SlamConfig
 from .encoder_model import EncoderAgreement
+from .exposure import ExposureEstimator
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .geometric_tracking import GeometricTracker, Prior, ReferenceSet, RigDepthFrame
@@ -125,6 +126,7 @@ class FrameTracker:
         self.encoder_agreement = EncoderAgreement(c)
         self.predictor = PosePredictor(rig, c, estimate_scale=self.geometric is not None and c.encoder_scale_estimate)
         self.health = TrackingHealth(c)
+        self.exposure = ExposureEstimator(rig, config.exposure, config.backend, device, config.densify.max_depth)
         self.last_index: int | None = None
         self.started = False
         self._last_images: dict[str, np.ndarray] = {}     # the last live frame's depth, per camera
@@ -148,6 +150,8 @@ class FrameTracker:
 
     def track(self, frame: RigFrameData, gmap: GaussianMap, T_world_rig0: np.ndarray | None = None) -> Tracked:
         """The frame's pose; validate() first. The first frame takes T_world_rig0 (or identity)."""
+        if self.started:
+            frame = self.exposure.estimate(frame, gmap, self.predictor.increment(frame.motor_angle, frame.timestamp))
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, list(self.rig.camera_names))
         tracking, health, from_encoder = None, None, False
         if not self.started:
@@ -231,7 +235,6 @@ class FrameTracker:
         `later` by time), against the references kept since. Leaves the live state (the last
         pose, the encoder statistics, the health) as it was."""
         c = self.config.tracking
-        views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, list(self.rig.camera_names))
         T_anchor = np.asarray(anchor.T_world_rig, dtype=np.float64)
         motor = c.use_motor_prior and np.isfinite(frame.motor_angle) and np.isfinite(anchor.motor_angle)
         if motor:
@@ -241,6 +244,8 @@ class FrameTracker:
             T_init = T_anchor @ scaled_motion(np.linalg.inv(T_anchor) @ later.T_world_rig, fraction)
         else:
             T_init = T_anchor.copy()
+        frame = self.exposure.estimate(frame, gmap, T_init)
+        views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, list(self.rig.camera_names))
         if self.geometric is None:
             tracking = self._track_render(frame, views, gmap, T_init)
             return Tracked(frame.index, tracking.T_world_rig, views, tracking)
@@ -289,6 +294,7 @@ class MapBuilder:
         self.mapper = Mapper(rig, config.mapping, config.densify, config.backend)
         self.mapper.bind(self.map)
         self.keyframes = KeyframeDatabase(rig, config.keyframes)
+        self.exposure = ExposureEstimator(rig, config.exposure, config.backend, device, config.densify.max_depth)
         self.revisits = Revisits(rig, config, self.keyframes, device, self.mapped)
         self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
         self.closer = LoopCloser(rig, config, self.keyframes.middle, self.encoder_pose)
@@ -309,6 +315,11 @@ class MapBuilder:
         """Densify, store, map and prune for one tracked frame: (added, kind, mapping losses)."""
         if not self.poses:
             self.encoder.start(T, frame.motor_angle)
+        if self.exposure.enabled and len(self.map):
+            # At the tracked pose, against the whole map: the tracker's fit was at its prediction.
+            last = self.keyframes.keyframes[-1] if self.keyframes.keyframes else None
+            frame = self.exposure.estimate(frame, self.map, T, None if last is None else (last.frame, last.T_world_rig))
+            views = None
         if views is None:
             views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth, self.mapped)
         mapped = {name: views[name] for name in self.mapped}

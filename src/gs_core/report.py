@@ -242,7 +242,7 @@ def _evenly_spaced(items: list, count: int) -> list:
 
 def _view_images(gaussian_map: GaussianMap, rig: Rig, frame: RigFrameData, pose: np.ndarray,
                  backend: str) -> list[ViewImages]:
-    rendered = render_views(gaussian_map, rig, pose, rig.camera_names, backend)
+    rendered = render_views(gaussian_map, rig, pose, rig.camera_names, backend, frame)
     return [ViewImages(f"frame {frame.index} / {name}", frame.images[name].rgb,
                        output.color.clamp(0.0, 1.0).cpu().numpy(), frame.images[name].depth,
                        output.depth.cpu().numpy(), output.silhouette.cpu().numpy())

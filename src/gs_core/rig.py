@@ -11,6 +11,7 @@ unknown per frame that tracking solves, shared by the rigidly mounted cameras.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ DEFAULT_CAMERA_NAMES = ("up", MIDDLE_CAMERA, "down")
 # make every render allocate gigabytes, a 50k-deep YAML would exhaust the parser's stack.
 MAX_CALIBRATION_BYTES = 1 << 20
 MAX_IMAGE_SIDE = 8192
+MAX_REGISTRATION_PX = 8.0      # a depth image further off its colour image is a wrong calibration
 MAX_CAMERAS = 16
 MAX_TRANSLATION_M = 100.0
 
@@ -46,6 +48,14 @@ class CameraModel:
     distortion_model: str = "plumb_bob"
     D: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     depth_scale: float = 1000.0        # stored depth units per metre (1000: 16-bit millimetres)
+    # Lens falloff: an image is exp(a r^2 + b r^4) times as bright as the scene, r the distance
+    # from the image centre over the half-diagonal (gs_core.vignetting); (0, 0): none.
+    vignetting: tuple[float, float] = (0.0, 0.0)
+    # How far the depth image is registered off the colour image: depth pixel (u, v) sees what
+    # colour pixel (u - dx, v - dy) sees (gs_core.image_time). A pixel off tilts every slanted
+    # surface and costs ten times the ATE; a room without depth edges gives nothing to
+    # estimate it from, so it is calibrated (against a target with depth edges).
+    depth_registration_px: tuple[float, float] = (0.0, 0.0)
 
     @property
     def fx(self) -> float:
@@ -71,8 +81,7 @@ class CameraModel:
         K[1, 1] *= sy
         K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
         K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
-        return CameraModel(self.name, width, height, K, self.T_base_cam, self.distortion_model,
-                           self.D, self.depth_scale)
+        return dataclasses.replace(self, width=width, height=height, K=K)
 
 
 @dataclass(frozen=True)
@@ -128,6 +137,9 @@ class Rig:
                 "distortion_model": cam.distortion_model,
                 "D": [float(v) for v in cam.D],
                 "depth_scale": float(cam.depth_scale),
+                **({"vignetting": [float(v) for v in cam.vignetting]} if any(cam.vignetting) else {}),
+                **({"depth_registration_px": [float(v) for v in cam.depth_registration_px]}
+                   if any(cam.depth_registration_px) else {}),
                 "T_base_cam": {"translation": [float(v) for v in translation],
                                "quaternion_xyzw": [float(v) for v in quat]},
             })
@@ -204,8 +216,18 @@ class Rig:
             D = tuple(float(v) for v in reader.vector(cam.get("D", [0.0] * 5), f"{where}.D", None))
             depth_scale = reader.number(cam.get("depth_scale", 1000.0), f"{where}.depth_scale", positive=True)
             T_base_cam = reader.transform(reader.get(cam, "T_base_cam", where), f"{where}.T_base_cam")
+            vignetting = tuple(float(v) for v in reader.vector(cam.get("vignetting", [0.0, 0.0]),
+                                                               f"{where}.vignetting", 2))
+            if not all(-5.0 <= v <= 5.0 for v in vignetting):
+                raise CalibrationError(f"{source}: field '{where}.vignetting' must be two numbers within +-5")
+            registration = tuple(float(v) for v in reader.vector(cam.get("depth_registration_px", [0.0, 0.0]),
+                                                                 f"{where}.depth_registration_px", 2))
+            if not all(abs(v) <= MAX_REGISTRATION_PX for v in registration):
+                raise CalibrationError(f"{source}: field '{where}.depth_registration_px' must be two numbers "
+                                       f"within +-{MAX_REGISTRATION_PX:g} pixels")
             cameras.append(CameraModel(name, width, height, K, T_base_cam,
-                                       str(cam.get("distortion_model", "plumb_bob")), D, depth_scale))
+                                       str(cam.get("distortion_model", "plumb_bob")), D, depth_scale, vignetting,
+                                       registration))
         names = [c.name for c in cameras]
         if len(set(names)) != len(names):
             raise CalibrationError(f"{source}: field 'rig.cameras' has duplicate names: {names}")

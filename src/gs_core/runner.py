@@ -28,6 +28,7 @@ from .slam import RigSlam
 from .sources import FrameSource
 from .trajectory import ate, rotation_error
 from .view_eval import evaluate_views, render_views
+from .vignetting import calibrated_source
 
 log = logging.getLogger("rigsplat.run")
 
@@ -66,6 +67,10 @@ class SequenceRun:
         return result
 
     def finish(self, source: FrameSource, out_dir: str | Path, progress: bool = False) -> dict[str, Any]:
+        if not self.slam.poses:
+            skipped = ", ".join(f"{count} {reason}" for reason, count in self.slam.skipped.items())
+            raise NoFramesError(f"{source.description}: no frame could be tracked"
+                                + (f" (skipped: {skipped})" if skipped else " (the source gave no frames)"))
         self.slam.finish()
         refinement = self.refine_end(source, progress)
         out_dir = Path(out_dir)
@@ -98,9 +103,16 @@ class SequenceRun:
                                            "other": psnr_by_frame(before, False)}}
 
 
+class NoFramesError(ValueError):
+    """A sequence none of whose frames could be used; the message says what was skipped and why."""
+
+
 def run_sequence(source: FrameSource, out_dir: str | Path, config: SlamConfig | None = None,
-                 progress: bool = True, eval_stride: int = 10) -> dict[str, Any]:
+                 progress: bool = True, eval_stride: int = 10, calibrate: bool = True) -> dict[str, Any]:
+    """calibrate False: the source's rig as it is (a caller that ran calibrated_source itself)."""
     config = config or SlamConfig()
+    if calibrate:
+        source = calibrated_source(source, config.exposure)
     run = SequenceRun(source.rig, config, eval_stride)
     total = source.length if not config.max_frames else min(source.length or config.max_frames,
                                                             config.max_frames)
@@ -161,6 +173,7 @@ def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict
         "timing": timing_summary(frame_seconds),
         "loops": [loop.summary() for loop in slam.loops],
         "refinement": refinement,
+        "vignetting": {cam.name: list(cam.vignetting) for cam in source.rig.cameras},
     }
     indices = sorted(slam.poses)
     if truth and all(i in truth for i in indices):
@@ -244,7 +257,7 @@ def timing_summary(frame_seconds: list[float]) -> dict[str, Any]:
 
 
 def _view_images(slam: RigSlam, source: FrameSource, frame: RigFrameData, backend: str) -> list[ViewImages]:
-    rendered = render_views(slam.map, source.rig, slam.poses[frame.index], list(frame.images), backend)
+    rendered = render_views(slam.map, source.rig, slam.poses[frame.index], list(frame.images), backend, frame)
     images = []
     for name, out in rendered.items():
         image = frame.images[name]

@@ -17,6 +17,7 @@ import numpy as np
 from .config import SlamConfig
 from .frames import RigFrameData
 from .gaussian_map import GaussianMap
+from .image_time import depth_in_color_view
 from .loop import LoopClosureResult, LoopDetector
 from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, pick_device
 from .refinement import RefineBudget, RefineReport
@@ -87,6 +88,7 @@ class RigSlam:
             self.skipped[exc.reason] += 1
             log.warning("skipping frame %s: %s", frame.index, exc)
             return None
+        frame = depth_in_color_view(self.rig, frame)
         seconds: dict[str, float] = {}
         clock = time.perf_counter()
         tracked = self.frontend.track(frame, self.builder.map_for_tracking, T_world_rig0)

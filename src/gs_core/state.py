@@ -32,7 +32,7 @@ import torch
 
 from .config import ConfigError, SlamConfig
 from .durable import atomic_write
-from .frames import CameraImage, RigFrameData
+from .frames import CameraImage, ImageTime, RigFrameData
 from .gaussian_map import GaussianMap, PARAMETER_NAMES
 from .keyframes import StoredFrame
 from .loop.pose_graph import Edge
@@ -143,7 +143,12 @@ def _stored_data(stored: StoredFrame) -> dict[str, Any]:
             "kind": stored.kind, "frame_index": frame.index, "frame_timestamp": float(frame.timestamp),
             "motor_angle": float(frame.motor_angle), "images_file": _images_name(stored),
             "cameras": sorted(frame.images), "last_mapped": stored.last_mapped, "visit_order": stored.visit_order,
-            "ground_truth": None if frame.T_world_rig_gt is None else _array(frame.T_world_rig_gt)}
+            "ground_truth": None if frame.T_world_rig_gt is None else _array(frame.T_world_rig_gt),
+            # stored frames hold depth moved to colour time (gs_core.image_time): one time a camera
+            "color_times": {name: [float(image.color_time.stamp), float(image.color_time.motor_angle)]
+                            for name, image in frame.images.items() if image.color_time is not None},
+            "exposures": {name: [float(v) for v in image.exposure]
+                          for name, image in frame.images.items() if image.exposure is not None}}
 
 
 def _images_name(stored: StoredFrame) -> str:
@@ -233,6 +238,19 @@ def _fill_map(gmap: GaussianMap, data: dict[str, Any]) -> None:
         raise ValueError("map ids must increase, be non-negative and stay below next_id")
 
 
+def _stored_pair(table: dict, name: str, what: str, valid) -> tuple[float, float] | None:
+    """Two numbers stored for a camera (None where it has none); ValueError where they are not."""
+    if name not in table:
+        return None
+    try:
+        first, second = (float(v) for v in table[name])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"stored {what} of camera {name}: {exc}") from exc
+    if not valid(first, second):
+        raise ValueError(f"stored {what} of camera {name}: {first}, {second}")
+    return first, second
+
+
 def _stored_from(data: dict[str, Any], rig: Rig, frames_dir: Path) -> StoredFrame:
     name = str(data["images_file"])
     if Path(name).name != name:
@@ -244,13 +262,20 @@ def _stored_from(data: dict[str, Any], rig: Rig, frames_dir: Path) -> StoredFram
     if sorted(saved) != list(data["cameras"]):
         raise ValueError(f"stored images {name} hold cameras {sorted(saved)}, the state says {data['cameras']}")
     images = {}
+    times, exposures = data.get("color_times", {}), data.get("exposures", {})
     for name, image in saved.items():
         cam = rig.camera(name)
         rgb = image["rgb"].cpu().numpy()
         depth = _finite(image["depth"], f"depth of camera {name}").astype(np.float32)
         if rgb.shape != (cam.height, cam.width, 3) or rgb.dtype != np.uint8 or depth.shape != (cam.height, cam.width):
             raise ValueError(f"stored images of camera {name} do not fit the rig")
-        images[name] = CameraImage(rgb, depth)
+        time = _stored_pair(times, name, "colour time", lambda stamp, angle: np.isfinite(stamp))
+        exposure = _stored_pair(exposures, name, "exposure",
+                                lambda gain, bias: np.isfinite(gain) and np.isfinite(bias) and 0 < gain < 10
+                                and abs(bias) < 1)
+        time = None if time is None else ImageTime(*time)
+        # stored after it was moved into the colour view (slam._process)
+        images[name] = CameraImage(rgb, depth, time, time, exposure, depth_in_color_view=True)
     truth = None if data["ground_truth"] is None else _matrix(data["ground_truth"])
     frame = RigFrameData(int(data["frame_index"]), float(data["frame_timestamp"]), float(data["motor_angle"]),
                          images, truth)

@@ -1,27 +1,26 @@
 """Assemble rig frames from separate camera streams and motor readings.
 
-Cameras on one trigger stamp their images equally; free-running ones differ by a few
-milliseconds, so images are grouped by nearest stamp within a tolerance. Whatever cannot
+Cameras on one trigger stamp their images equally; free-running ones expose up to half a
+frame period apart, each image stamped by its own clock, so a frame takes each stream's
+image nearest the reference camera's colour stamp. Whatever cannot
 become a frame is dropped with a counted reason, never raised: a live rig keeps going.
 Used by rig_driver's live source and by the bag reader alike.
 """
 from __future__ import annotations
 
 import bisect
-from collections import Counter
-from dataclasses import dataclass, field
+from collections import Counter, deque
+from dataclasses import dataclass
 
 import numpy as np
 
-from .frames import CameraImage
+from .frames import CameraImage, ImageTime
+from .rig import MIDDLE_CAMERA
 
 KINDS = ("color", "depth")
-
-
-@dataclass
-class _Slot:
-    stamp_ns: int
-    images: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
+Stream = tuple[str, str]          # (camera, kind)
+PERIOD_WINDOW = 16                # stamp spacings a stream's period is the median of
+OFFSET_WINDOW = 64                # matched offsets kept for diagnosis()
 
 
 @dataclass
@@ -32,26 +31,58 @@ class AssembledFrame:
 
 
 class FrameAssembler:
-    def __init__(self, camera_names, tolerance_s: float = 0.005, max_pending: int = 8,
-                 motor_tolerance_s: float = 0.1, motor_max_gap_s: float = 1.0):
+    """Frames from free-running (or triggered) cameras: each image of the reference camera's
+    colour stream starts a frame, and every other stream gives it its image nearest in time
+    within the tolerance. With `tolerance_s` None (or 0), the tolerance is half the
+    reference stream's frame period, measured from its stamps (`nominal_period_s` until two
+    have arrived; exact stamps without it): one image of a stream at that rate lies within
+    it, however the cameras' clocks are set apart. Each image keeps its own stamp and the
+    encoder's angle there (gs_core.image_time places it at its own pose)."""
+
+    def __init__(self, camera_names, tolerance_s: float | None = None, max_pending: int = 8,
+                 motor_tolerance_s: float = 0.1, motor_max_gap_s: float = 1.0, reference: str | None = None,
+                 nominal_period_s: float | None = None):
         """motor_max_gap_s: readings up to this far apart are interpolated between (or, past
         the newest, extrapolated from); motor_tolerance_s: otherwise the nearest reading is
-        taken if it is this close."""
+        taken if it is this close. reference: the camera whose colour stamps are the frames'
+        (default: the middle camera, else the first)."""
         self.camera_names = tuple(camera_names)
-        self.tolerance_ns = int(tolerance_s * 1e9)
+        self.reference = reference or (MIDDLE_CAMERA if MIDDLE_CAMERA in self.camera_names else self.camera_names[0])
+        if self.reference not in self.camera_names:
+            raise ValueError(f"reference camera {self.reference!r} is not one of {self.camera_names}")
+        self.fixed_tolerance_ns = int(tolerance_s * 1e9) if tolerance_s else None
+        self.nominal_period_ns = int(nominal_period_s * 1e9) if nominal_period_s else None
         self.motor_tolerance_ns = int(motor_tolerance_s * 1e9)
         self.motor_max_gap_ns = int(max(motor_max_gap_s, motor_tolerance_s) * 1e9)
         self.max_pending = max_pending
         self.drops: Counter[str] = Counter()            # reason -> images or frames lost
         self.warnings: Counter[str] = Counter()         # reason -> frames kept with a defect
         self.sizes: dict[str, tuple[int, int]] = {}        # camera -> (height, width) from camera_info
-        self._slots: list[_Slot] = []
+        self.references_seen = 0
+        self.frames_emitted = 0
+        self._streams: dict[Stream, list[tuple[int, np.ndarray]]] = {
+            (c, k): [] for c in self.camera_names for k in KINDS}
+        self._pending: list[int] = []                   # reference stamps not yet emitted or dropped
+        self._periods: dict[Stream, deque[int]] = {s: deque(maxlen=PERIOD_WINDOW) for s in self._streams}
+        self._last_stamp: dict[Stream, int] = {}
+        self._offsets: dict[Stream, deque[int]] = {s: deque(maxlen=OFFSET_WINDOW) for s in self._streams}
         self._motor_stamps: list[int] = []
         self._motor_angles: list[float] = []
         self._last_emitted_ns: int | None = None
 
     def set_camera_size(self, camera: str, height: int, width: int) -> None:
         self.sizes[camera] = (height, width)
+
+    @property
+    def tolerance_ns(self) -> int:
+        if self.fixed_tolerance_ns is not None:
+            return self.fixed_tolerance_ns
+        period = self._period_ns((self.reference, "color")) or self.nominal_period_ns
+        return period // 2 if period else 0
+
+    def _period_ns(self, stream: Stream) -> int | None:
+        spacings = self._periods[stream]
+        return int(np.median(spacings)) if spacings else None
 
     def add_motor(self, stamp_ns: int, angle: float) -> None:
         if not np.isfinite(angle):
@@ -102,41 +133,150 @@ class FrameAssembler:
         if pixels.shape[:2] != self.sizes[camera]:
             self.drops["size_mismatch"] += 1
             return []
-        if self._last_emitted_ns is not None and stamp_ns <= self._last_emitted_ns + self.tolerance_ns:
+        stream = (camera, kind)
+        is_reference = stream == (self.reference, "color")
+        if self._last_emitted_ns is not None and stamp_ns <= self._last_emitted_ns - \
+                (0 if is_reference else self.tolerance_ns):
             self.drops["stale_stamp"] += 1
             return []
-        slot = self._slot_for(stamp_ns)
-        if (camera, kind) in slot.images:
+        images = self._streams[stream]
+        position = bisect.bisect_left(images, stamp_ns, key=lambda item: item[0])
+        if position < len(images) and images[position][0] == stamp_ns:
             self.drops["duplicate"] += 1
             return []
-        slot.images[(camera, kind)] = pixels
-        if len(slot.images) < len(self.camera_names) * len(KINDS):
-            return []
-        return [self._emit(slot)]
+        images.insert(position, (stamp_ns, pixels))
+        previous = self._last_stamp.get(stream)
+        if previous is not None and stamp_ns > previous:
+            self._periods[stream].append(stamp_ns - previous)
+        self._last_stamp[stream] = max(stamp_ns, previous or stamp_ns)
+        if is_reference:
+            self.references_seen += 1
+            bisect.insort(self._pending, stamp_ns)
+            while len(self._pending) > self.max_pending:
+                self._drop_pending(self._pending[0])
+        while len(images) > 2 * self.max_pending + 2:        # bounded memory: a stream no frame takes
+            self.drops["unmatched_image"] += 1
+            images.pop(0)
+        return self._complete(final=False)
 
-    def _slot_for(self, stamp_ns: int) -> _Slot:
-        for slot in self._slots:
-            if abs(slot.stamp_ns - stamp_ns) <= self.tolerance_ns:
-                return slot
-        slot = _Slot(stamp_ns)
-        self._slots.append(slot)
-        self._slots.sort(key=lambda s: s.stamp_ns)
-        while len(self._slots) > self.max_pending:
-            oldest = self._slots.pop(0)
-            missing = sorted({c for c in self.camera_names for k in KINDS if (c, k) not in oldest.images})
-            self.drops["incomplete_frame"] += 1
-            self.drops["missing_" + "_".join(missing)] += 1
-        return slot
+    def finish(self) -> list[AssembledFrame]:
+        """At the end of a recording: the frames still waiting for a possibly nearer image."""
+        frames = self._complete(final=True)
+        for stamp in list(self._pending):
+            self._drop_pending(stamp)
+        return frames
 
-    def _emit(self, slot: _Slot) -> AssembledFrame:
+    def _complete(self, final: bool) -> list[AssembledFrame]:
+        frames = []
+        for stamp in list(self._pending):
+            if stamp not in self._pending:
+                continue
+            match = self._match(stamp, final)
+            if match is not None:
+                frames.append(self._emit(stamp, match))
+        return frames
+
+    def _match(self, reference_ns: int, final: bool) -> dict[Stream, tuple[int, np.ndarray]] | None:
+        """Every stream's image for the frame at reference_ns, or None while one is missing or
+        a nearer one may still come."""
+        tolerance = self.tolerance_ns
+        match = {}
+        for stream, images in self._streams.items():
+            nearest = self._nearest(images, reference_ns)
+            if nearest is None or abs(images[nearest][0] - reference_ns) > tolerance:
+                return None
+            stamp = images[nearest][0]
+            # An image before the reference, with none after it yet: one of a faster stream
+            # may still land nearer.
+            period = self._period_ns(stream)
+            if not final and stamp < reference_ns and nearest == len(images) - 1 and period \
+                    and 2 * (reference_ns - stamp) > period:
+                return None
+            match[stream] = images[nearest]
+        return match
+
+    @staticmethod
+    def _nearest(images: list[tuple[int, np.ndarray]], stamp_ns: int) -> int | None:
+        if not images:
+            return None
+        position = bisect.bisect_left(images, stamp_ns, key=lambda item: item[0])
+        candidates = [i for i in (position - 1, position) if 0 <= i < len(images)]
+        return min(candidates, key=lambda i: abs(images[i][0] - stamp_ns))
+
+    def _drop_pending(self, reference_ns: int) -> None:
+        self._pending.remove(reference_ns)
+        tolerance = self.tolerance_ns
+        missing = []
+        for stream, images in self._streams.items():
+            nearest = self._nearest(images, reference_ns)
+            if nearest is None or abs(images[nearest][0] - reference_ns) > tolerance:
+                missing.append(stream)
+            if nearest is not None:
+                self._offsets[stream].append(images[nearest][0] - reference_ns)
+        self.drops["incomplete_frame"] += 1
+        cameras = sorted({camera for camera, _ in missing})
+        self.drops["missing_" + "_".join(cameras or ["none"])] += 1
+
+    def _emit(self, reference_ns: int, match: dict[Stream, tuple[int, np.ndarray]]) -> AssembledFrame:
         # Frames come out in time order: older partial frames can no longer complete.
-        older = [s for s in self._slots if s.stamp_ns < slot.stamp_ns]
-        if older:
-            self.drops["incomplete_frame"] += len(older)
-        self._slots = [s for s in self._slots if s.stamp_ns > slot.stamp_ns]
-        self._last_emitted_ns = slot.stamp_ns
-        images = {c: CameraImage(slot.images[(c, "color")], slot.images[(c, "depth")]) for c in self.camera_names}
-        angle = self.motor_angle_at(slot.stamp_ns)
-        if not np.isfinite(angle):
+        for older in [s for s in self._pending if s < reference_ns]:
+            self._drop_pending(older)
+        self._pending.remove(reference_ns)
+        for stream, (stamp, _) in match.items():
+            self._offsets[stream].append(stamp - reference_ns)
+            images = self._streams[stream]
+            used = bisect.bisect_right(images, stamp, key=lambda item: item[0])
+            if used > 1:                   # older images of this stream that no frame took
+                self.drops["unmatched_image"] += used - 1
+            del images[:used]
+        self._last_emitted_ns = reference_ns
+        self.frames_emitted += 1
+        reference_angle = self.motor_angle_at(reference_ns)
+        if not np.isfinite(reference_angle):
             self.warnings["no_motor_reading"] += 1
-        return AssembledFrame(slot.stamp_ns, images, angle)
+
+        def time_of(stream: Stream) -> ImageTime | None:
+            stamp = match[stream][0]
+            return None if stamp == reference_ns else ImageTime(stamp * 1e-9, self.motor_angle_at(stamp))
+
+        images = {c: CameraImage(match[(c, "color")][1], match[(c, "depth")][1], time_of((c, "color")),
+                                 time_of((c, "depth"))) for c in self.camera_names}
+        return AssembledFrame(reference_ns, images, reference_angle)
+
+    def diagnosis(self) -> str | None:
+        """Why fewer than half the reference images became frames (None when at least half
+        did): each stream's median stamp offset from the reference camera's colour, the
+        tolerance, and what to set."""
+        if self.references_seen == 0:
+            silent = [f"{c} {k}" for (c, k), images in self._streams.items() if self._last_stamp.get((c, k)) is None]
+            return (f"no image from the reference camera ({self.reference} colour) arrived, so no frame "
+                    f"assembled" + (f"; no images at all from: {', '.join(silent)}" if silent else ""))
+        if 2 * self.frames_emitted >= self.references_seen:
+            return None
+        tolerance = self.tolerance_ns
+        period = self._period_ns((self.reference, "color")) or self.nominal_period_ns or 2 * tolerance
+        parts, widest, clocks = [], 0, []
+        for (camera, kind), offsets in self._offsets.items():
+            if (camera, kind) == (self.reference, "color"):
+                continue
+            if self._last_stamp.get((camera, kind)) is None:
+                parts.append(f"{camera} {kind}: no images")
+                continue
+            if not offsets:
+                continue
+            median = float(np.median(offsets))
+            widest = max(widest, max(abs(o) for o in offsets))
+            if period and abs(median) > period:
+                clocks.append(f"{camera} {kind}")
+            flag = "" if abs(median) <= tolerance else " (outside)"
+            parts.append(f"{camera} {kind} {median * 1e-6:+.1f} ms{flag}")
+        if clocks:
+            advice = (f"{', '.join(clocks)} stamped more than a frame period off: another clock (device time "
+                      f"against host time?); stamp every camera on one clock")
+        elif widest > tolerance:
+            advice = f"set sync_tolerance_s to at least {widest * 1e-9 * 1.1:.4f} s, or 0 for half the frame period"
+        else:
+            advice = "check that every camera publishes at the reference camera's rate"
+        return (f"{self.frames_emitted} of {self.references_seen} {self.reference} colour images became frames; "
+                f"median stamp offsets from them: {'; '.join(parts) or 'none measured'}; tolerance "
+                f"+-{tolerance * 1e-6:.1f} ms: {advice}")

@@ -13,10 +13,13 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 import torch
 
+from .exposure import fit_affine
 from .frames import RigFrameData
+from .image_time import depth_in_color_view, image_camera
 from .metrics import depth_l1, lpips, lpips_available, psnr, ssim
 from .raster import RenderOutput, render
 from .rig import CameraModel, Rig
+from .vignetting import falloff
 
 CM_PER_M = 100.0
 
@@ -31,6 +34,9 @@ class ViewScore:
     ssim: float
     depth_l1_cm: float        # NaN: the view has no valid depth reading
     lpips: float | None       # None: LPIPS not available (ViewEvaluation.lpips_note says why)
+    # PSNR after the view's exposure (gain, bias: gs_core.exposure) is fitted to the render:
+    # what the map scores once a camera's auto-exposure of that image is taken out.
+    psnr_aligned_db: float | None = None
 
 
 @dataclass(frozen=True)
@@ -61,15 +67,17 @@ def _group_summary(views: list[ViewScore]) -> dict:
 
     return {"views": len(views),
             "psnr_db": mean([v.psnr_db for v in views]),
+            "psnr_aligned_db": mean([v.psnr_aligned_db for v in views]),
             "ssim": mean([v.ssim for v in views]),
             "depth_l1_cm": mean([v.depth_l1_cm for v in views]),
             "lpips": mean([v.lpips for v in views])}
 
 
 def render_views(gaussian_map, rig: Rig, T_world_rig: np.ndarray, camera_names: Sequence[str],
-                 backend: str = "auto") -> dict[str, RenderOutput]:
-    """The named cameras of the rig rendered from one rig pose, without gradients."""
-    cameras = [rig.camera(name) for name in camera_names]
+                 backend: str = "auto", frame: RigFrameData | None = None) -> dict[str, RenderOutput]:
+    """The named cameras of the rig rendered from one rig pose, without gradients; with
+    `frame`, each camera where it stood when that frame's image was exposed."""
+    cameras = [rig.camera(name) if frame is None else image_camera(rig, frame, name) for name in camera_names]
     with torch.no_grad():
         outputs = render(gaussian_map, cameras, T_world_rig, backend=backend)
     return dict(zip(camera_names, outputs))
@@ -102,6 +110,25 @@ def score_view(rendered: RenderOutput, observed_rgb: torch.Tensor, observed_dept
             float(depth_l1(rendered.depth, observed_depth)) * CM_PER_M, lpips(color, observed_rgb)[0])
 
 
+def through_lens(output: RenderOutput, camera: CameraModel) -> RenderOutput:
+    """The render as the camera records it: darkened towards the corners by its vignetting
+    (the map holds the scene's brightness)."""
+    if not any(camera.vignetting):
+        return output
+    lens = torch.as_tensor(falloff(camera), dtype=output.color.dtype, device=output.color.device)
+    return RenderOutput(output.color * lens[..., None], output.depth, output.silhouette)
+
+
+def aligned_psnr(rendered: RenderOutput, observed_rgb: torch.Tensor) -> float | None:
+    """PSNR of the render with the view's affine exposure fitted (None: too few pixels to fit)."""
+    color = rendered.color.clamp(0.0, 1.0)
+    fit = fit_affine(color.mean(-1), observed_rgb.mean(-1), min_pixels=100)
+    if fit is None:
+        return None
+    gain, bias = fit
+    return float(psnr((gain * color + bias).clamp(0.0, 1.0), observed_rgb))
+
+
 def evaluate_views(gaussian_map, rig: Rig, frames: Iterable[RigFrameData], poses,
                    camera_names: Sequence[str] | None = None, backend: str = "auto",
                    is_keyframe: Callable[[int], bool] | None = None) -> ViewEvaluation:
@@ -121,10 +148,12 @@ def evaluate_views(gaussian_map, rig: Rig, frames: Iterable[RigFrameData], poses
     dtype, device = gaussian_map.means.dtype, gaussian_map.means.device
     views = []
     for frame, pose in zip(frames, poses, strict=True):
+        frame = depth_in_color_view(rig, frame)
         keyframe = None if is_keyframe is None else bool(is_keyframe(frame.index))
-        rendered = render_views(gaussian_map, rig, pose, names, backend)
+        rendered = render_views(gaussian_map, rig, pose, names, backend, frame)
         for name in names:
+            rendered[name] = through_lens(rendered[name], rig.camera(name))
             rgb, depth = _observed(frame, rig.camera(name), dtype, device)
             views.append(ViewScore(frame.index, frame.timestamp, name, keyframe,
-                                   *score_view(rendered[name], rgb, depth)))
+                                   *score_view(rendered[name], rgb, depth), aligned_psnr(rendered[name], rgb)))
     return ViewEvaluation(views, lpips_available()[1])

@@ -7,13 +7,16 @@ missing: an average across an edge is a surface that does not exist.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from .frames import CameraImage, RigFrameData
+from .image_time import image_camera
 from .rig import CameraModel, Rig
+from .vignetting import falloff
 
 
 @dataclass
@@ -25,6 +28,11 @@ class View:
 
 def view_of(camera: CameraModel, image: CameraImage, device: torch.device, max_depth: float = 1e9) -> View:
     color = torch.as_tensor(image.rgb, device=device, dtype=torch.float32) / 255.0
+    if any(camera.vignetting):               # the scene's brightness, not the lens's falloff
+        color = color / torch.as_tensor(falloff(camera), device=device, dtype=torch.float32)[..., None]
+    if image.exposure is not None:          # in the map's brightness (gs_core.exposure)
+        gain, bias = image.exposure
+        color = (color - bias) / gain
     depth = torch.as_tensor(np.nan_to_num(image.depth, nan=0.0, posinf=0.0, neginf=0.0), device=device,
                             dtype=torch.float32)
     depth = torch.where((depth > 0) & (depth <= max_depth), depth, torch.zeros_like(depth))
@@ -33,8 +41,8 @@ def view_of(camera: CameraModel, image: CameraImage, device: torch.device, max_d
 
 def frame_views(rig: Rig, frame: RigFrameData, device: torch.device, max_depth: float,
                 names: list[str] | None = None) -> dict[str, View]:
-    """The frame's cameras (all, or `names`) as views on `device`."""
-    return {name: view_of(rig.camera(name), image, device, max_depth)
+    """The frame's cameras (all, or `names`) as views on `device`, each at its image's time."""
+    return {name: view_of(image_camera(rig, frame, name), image, device, max_depth)
             for name, image in frame.images.items() if names is None or name in names}
 
 
@@ -55,8 +63,7 @@ def downsample(view: View, factor: int, edge_ratio: float = 0.05) -> View:
         torch.where(valid, depth, mean[:, None, :, None]).amin(dim=(1, 3))
     keep = (count * 2 >= factor * factor) & (spread <= edge_ratio * mean)
     # The crop keeps pixel centres aligned with the scaled intrinsics of the full image.
-    scaled = CameraModel(cam.name, W, H, _scaled_K(cam, factor), cam.T_base_cam, cam.distortion_model, cam.D,
-                         cam.depth_scale)
+    scaled = dataclasses.replace(cam, width=W, height=H, K=_scaled_K(cam, factor))
     return View(scaled, color, torch.where(keep, mean, torch.zeros_like(mean)))
 
 

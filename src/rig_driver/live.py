@@ -22,6 +22,8 @@ from rigsplat.rosutil import LATCHED_QOS, message_type, stream_qos
 
 # Frames completed before /tf_static has given the extrinsics, kept to publish then.
 MAX_HELD_FRAMES = 8
+# How often the live source says why frames do not assemble, while they do not (s).
+ASSEMBLY_CHECK_S = 10.0
 
 
 def message_type_of_transport(transport: str) -> str:
@@ -68,7 +70,10 @@ class LiveInputs:
         self._undistorters: dict[str, tuple] = {}         # camera -> (camera_info key, Undistorter | None)
         self._static: dict[str, tuple[str, np.ndarray]] = {}
         self._extrinsics: dict[str, np.ndarray] = {}
-        self._assembler = FrameAssembler(cameras, tolerance_s=float(p["sync_tolerance_s"]))
+        self._assembler = FrameAssembler(
+            cameras, tolerance_s=float(p["sync_tolerance_s"]) or None,
+            nominal_period_s=None if self._live_rig is None else 1.0 / self._live_rig.frame_rate_hz)
+        self.create_timer(ASSEMBLY_CHECK_S, self._check_assembly)
         self._live_index = 0
         self._live_lock = threading.Lock()
         self._live_started = time.monotonic()
@@ -202,6 +207,13 @@ class LiveInputs:
             return
         with self._live_lock:
             self._assembler.add_motor(rosmsg.header_ns(msg.header), position)
+
+    def _check_assembly(self) -> None:
+        """Once a check period: say why frames do not assemble, while fewer than half do."""
+        with self._live_lock:
+            problem = self._assembler.diagnosis() if self._assembler.references_seen else None
+        if problem:
+            self.get_logger().warning(f"live: {problem}")
 
     def _on_image(self, name: str, kind: str, data: bytes, transport: str = "raw") -> None:
         def decode():

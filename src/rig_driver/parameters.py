@@ -37,7 +37,9 @@ PARAMETERS = {
     **output_qos_parameters("the RigFrames and the per-camera topics"),
     "camera_names": Param(list(DEFAULT_CAMERA_NAMES), "live: the cameras, as named in their topics"),
     **input_qos_parameters("live: the camera and motor subscriptions"),
-    "sync_tolerance_s": Param(0.005, "live: images stamped within this are one trigger (s)", (0.0, None)),
+    "sync_tolerance_s": Param(0.0, "live: a frame takes each camera's image nearest the middle camera's colour "
+                                   "stamp within this (s); 0: half the frame period, for free-running cameras",
+                              (0.0, None)),
     "wait_for_subscribers": Param(0, "replay: hold the first frame until wait_for_topic has this many "
                                   "subscribers", (0, None)),
     "wait_for_topic": Param("", "replay: the topic wait_for_subscribers counts on (empty: the frame topic)"),

@@ -125,6 +125,13 @@ def _pair(kind: type, names: str):
     return parse
 
 
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
+
+
 # `rigsplat sim` flag -> SimConfig field; a flag left out leaves the field at its default.
 SIM_OPTIONS = {"depth_noise": "depth_noise", "encoder_scale": "encoder_scale", "encoder_slip": "encoder_slip",
                "base_creep": "base_creep", "rig_spacing": "rig_spacing", "rig_pitch": "rig_pitch_deg",
@@ -137,10 +144,31 @@ def _progress(iterable, total, description):
                 disable=None)   # None: no bar when stderr is not a terminal
 
 
+# `rigsplat sim` flag -> CameraEffects field (gs_core.sim.effects), on top of the variant's.
+EFFECT_OPTIONS = {"color_offsets": "color_offsets_ms", "depth_offsets": "depth_offsets_ms", "exposure": "exposure",
+                  "vignetting": "vignetting", "blur": "blur_px", "full_well": "full_well",
+                  "read_noise": "read_noise_dn", "jpeg": "jpeg_quality", "depth_max": "depth_max_m",
+                  "depth_shift": "depth_shift_px"}
+
+
+def _sim_options(args) -> dict:
+    """SimConfig fields from `rigsplat sim`'s flags; camera-effect flags change the variant's effects."""
+    options = {field: getattr(args, flag) for flag, field in SIM_OPTIONS.items() if getattr(args, flag) is not None}
+    effects = {field: getattr(args, flag) for flag, field in EFFECT_OPTIONS.items() if getattr(args, flag) is not None}
+    if effects:
+        import dataclasses
+        from gs_core.sim.simulator import NOISE_VARIANTS
+        try:
+            options["effects"] = dataclasses.replace(NOISE_VARIANTS[args.noise].effects, **effects)
+        except ValueError as exc:
+            args.command_parser.error(str(exc))
+    return options
+
+
 def cmd_sim(args) -> int:
     from gs_core.dataset import DatasetWriter
     width, height = args.size
-    options = {field: getattr(args, flag) for flag, field in SIM_OPTIONS.items() if getattr(args, flag) is not None}
+    options = _sim_options(args)
     source = _simulated(args, args.scene, args.deg, args.noise, args.frames, width, height, args.seed, **options)
     _clear_output(args, args.out)
     start = time.perf_counter()
@@ -465,7 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--deg", type=float, default=3.0, help="motor turn per frame (degrees)")
     sim.add_argument("--noise", choices=NOISE_NAMES, default=None,
                      help="n1: the paper's noisy variant; n2: n1 + 0.5%% encoder scale error + 5 mm / 0.2 deg "
-                          "base creep per turn")
+                          "base creep per turn; r1: n1 through real cameras (own clocks, auto-exposure, "
+                          "vignetting, blur, shot noise, JPEG 80, depth to 3.5 m, 1 px registration)")
     sim.add_argument("--depth-noise", choices=DEPTH_NOISE_NAMES, default=None,
                      help="depth model (default: the --noise variant's; n1 and n2 use n1's)")
     sim.add_argument("--encoder-scale", type=float, default=None, metavar="K",
@@ -486,6 +515,22 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--frames", type=_positive_int, default=None, help="default: a little more than one turn")
     sim.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     sim.add_argument("--seed", type=_count, default=0)
+    cameras = sim.add_argument_group("real cameras (each 0 = off; r1 sets all, these override it)")
+    cameras.add_argument("--color-offsets", type=_floats, default=None, metavar="MS,MS,MS",
+                         help="each camera's colour exposes this long after the trigger (up,mid,down; the mid "
+                              "colour is the frame's stamp)")
+    cameras.add_argument("--depth-offsets", type=_floats, default=None, metavar="MS,MS,MS",
+                         help="each camera's depth exposes this long after its colour (RGB off the depth trigger)")
+    cameras.add_argument("--exposure", type=float, default=None, metavar="F",
+                         help="auto-exposure: each image's gain in 1 +- F")
+    cameras.add_argument("--vignetting", type=float, default=None, metavar="F", help="brightness lost at the corners")
+    cameras.add_argument("--blur", type=float, default=None, metavar="PX", help="lens blur sigma")
+    cameras.add_argument("--full-well", type=float, default=None, metavar="E", help="shot noise: electrons at white")
+    cameras.add_argument("--read-noise", type=float, default=None, metavar="DN", help="read noise in 8-bit levels")
+    cameras.add_argument("--jpeg", type=int, default=None, metavar="Q", help="JPEG round trip at quality Q")
+    cameras.add_argument("--depth-max", type=float, default=None, metavar="M", help="depth lost beyond M metres")
+    cameras.add_argument("--depth-shift", type=float, default=None, metavar="PX",
+                         help="depth registered PX pixels off its colour")
     sim.add_argument("--out", required=True, type=Path)
     _overwrite_option(sim)
     sim.set_defaults(func=cmd_sim)
@@ -620,11 +665,12 @@ def main(argv: list[str] | None = None) -> int:
     from gs_core.config import ConfigError
     from gs_core.rig import CalibrationError
     from gs_conversions.topic_map import TopicMapError
+    from gs_core.runner import NoFramesError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     # OSError: an output it may not write, a disk full: the user's to fix, not a traceback.
-    except (BagError, DatasetError, CalibrationError, ConfigError, TopicMapError, OSError) as exc:
+    except (BagError, DatasetError, CalibrationError, ConfigError, TopicMapError, NoFramesError, OSError) as exc:
         print(f"rigsplat: error: {exc}", file=sys.stderr)
         return 2
 

@@ -7,11 +7,12 @@ from typing import Iterator
 
 import numpy as np
 
-from ..frames import CameraImage, RigFrameData
+from ..frames import CameraImage, ImageTime, RigFrameData
 from ..rig import DEFAULT_CAMERA_ARM_M, DEFAULT_CAMERA_PITCH_DEG, DEFAULT_CAMERA_SPACING_M, CameraModel, Rig, \
     default_rig
 from . import disparity, noise
 from .drift import BaseCreep, CreepingBase, EncoderSlip, reported_angle
+from .effects import REALISTIC, CameraEffects, apply_color, apply_depth
 from .renderer import SceneRenderer
 from .choices import DEPTH_NOISE_NAMES
 from .scenes import SCENES, load_scene
@@ -30,6 +31,7 @@ class NoiseVariant:
     depth: str
     encoder_scale: float = 1.0
     base_creep: tuple[float, float] = (0.0, 0.0)     # mm, degrees per turn
+    effects: CameraEffects = CameraEffects()        # real cameras' clocks, optics, noise, compression
 
 
 NOISE_VARIANTS: dict[str | None, NoiseVariant] = {
@@ -38,6 +40,10 @@ NOISE_VARIANTS: dict[str | None, NoiseVariant] = {
     "n1": NoiseVariant(axis_wobble=True, colour=True, depth="n1"),
     # n1 with the drift of a real rig: a 0.5 % encoder scale error and a creeping base.
     "n2": NoiseVariant(axis_wobble=True, colour=True, depth="n1", encoder_scale=1.005, base_creep=(5.0, 0.2)),
+    # n1 through real cameras (sim/effects.py REALISTIC): own clocks, auto-exposure, vignetting,
+    # blur, shot noise, JPEG, a depth range and a registration offset. The effects' shot and
+    # read noise stand in for n1's colour noise.
+    "r1": NoiseVariant(axis_wobble=True, colour=False, depth="n1", effects=REALISTIC),
 }
 NOISE_MODELS = tuple(NOISE_VARIANTS)
 
@@ -58,7 +64,7 @@ class SimConfig:
     neighbouring cameras), `rig_pitch_deg` (of up and down) and `rig_arm` (m, from the
     motor axis) set the rig's geometry. `fps`: frames a second (the stamps' spacing); the rig
     turns deg_per_frame * fps degrees a second, so a bag of it replayed in real time arrives
-    at that rate.
+    at that rate. `effects` (sim/effects.py), given, replaces the variant's camera effects.
     """
     scene: str = "room"
     deg_per_frame: float = 3.0
@@ -75,6 +81,7 @@ class SimConfig:
     rig_pitch_deg: float = DEFAULT_CAMERA_PITCH_DEG
     rig_arm: float = DEFAULT_CAMERA_ARM_M
     fps: float = 30.0
+    effects: CameraEffects | None = None
 
     def __post_init__(self):
         if self.scene not in SCENES:
@@ -110,7 +117,8 @@ class SimConfig:
         return dataclasses.replace(
             base, depth=base.depth if self.depth_noise is None else self.depth_noise,
             encoder_scale=base.encoder_scale if self.encoder_scale is None else float(self.encoder_scale),
-            base_creep=base.base_creep if self.base_creep is None else tuple(float(v) for v in self.base_creep))
+            base_creep=base.base_creep if self.base_creep is None else tuple(float(v) for v in self.base_creep),
+            effects=base.effects if self.effects is None else self.effects)
 
     @property
     def num_frames(self) -> int:
@@ -151,9 +159,15 @@ class RigSimulator:
         """The commanded motor angle (rad) at frame `index`: what a perfect encoder reports."""
         return math.radians(index * self.config.deg_per_frame)
 
-    def encoder_angle(self, index: int) -> float:
-        """The encoder's reading (rad) at frame `index`, with its scale error and slip."""
-        return reported_angle(self.nominal_angle(index), index, self.variant.encoder_scale, self._slip)
+    def encoder_angle(self, index: int, after_s: float = 0.0) -> float:
+        """The encoder's reading (rad) `after_s` seconds after frame `index`'s trigger, with its
+        scale error and slip."""
+        return reported_angle(self.nominal_angle(index) + self.rate_rad_per_s * after_s, index,
+                              self.variant.encoder_scale, self._slip)
+
+    @property
+    def rate_rad_per_s(self) -> float:
+        return math.radians(self.config.deg_per_frame * self.config.fps)
 
     def base_pose(self, index: int) -> np.ndarray:
         """T_world_base at frame `index`: the calibrated one, moved by the creep if any."""
@@ -184,20 +198,46 @@ class RigSimulator:
             motor = noise.perturbed_motor_transform(self.rig, angle, streams[0])
         else:
             motor = self.rig.motor_transform(angle)
-        T_world_rig = self.base_pose(index) @ motor
+        T_world_trigger = self.base_pose(index) @ motor
+        effects = variant.effects
+        # Drawn after every other model's streams, so those stay as they were.
+        effect_streams = [np.random.default_rng(s) for s in seeds.spawn(len(cameras))] if effects.photometric \
+            else [None] * len(cameras)
+        reference = effects.color_offset_s([c.name for c in cameras].index(self.rig.middle_camera))
         images = {}
-        for cam, rng, disparity_rng in zip(cameras, streams[1:], disparity_streams):
-            image = self.render(cam, T_world_rig @ cam.T_base_cam)
+        for k, (cam, rng, disparity_rng, effect_rng) in enumerate(zip(cameras, streams[1:], disparity_streams,
+                                                                      effect_streams)):
+            color_after = effects.color_offset_s(k)
+            depth_after = color_after + effects.depth_offset_s(k)
+            image = self.render(cam, self._at(T_world_trigger, color_after) @ cam.T_base_cam)
+            rendered_depth = image.depth if depth_after == color_after else \
+                self.render(cam, self._at(T_world_trigger, depth_after) @ cam.T_base_cam).depth
             # Colour before depth: n1 draws both from one stream, in this order.
             rgb = noise.colour_noise(image.rgb, rng) if variant.colour else image.rgb
             if variant.depth == "n1":
-                depth = noise.kinect_depth(image.depth, rng)
+                depth = noise.kinect_depth(rendered_depth, rng)
             elif variant.depth == "kinect-disparity":
-                depth = disparity.kinect_disparity_depth(image.depth, disparity_rng, cam.fx, cam.fy)
+                depth = disparity.kinect_disparity_depth(rendered_depth, disparity_rng, cam.fx, cam.fy)
             else:
-                depth = image.depth
-            images[cam.name] = CameraImage(rgb, depth)
-        return RigFrameData(index, self.timestamp(index), self.encoder_angle(index), images, T_world_rig)
+                depth = rendered_depth
+            if effect_rng is not None:
+                rgb = apply_color(rgb, effects, effect_rng)[0]
+            depth = apply_depth(depth, effects)
+            images[cam.name] = CameraImage(rgb, depth, self._time(index, color_after, reference),
+                                           self._time(index, depth_after, reference))
+        return RigFrameData(index, self.timestamp(index) + reference, self.encoder_angle(index, reference), images,
+                            self._at(T_world_trigger, reference))
+
+    def _at(self, T_world_trigger: np.ndarray, after_s: float) -> np.ndarray:
+        """The rig pose `after_s` seconds after the trigger: turned further about the motor axis."""
+        return T_world_trigger if after_s == 0.0 else T_world_trigger @ self.rig.motor_transform(
+            self.rate_rad_per_s * after_s)
+
+    def _time(self, index: int, after_s: float, reference_s: float) -> ImageTime | None:
+        """An image's own time, None where it is the frame's."""
+        if after_s == reference_s:
+            return None
+        return ImageTime(self.timestamp(index) + after_s, self.encoder_angle(index, after_s))
 
     def frames(self) -> Iterator[RigFrameData]:
         for index in range(self.num_frames):
