@@ -24,6 +24,8 @@ import torch
 
 from bench.bench_slam import summarise
 from bench.common import RESULTS_DIR, add_check_option, finish, write_results
+from gs_conversions.image_transport import (compressed_color, compressed_color_to_numpy, compressed_depth,
+                                           compressed_depth_to_numpy)
 from gs_core.config import SlamConfig
 from gs_core.dataset import read_trajectory
 from gs_core.gaussian_map import GaussianMap
@@ -46,6 +48,9 @@ class Case:
     strip_times: bool = False                      # the ablation: every image at the frame's stamp
     slam: dict = dataclasses.field(default_factory=dict)     # SlamConfig overrides
     registration_px: tuple[float, float] | None = None       # the calibration's depth_registration_px
+    # "compressed": each image through CompressedImage (JPEG at image_transport's default
+    # quality) and compressedDepth (PNG), as realsense2_camera publishes them by default
+    transport: str = "raw"
 
 
 OFFICE_EFFECTS = CameraEffects(color_offsets_ms=(-11.0, 0.0, 7.0), depth_offsets_ms=(4.0, 4.0, 4.0), exposure=0.15,
@@ -55,6 +60,7 @@ WORKSHOP_EFFECTS = CameraEffects(exposure=0.08, vignetting=0.2, blur_px=0.5, ful
                                  depth_max_m=4.0)
 CASES = {
     "triggered45": Case({"scene": "room", "noise": "n1", **TURN_45}),
+    "triggered45_compressed": Case({"scene": "room", "noise": "n1", **TURN_45}, transport="compressed"),
     "free45": Case({"scene": "room", "noise": "n1", "effects": CameraEffects(**OFFSETS), **TURN_45}),
     "free45_frame_time": Case({"scene": "room", "noise": "n1", "effects": CameraEffects(**OFFSETS), **TURN_45},
                               strip_times=True),
@@ -71,12 +77,24 @@ CASES = {
 }
 
 
-def frames_of(simulator: RigSimulator, strip_times: bool):
+JPEG_QUALITY = 80        # image_transport's compressed default
+
+
+def through_compressed_transport(image):
+    """The image as a subscriber to the compressed topics gets it back."""
+    rgb = compressed_color_to_numpy(compressed_color(image.rgb, 0, "", "jpeg", JPEG_QUALITY))
+    depth = compressed_depth_to_numpy(compressed_depth(image.depth, 0, ""))
+    return dataclasses.replace(image, rgb=rgb, depth=depth)
+
+
+def frames_of(simulator: RigSimulator, case: Case):
     def frames():
         for frame in simulator.frames():
-            if strip_times:      # the ablation: every image at the frame's stamp
+            if case.strip_times:      # the ablation: every image at the frame's stamp
                 frame.images = {n: dataclasses.replace(i, color_time=None, depth_time=None)
                                 for n, i in frame.images.items()}
+            if case.transport == "compressed":
+                frame.images = {n: through_compressed_transport(i) for n, i in frame.images.items()}
             yield frame
     return frames
 
@@ -119,7 +137,7 @@ def run_case(name: str, width: int, height: int, frames: int | None) -> dict:
     if case.registration_px is not None:
         rig = dataclasses.replace(rig, cameras=tuple(dataclasses.replace(c, depth_registration_px=case.registration_px)
                                                      for c in rig.cameras))
-    source = FrameSource(rig, frames_of(simulator, case.strip_times), simulator.num_frames, name)
+    source = FrameSource(rig, frames_of(simulator, case), simulator.num_frames, name)
     out = RESULTS_DIR / "camera_runs" / name
     shutil.rmtree(out, ignore_errors=True)
     started = time.perf_counter()
@@ -130,6 +148,7 @@ def run_case(name: str, width: int, height: int, frames: int | None) -> dict:
     row["psnr_aligned_db_other"] = views["non_keyframe"].get("psnr_aligned_db")
     row.update(clean_psnr(simulator, out, 10))
     row["image_times"] = "frame" if case.strip_times else "own"
+    row["transport"] = case.transport
     row["exposure"] = config.exposure.mode
     row["depth_registration_px"] = case.registration_px
     row["effects"] = dataclasses.asdict(simulator.variant.effects)

@@ -103,3 +103,23 @@ def room_with_mapper(frames: int, width: int, height: int, cameras: tuple[str, .
     names = cameras or tuple(c.name for c in source.rig.cameras)
     views = [{n: view_of(source.rig.camera(n), f.images[n], torch.device("cpu")) for n in names} for f in recorded]
     return source, recorded, views, config, gmap, mapper
+
+
+def refusal_without_blocking(call, error: type[Exception], within_s: float = 10.0) -> str:
+    """The message of the `error` that call() raises; fails if it blocks (a FIFO read waits
+    for a writer that never comes) or returns."""
+    import threading
+    outcome: list[str] = []
+
+    def attempt():
+        try:
+            call()
+        except error as exc:
+            outcome.append(str(exc))
+
+    worker = threading.Thread(target=attempt, daemon=True)
+    worker.start()
+    worker.join(within_s)
+    assert not worker.is_alive(), f"{call} blocked"
+    assert outcome, f"{call} raised no {error.__name__}"
+    return outcome[0]

@@ -9,7 +9,8 @@ import time
 import pytest
 from rosbags.rosbag2 import Reader
 
-from gs_conversions.bag_repair import OP_CHUNK, _records, reindex, scan_mcap
+from gs_conversions.bag_repair import reindex, scan_mcap
+from gs_conversions.mcap_records import OP_CHUNK, records
 from gs_conversions.bagio import MCAP_MAGIC, BagError, RigBag, write_bag
 from rigsplat.cli import main
 from tests.helpers import small_rig, synthetic_frames
@@ -49,7 +50,7 @@ def _chunk_offsets(data: bytes) -> list[tuple[int, int]]:
     body = memoryview(data)[len(MCAP_MAGIC):]
     offsets = []
     try:
-        for offset, opcode, record in _records(body):
+        for offset, opcode, record in records(body):
             if opcode == OP_CHUNK:
                 start = len(MCAP_MAGIC) + offset
                 offsets.append((start, start + 9 + len(record)))

@@ -177,3 +177,17 @@ def test_rig_driver_replaying_a_truncated_image_names_the_bag_in_its_log(tmp_pat
     assert code == 1, log
     stopped = next(line for line in log.splitlines() if "replay stopped" in line)
     assert str(damaged) in stopped and topic in stopped and "does not decode" in stopped, log
+
+
+def test_the_lens_distortion_of_a_rigsplat_bags_own_calibration_is_undone(tmp_path):
+    import dataclasses
+    rig = small_rig()
+    distorted = dataclasses.replace(rig, cameras=tuple(dataclasses.replace(c, D=(-0.08, 0.02, 0.0, 0.0, 0.0))
+                                                       for c in rig.cameras))
+    frames = synthetic_frames(rig, 2)
+    write_bag(tmp_path / "bag", distorted, frames)
+    with RigBag(tmp_path / "bag") as bag:
+        assert all(not any(cam.D) for cam in bag.rig.cameras)          # the images are undistorted to pinhole
+        read = list(bag.frames())
+    assert len(read) == 2
+    assert not np.array_equal(read[0].images["mid"].rgb, frames[0].images["mid"].rgb)

@@ -115,6 +115,30 @@ def test_overwrite_never_removes_the_current_folder_or_one_above_it(tmp_path, ca
     assert inner.exists()
 
 
+def test_overwrite_never_removes_an_input(tmp_path, capsys):
+    import shutil
+    bag = tmp_path / "recordings" / "turn"
+    shutil.copytree(BAG, bag)
+    calibration = tmp_path / "rig.yaml"
+    code, _, err = run_cli(["bag", "convert", str(bag), "--out", str(tmp_path / "dataset")], capsys)
+    assert code == 0, err
+    (tmp_path / "dataset" / "rig.yaml").rename(calibration)
+    for argv in (["bag", "convert", str(bag), "--out", str(bag), "--overwrite"],           # the input itself
+                 ["bag", "convert", str(bag), "--out", str(bag.parent), "--overwrite"],    # the folder holding it
+                 ["bag", "convert", str(bag), "--out", str(bag / "metadata.yaml"), "--overwrite"],   # inside it
+                 ["run", str(bag), "--out", str(tmp_path), "--overwrite"],
+                 ["launch", "--bag", str(bag), "--out", str(bag.parent), "--overwrite"]):
+        refused(argv, capsys, "lies inside the input", "not removing it")
+        assert sorted(p.name for p in bag.iterdir()) == sorted(p.name for p in BAG.iterdir())
+    # an input named by an option: the calibration
+    (tmp_path / "calibrations").mkdir()
+    moved = tmp_path / "calibrations" / "rig.yaml"
+    calibration.rename(moved)
+    refused(["bag", "convert", str(bag), "--calibration", str(moved), "--out", str(moved.parent), "--overwrite"],
+            capsys, str(moved), "lies inside the input")
+    assert moved.exists()
+
+
 def test_version(capsys):
     from importlib.metadata import version
     code, out, _ = run_cli(["--version"], capsys)
@@ -165,3 +189,25 @@ def test_launch_says_which_domain_and_how_to_watch_it_before_it_starts_a_node(tm
     err = capsys.readouterr().err
     assert "ROS_DOMAIN_ID 37" in err and "ROS_DOMAIN_ID=37 " in err and "fastdds_profile.xml" in err
     assert "RViz" in err and "Foxglove" in err
+
+
+def test_bad_files_given_to_a_command_are_one_line_each(tmp_path, capsys):
+    deep, binary = tmp_path / "deep.yaml", tmp_path / "binary.yaml"
+    deep.write_text("a: " + "[" * 50000)
+    binary.write_bytes(b"a: \xff\xfe\xfa")
+    for option, words in (("--config", "configuration"), ("--topics", "topic map")):
+        refused(["run", str(BAG), "--out", str(tmp_path / "out"), option, str(deep)], capsys, "nested too deeply",
+                words)
+        refused(["run", str(BAG), "--out", str(tmp_path / "out"), option, str(binary)], capsys, "codec", words)
+    # an image topic of another type (here the calibration's String)
+    topics = tmp_path / "topics.yaml"
+    topics.write_text("camera_names: [up, mid, down]\n"
+                      "color_topics: [/rig/calibration, /rig/mid/color/image_raw, /rig/down/color/image_raw]\n"
+                      "depth_topics: [/rig/up/depth/image_rect_raw, /rig/mid/depth/image_rect_raw, "
+                      "/rig/down/depth/image_rect_raw]\n"
+                      "info_topics: [/rig/up/color/camera_info, /rig/mid/color/camera_info, "
+                      "/rig/down/color/camera_info]\n"
+                      "motor_topic: /rig/motor/joint_states\n")
+    refused(["run", str(BAG), "--out", str(tmp_path / "out"), "--topics", str(topics)], capsys,
+            "/rig/calibration is std_msgs/msg/String, not sensor_msgs/msg/Image")
+    assert not (tmp_path / "out").exists()

@@ -62,6 +62,20 @@ def test_unreadable_image_is_named(tmp_path):
         Dataset(tmp_path / "seq").frame(0)
 
 
+@pytest.mark.parametrize("pose, words", [("nan 0 0 0 0 0 1", "not finite"),
+                                         ("0 0 0 0 0 0 0", "norm 0, not a rotation"),
+                                         ("0 0 0 0 0 0 2", "norm 2, not a rotation")])
+def test_a_ground_truth_pose_that_is_no_pose_is_refused(tmp_path, pose, words):
+    write_sequence(tmp_path / "seq")
+    truth = tmp_path / "seq" / "groundtruth.txt"
+    lines = truth.read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    lines[first] = lines[first].split()[0] + " " + pose
+    truth.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DatasetError, match=f"pose 0 .*{words}"):
+        Dataset(tmp_path / "seq")
+
+
 def test_missing_rig_yaml(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match="rig.yaml"):
@@ -90,3 +104,13 @@ def test_import_plain_tum_sequence(tmp_path):
     frame = dataset.frame(2)
     assert frame.images["mid"].depth[10, 10] == pytest.approx(1.5, abs=1e-3)
     assert frame.T_world_rig_gt[0, 3] == pytest.approx(0.2)
+
+
+def test_a_dataset_whose_rig_has_lens_distortion_is_refused(tmp_path):
+    write_sequence(tmp_path / "seq")
+    rig_yaml = tmp_path / "seq" / "rig.yaml"
+    text = rig_yaml.read_text()
+    assert "D: [0.0, 0.0, 0.0, 0.0, 0.0]" in text
+    rig_yaml.write_text(text.replace("D: [0.0, 0.0, 0.0, 0.0, 0.0]", "D: [-0.05, 0.01, 0.0, 0.0, 0.0]", 1))
+    with pytest.raises(DatasetError, match="lens distortion D"):
+        Dataset(tmp_path / "seq")

@@ -12,7 +12,8 @@ import pytest
 
 from rigsplat import launch as launch_module
 from rigsplat.cli import main
-from rigsplat.launch import LaunchError, file_signature, launch, live_mapper_parameters, node_command, stop_processes
+from rigsplat.launch import (LIVE_CLOSED_SERVICES, LaunchError, file_signature, launch, live_service_parameters,
+                             node_command, stop_processes)
 from tests.helpers import FAST_SLAM
 from tests.test_cli_run import BAG
 
@@ -62,13 +63,22 @@ def test_a_silent_node_is_killed_after_the_grace_period_and_one_past_the_limit(t
     assert time.monotonic() - started < 10
 
 
-def test_live_closes_the_mappers_reset_and_load_unless_allowed(tmp_path, monkeypatch, capsys):
-    assert live_mapper_parameters(localhost_only=False, allow_remote_reset=None) == {"allow_reset": False,
-                                                                                    "allow_load": False}
-    assert live_mapper_parameters(localhost_only=False, allow_remote_reset=True) == {}
-    assert live_mapper_parameters(localhost_only=True, allow_remote_reset=None) == {}
-    command = node_command("gs_mapper", live_mapper_parameters(False, None), None)
-    assert ["-p", "allow_reset:=false", "-p", "allow_load:=false"] == command[-4:]
+def test_live_closes_the_services_that_change_the_run_unless_allowed(tmp_path, monkeypatch, capsys):
+    from gs_mapper.node import PARAMETERS as MAPPER
+    from gs_tracker.node import PARAMETERS as TRACKER
+    from rig_driver.parameters import PARAMETERS as DRIVER
+    closed = live_service_parameters(localhost_only=False, allow_remote_services=None)
+    assert closed == {"gs_mapper": {"allow_reset": False, "allow_load": False, "allow_save": False,
+                                    "allow_refine": False},
+                      "gs_tracker": {"allow_set_pose": False, "allow_pause": False},
+                      "rig_driver": {"allow_pause": False}}
+    declared = {"gs_mapper": MAPPER, "gs_tracker": TRACKER, "rig_driver": DRIVER}
+    assert all(set(switches) <= set(declared[node]) for node, switches in LIVE_CLOSED_SERVICES.items())
+    assert live_service_parameters(localhost_only=False, allow_remote_services=True) == {}
+    assert live_service_parameters(localhost_only=True, allow_remote_services=None) == {}
+    command = node_command("gs_mapper", closed["gs_mapper"], None)
+    assert ["-p", "allow_reset:=false", "-p", "allow_load:=false", "-p", "allow_save:=false",
+            "-p", "allow_refine:=false"] == command[-8:]
     calls = []
 
     def fake_launch(parameters, out, **kwargs):
@@ -80,8 +90,8 @@ def test_live_closes_the_mappers_reset_and_load_unless_allowed(tmp_path, monkeyp
     calibration.write_text("{}")
     live = ["launch", "--live", "--calibration", str(calibration), "--out", str(tmp_path / "out")]
     assert main(live) == 2
-    assert main([*live, "--allow-remote-reset"]) == 2
-    assert [(c["localhost_only"], c["allow_remote_reset"]) for c in calls] == [(False, False), (False, True)]
+    assert main([*live, "--allow-remote-services"]) == 2
+    assert [(c["localhost_only"], c["allow_remote_services"]) for c in calls] == [(False, False), (False, True)]
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == "rigsplat launch: error: gs_tracker exited (code 1) during the run; see /x/gs_tracker.log"
 

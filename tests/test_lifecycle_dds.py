@@ -191,11 +191,12 @@ def _mount_pose(msg) -> np.ndarray:
     return make_transform(quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w])), np.array([p.x, p.y, p.z]))
 
 
-def _pose_request(T: np.ndarray, frame_id: str = "map"):
+def _pose_request(T: np.ndarray, frame_id: str = "map", force: bool = False):
     from gs_core.geometry import matrix_to_quaternion
     from rigsplat.rosutil import message_type
     request = message_type(names.SET_POSE_TYPE).Request()
     request.pose.header.frame_id = frame_id
+    request.force = force
     q = matrix_to_quaternion(T[:3, :3])
     p = request.pose.pose
     p.position.x, p.position.y, p.position.z = (float(v) for v in T[:3, 3])
@@ -254,8 +255,11 @@ def test_a_paused_tracker_drops_frames_and_set_pose_rebases_it(graph, tmp_path, 
     T_set = np.eye(4)
     T_set[:3, :3] = [[np.cos(turn), -np.sin(turn), 0.0], [np.sin(turn), np.cos(turn), 0.0], [0.0, 0.0, 1.0]]
     T_set[:3, 3] = [1.0, -0.6, 0.3]
+    # that far from the tracked pose only with force: anyone on the domain may call the service
+    refused = g.call(names.SET_POSE_TYPE, "gs_tracker/set_pose", _pose_request(T_set))
+    assert not refused.success and "set force" in refused.message, refused.message
     seen = len(poses)
-    answer = g.call(names.SET_POSE_TYPE, "gs_tracker/set_pose", _pose_request(T_set))
+    answer = g.call(names.SET_POSE_TYPE, "gs_tracker/set_pose", _pose_request(T_set, force=True))
     assert answer.success, answer.message
     assert g.spin(10.0, lambda: any(np.allclose(_mount_pose(m), T_set, atol=1e-6) for m in poses[seen:])), \
         "set_pose did not publish the pose it was given"

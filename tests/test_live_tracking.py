@@ -41,7 +41,8 @@ def test_bursts_are_tracked_newest_first_and_the_skipped_frames_afterwards(frame
     assert order == [(0, LIVE), (4, LIVE), (9, LIVE), (13, LIVE)]
     assert live.offer(sequence[9]) == "duplicate"
     drain(afterwards=True)
-    assert [i for i, mode in order if mode == AFTERWARDS] == [1, 2, 3, 5, 6, 7, 8, 10, 11, 12]
+    # each gap filled from both ends: first what is one tracking from a live frame, then two
+    assert [i for i, mode in order if mode == AFTERWARDS] == [1, 3, 5, 8, 10, 12, 2, 6, 7, 11]
     assert sorted(poses) == list(range(14))
     for k, T in poses.items():          # 12 degrees between live frames, yet every pose is right
         assert error_cm(T, sequence[k].T_world_rig_gt) < 0.1, k

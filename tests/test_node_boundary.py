@@ -86,6 +86,33 @@ def test_reset_and_load_can_be_switched_off(mapper):
     assert mapper.counts["service_refused"] == 2
 
 
+def test_save_and_refine_can_be_switched_off(mapper, tmp_path):
+    trigger, map_file = message_type(TRIGGER), message_type("gs_interfaces/srv/MapFile")
+    _mapped_frames(mapper, 2)
+    mapper.params["allow_save"] = mapper.params["allow_refine"] = False
+    saved = mapper._save_service(map_file.Request(path="copy"), map_file.Response())
+    refined = mapper._refine_service(trigger.Request(), trigger.Response())
+    assert not saved.success and "allow_save" in saved.message
+    assert not refined.success and "allow_refine" in refined.message
+    assert mapper.counts["service_refused"] == 2 and mapper.counts["refinement_steps"] == 0
+    assert not (tmp_path / "out" / "state" / "copy").exists()
+
+
+def test_set_pose_and_pause_can_be_switched_off(ros):
+    from gs_tracker.node import GsTracker
+    ros(["-p", "allow_set_pose:=false", "-p", "allow_pause:=false"])
+    tracker = GsTracker()
+    try:
+        set_pose, set_bool = message_type(names.SET_POSE_TYPE), message_type(names.SET_BOOL_TYPE)
+        moved = tracker._set_pose_service(set_pose.Request(force=True), set_pose.Response())
+        paused = tracker._on_pause(set_bool.Request(data=True), set_bool.Response())
+        assert not moved.success and "allow_set_pose" in moved.message
+        assert not paused.success and "allow_pause" in paused.message and not tracker.paused
+        assert tracker.counts["service_refused"] == 2
+    finally:
+        tracker.destroy_node()
+
+
 def test_a_failed_save_is_counted_and_the_outputs_are_written_all_the_same(mapper, tmp_path, monkeypatch):
     import gs_mapper.node as node_module
     from gs_core.sources import simulated
@@ -189,3 +216,80 @@ def test_the_refine_service_spends_the_end_of_scan_budget_and_says_what_it_did(m
     answer = mapper._refine_service(trigger.Request(), trigger.Response())
     assert answer.success and answer.message.startswith("7 steps over 2 stored frames"), answer.message
     assert mapper.counts["refinement_steps"] == 7
+
+
+def test_a_frame_is_acknowledged_only_once_a_saved_state_holds_it(mapper, monkeypatch):
+    import types
+
+    import gs_mapper.node as node_module
+    from gs_conversions import rosmsg
+    from gs_core.sources import simulated
+    frames = list(simulated("room", 3.0, None, 3, 64, 48).frames())
+    acks = []
+    mapper._acknowledge = lambda index, stamp: acks.append(index)
+    saving = node_module.save_state
+
+    def disk_full(*_args, **_kwargs):
+        raise RuntimeError("PytorchStreamWriter failed writing file data/0: file write failed")
+
+    def map_frame(frame):
+        msg = types.SimpleNamespace(header=rosmsg.header(rosmsg.stamp_to_ns(frame.timestamp), "map"))
+        mapper._map_frame(msg, frame, frame.T_world_rig_gt)
+        return msg
+
+    monkeypatch.setattr(node_module, "save_state", disk_full)
+    first = map_frame(frames[0])
+    map_frame(frames[1])
+    assert acks == [] and mapper.counts["state_save_failed"] == 2
+    # a resend of an unsaved frame is not acknowledged either
+    mapper.parse_tracked_frame = lambda *_args, **_kwargs: (first, frames[0], frames[0].T_world_rig_gt)
+    mapper._on_frame(b"")
+    assert acks == [] and mapper.counts["resends_not_yet_saved"] == 1
+    monkeypatch.setattr(node_module, "save_state", saving)      # the disk has room again
+    map_frame(frames[2])
+    assert acks == [0, 1, 2] and mapper.counts["states_saved"] == 1
+    mapper._on_frame(b"")                                       # now durable: acknowledged again
+    assert acks == [0, 1, 2, 0]
+
+
+def test_a_forged_frame_under_a_far_index_is_dropped_and_the_sequence_maps_on(mapper):
+    import types
+
+    from gs_conversions import rosmsg
+    from gs_core.sources import simulated
+    frames = list(simulated("room", 3.0, None, 6, 64, 48).frames())
+    for frame in frames[:5]:
+        mapper.builder.add(frame, frame.T_world_rig_gt)
+    parsed = {}
+    mapper.parse_tracked_frame = lambda *_args, **_kwargs: parsed["next"]
+
+    def receive(frame):
+        msg = types.SimpleNamespace(header=rosmsg.header(rosmsg.stamp_to_ns(frame.timestamp), "map"))
+        parsed["next"] = (msg, frame, frame.T_world_rig_gt)
+        mapper._on_frame(b"")
+
+    forged = types.SimpleNamespace(**vars(frames[4]))
+    forged.index = 10**6                                   # frame 4's content under a far index
+    receive(forged)
+    assert mapper.counts["dropped_implausible_frame"] == 1 and 10**6 not in mapper._waiting
+    receive(frames[5])
+    assert list(mapper._waiting) == [5]
+
+
+def test_a_state_that_cannot_be_sent_to_the_replicas_is_not_half_loaded(mapper, tmp_path, monkeypatch):
+    from gs_core.map_sync import MapPublisher
+    from gs_core.pipeline import MapBuilder
+    from gs_core.sources import simulated
+    from gs_core.state import StateError, save_state
+    frame = next(iter(simulated("room", 3.0, None, 1, 64, 48).frames()))
+    saved = MapBuilder(mapper.builder.rig, mapper.config, mapper.device)
+    saved.add(frame, frame.T_world_rig_gt)
+    save_state(tmp_path / "other", saved, MapPublisher())
+    before = mapper.builder, mapper.publisher
+
+    def cannot_send():
+        raise OverflowError("a version no message holds")
+    monkeypatch.setattr(mapper, "_publish_snapshot", cannot_send)
+    with pytest.raises(StateError, match="the map is as it was"):
+        mapper._load(str(tmp_path / "other"))
+    assert (mapper.builder, mapper.publisher) == before and mapper.counts["states_loaded"] == 0

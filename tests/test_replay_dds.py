@@ -24,6 +24,8 @@ def test_lockstep_play_waits_for_each_acknowledgement(tmp_path):
     # frames 0, 1, 2 acknowledged -> frame 3 goes out, and the player then waits for ack 3
     assert result["frames_seen"] == 4, (result, player.log())
     assert result["stamps"] == sorted(result["stamps"])
+    # its timers (diagnostics every second) ran without an error while it waited
+    assert "error_" not in player.log() and "Traceback" not in player.log(), player.log()
 
 
 def test_record_live_topics_into_a_bag_that_reads_back(tmp_path):

@@ -76,6 +76,9 @@ def _yaml_with(path, mutate):
     (lambda d: d["rig"]["cameras"][2].update(T_base_cam=[1.0] * 16), "rig.cameras[down].T_base_cam"),
     (lambda d: d["rig"].pop("cameras"), "rig.cameras"),
     (lambda d: d["rig"]["cameras"][1].update(name="up"), "rig.cameras"),
+    (lambda d: d["rig"]["cameras"][1]["K"].__setitem__(slice(6, 8), [5.0, 5.0]), "rig.cameras[mid].K"),  # not pinhole
+    (lambda d: d["rig"]["motor"].update(axis_point=[1e300, 0, 0]), "rig.motor.axis_point"),
+    (lambda d: d["rig"]["motor"].update(rate_deg_per_s=-45.0), "rig.motor.rate_deg_per_s"),
 ])
 def test_malformed_calibration_names_file_and_field(tmp_path, mutate, field):
     path = _yaml_with(tmp_path / "rig.yaml", mutate)

@@ -86,6 +86,22 @@ def test_missing_corrupt_and_inconsistent_state_files_raise_a_clear_error(run, t
         load_state(tmp_path)
 
 
+@pytest.mark.parametrize("forge, words", [
+    (lambda s: s["publisher"].update(version=2 ** 64 + 1), "map version"),
+    (lambda s: s["publisher"].update(tolerance=float("inf")), "publisher tolerance"),
+    (lambda s: s["builder"].update(keyframe_visits=float("inf")), "keyframe visits"),
+    (lambda s: s["builder"]["timestamps"].update({1: float("nan")}), "timestamp"),
+    (lambda s: s["builder"]["timestamps"].update({1: 1e300}), "timestamp"),
+])
+def test_a_crafted_state_out_of_bounds_is_refused_whole(run, tmp_path, forge, words):
+    save_state(tmp_path, _builder(run, 2), MapPublisher())
+    state = torch.load(tmp_path / STATE_FILE, weights_only=True)
+    forge(state)
+    torch.save(state, tmp_path / STATE_FILE)
+    with pytest.raises(StateError, match=words):
+        load_state(tmp_path)
+
+
 def test_a_write_killed_half_way_leaves_the_old_file_and_a_partial_that_is_cleaned(tmp_path):
     target = tmp_path / "map.ply"
     target.write_bytes(b"old")

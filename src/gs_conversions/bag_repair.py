@@ -12,46 +12,16 @@ from __future__ import annotations
 import mmap
 import os
 import shutil
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
 from rosbags.rosbag2.metadata import parse_qos
 
 from . import rosmsg
-from .bagio import MCAP_MAGIC, BagError, new_writer
-
-try:                      # what rosbags itself decompresses mcap chunks with
-    from compression import zstd
-except ImportError:       # Python < 3.14
-    from backports import zstd
-
-OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_DATA_END = 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
-_RECORD_HEAD = 9          # opcode (1 byte) + body length (8)
-
-
-class Truncated(Exception):
-    """The data ends inside a record (at `offset`, where _records knows it)."""
-    offset = 0
-
-
-class _Cursor:
-    def __init__(self, data: memoryview):
-        self.data, self.pos = data, 0
-
-    def take(self, size: int) -> memoryview:
-        if self.pos + size > len(self.data):
-            raise Truncated
-        self.pos += size
-        return self.data[self.pos - size:self.pos]
-
-    def unpack(self, fmt: str) -> tuple:
-        return struct.unpack(fmt, self.take(struct.calcsize(fmt)))
-
-    def string(self) -> str:
-        (size,) = self.unpack("<I")
-        return bytes(self.take(size)).decode()
+from .bagio import BagError, new_writer
+from .mcap_records import (MCAP_MAGIC, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE, OP_SCHEMA,
+                           RECORD_HEAD, Cursor, McapError, Truncated, checked_chunk_records, records, zstd)
 
 
 @dataclass(frozen=True)
@@ -78,41 +48,10 @@ class ScanReport:
         return self.ending == "cut"
 
 
-def _records(data: memoryview) -> Iterator[tuple[int, int, memoryview]]:
-    """(offset, opcode, body) of each record in `data`; Truncated (with .offset) at a partial one."""
-    cursor = _Cursor(data)
-    while cursor.pos < len(data):
-        start = cursor.pos
-        try:
-            opcode, size = cursor.unpack("<BQ")
-            body = cursor.take(size)
-        except Truncated as exc:
-            exc.offset = start
-            raise
-        yield start, opcode, body
-
-
-def _chunk_payload(body: memoryview) -> memoryview:
-    """The records a chunk holds, decompressed; of a chunk cut short, those its part decodes to."""
-    cursor = _Cursor(body)
-    cursor.unpack("<QQQI")               # start time, end time, uncompressed size, crc
-    compression = cursor.string()
-    (size,) = cursor.unpack("<Q")
-    payload = body[cursor.pos:cursor.pos + size]
-    if compression == "":
-        return payload
-    if compression == "zstd":
-        return memoryview(zstd.ZstdDecompressor().decompress(bytes(payload)))
-    if compression == "lz4":
-        from lz4.frame import LZ4FrameDecompressor
-        return memoryview(LZ4FrameDecompressor().decompress(bytes(payload)))
-    raise BagError(f"unknown chunk compression {compression!r}")
-
-
-def _metadata(cursor: _Cursor) -> dict[str, str]:
+def _metadata(cursor: Cursor) -> dict[str, str]:
     """An mcap string map (its byte length, then key and value strings)."""
     (size,) = cursor.unpack("<I")
-    entries = _Cursor(cursor.take(size))
+    entries = Cursor(cursor.take(size))
     found = {}
     while entries.pos < size:
         key = entries.string()
@@ -131,12 +70,12 @@ def scan_mcap(data: memoryview, on_channel: Callable[[int, Channel], None],
 
     def handle(opcode: int, body: memoryview) -> None:
         try:
-            parse(opcode, _Cursor(body), body)
+            parse(opcode, Cursor(body), body)
         except Truncated:
             # A record that is whole but too short for its own fields: damage, not a cut.
             raise BagError(f"a malformed record (opcode {opcode:#04x}, {len(body)} bytes)") from None
 
-    def parse(opcode: int, cursor: _Cursor, body: memoryview) -> None:
+    def parse(opcode: int, cursor: Cursor, body: memoryview) -> None:
         if opcode == OP_SCHEMA:
             (schema_id,) = cursor.unpack("<H")
             schemas[schema_id] = cursor.string()
@@ -150,31 +89,33 @@ def scan_mcap(data: memoryview, on_channel: Callable[[int, Channel], None],
             on_message(channel_id, log_time, body[cursor.pos:])
             report.messages += 1
 
-    def handle_chunk(body: memoryview) -> bool:
+    def handle_chunk(body: memoryview, offset: int) -> bool:
         """The chunk's records; False where they end inside a record."""
         try:
-            for _, opcode, inner in _records(_chunk_payload(body)):
+            for _, opcode, inner in records(checked_chunk_records(body, offset)):
                 handle(opcode, inner)
         except Truncated:
             return False
+        except McapError as exc:
+            raise BagError(str(exc)) from None
         return True
 
-    records = data[len(MCAP_MAGIC):]
+    file_records = data[len(MCAP_MAGIC):]
     try:
-        for offset, opcode, body in _records(records):
+        for offset, opcode, body in records(file_records):
             if opcode in (OP_DATA_END, OP_FOOTER):
                 report.ending = "complete"
                 break
             if opcode != OP_CHUNK:
                 handle(opcode, body)
-            elif not handle_chunk(body):
+            elif not handle_chunk(body, len(MCAP_MAGIC) + offset):
                 report.ending, report.cut_at = "cut", len(MCAP_MAGIC) + offset
                 break
     except Truncated as cut:
         cut_offset = cut.offset          # `cut` itself is unbound once the except clause ends
         report.ending, report.cut_at = "cut", len(MCAP_MAGIC) + cut_offset
-        if records[cut_offset] == OP_CHUNK:
-            _salvage(lambda: handle_chunk(records[cut_offset + _RECORD_HEAD:]))
+        if file_records[cut_offset] == OP_CHUNK:
+            _salvage(lambda: handle_chunk(file_records[cut_offset + RECORD_HEAD:], len(MCAP_MAGIC) + cut_offset))
     return report
 
 
@@ -248,12 +189,17 @@ def _copy_mcap(source: Path, writer) -> ScanReport:
         if os.fstat(stream.fileno()).st_size < len(MCAP_MAGIC):
             raise BagError("empty, or shorter than the mcap magic")
         # Mapped, not read: a recording can be larger than the memory.
+        damage = None
         with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
             data = memoryview(mapped)
             try:
                 report = scan_mcap(data, on_channel, on_message)
+            except BagError as exc:      # raised once its traceback no longer holds views of the map
+                damage = str(exc)
             finally:
                 data.release()
+        if damage is not None:
+            raise BagError(damage)
     report.skipped, report.left_out = skipped, left_out
     return report
 

@@ -29,8 +29,10 @@ from gs_core.sources import FrameSource
 from gs_core.sync import FrameAssembler
 
 from . import rosmsg
-from .image_transport import image_to_numpy
-from .names import CAMERA_INFO_TYPE, RIG_FRAME, STRING_TYPE, TF_STATIC_TOPIC, RigTopics, camera_frame
+from .mcap_records import MCAP_MAGIC, seal_chunk_crcs
+from .image_transport import COMPRESSED_IMAGE_TYPE, image_to_numpy
+from .names import (CAMERA_INFO_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, RIG_FRAME, STRING_TYPE, TF_STATIC_TOPIC,
+                    RigTopics, camera_frame)
 from .topic_map import TopicMap, TopicMapError
 from .undistort import DistortionError, undistorter_for
 
@@ -50,16 +52,27 @@ def _latched_qos() -> list:
                 avoid_ros_namespace_conventions=False)]
 
 
-def new_writer(path: str | Path, storage: str = "mcap") -> Writer:
-    """An unopened rosbag2 writer for a new bag (what write_bag, the recorder and reindex share)."""
+class SealedWriter(Writer):
+    """A rosbag2 writer whose mcap chunks carry their CRC (rosbags writes 0, no check)."""
+
+    def close(self) -> None:
+        super().close()
+        if self.storage_plugin == StoragePlugin.MCAP:
+            for mcap in sorted(self.path.glob("*.mcap")):
+                seal_chunk_crcs(mcap)
+
+
+def new_writer(path: str | Path, storage: str = "mcap", compress: bool = True) -> Writer:
+    """An unopened rosbag2 writer for a new bag (what write_bag, the recorder, reindex and
+    the spool share)."""
     path = Path(path)
     if path.exists():
         raise BagError(f"{path}: already exists")
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
     if plugin is None:
         raise BagError(f"{path}: unknown storage {storage!r} (mcap or sqlite3)")
-    writer = Writer(path, version=9, storage_plugin=plugin)
-    if plugin == StoragePlugin.MCAP:
+    writer = SealedWriter(path, version=9, storage_plugin=plugin)
+    if plugin == StoragePlugin.MCAP and compress:
         # zstd-compressed chunks inside the mcap: every mcap reader decompresses them.
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     return writer
@@ -131,8 +144,6 @@ def _encoder_between(before: RigFrameData, after: RigFrameData, readings: int,
         messages.append((topics.motor, rosmsg.joint_state(angle, stamp)))
     return messages
 
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def unfinished_recording(path: Path) -> str | None:
@@ -261,9 +272,18 @@ class RigBag:
         missing = [t for t in self.topic_map.image_topics() if t not in topic_types]
         if missing:
             raise BagError(f"{self.path}: no topic(s) {', '.join(missing)} (the topic map's)")
+        expected = {topic: IMAGE_TYPE if transport == "raw" else COMPRESSED_IMAGE_TYPE
+                    for topic, (_, _, transport) in self.topic_map.image_topics().items()}
+        if self.topic_map.motor in topic_types:
+            expected[self.topic_map.motor] = JOINT_STATE_TYPE
+        wrong = [f"{topic} is {topic_types[topic]}, not {want}" for topic, want in expected.items()
+                 if topic_types[topic] != want]
+        if wrong:
+            raise BagError(f"{self.path}: topic(s) of the wrong type: {'; '.join(wrong)}")
         if own is not None and self.topic_map.layout == "rigsplat":
-            return own                      # rigsplat's own bag: its calibration is the rig
-        rig = self._rig_from_camera_topics(calibration or own)
+            rig = own                       # rigsplat's own bag: its calibration is the rig
+        else:
+            rig = self._rig_from_camera_topics(calibration or own)
         models = []
         for cam in rig.cameras:
             try:

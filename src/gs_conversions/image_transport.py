@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gs_core.image_files import ImageFileError, declared_size, decode
+
 from .names import IMAGE_TYPE
 from .rosmsg import MAX_IMAGE_SIDE, MessageError, header, msg_class
 
@@ -42,16 +44,16 @@ def message_type_of(topic: str) -> str:
 
 
 def _decode(data: bytes, flags: int, what: str) -> np.ndarray:
-    cv2 = _cv2()
     try:
-        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
-    except cv2.error as exc:
-        raise MessageError("bad_compressed", f"{what} does not decode ({exc})") from exc
-    if image is None:
-        raise MessageError("bad_compressed", f"{what}: {len(data)} bytes that are no jpeg or png")
-    if not (0 < image.shape[0] <= MAX_IMAGE_SIDE and 0 < image.shape[1] <= MAX_IMAGE_SIDE):
-        raise MessageError("bad_size", f"{what} of {image.shape[1]}x{image.shape[0]} pixels")
-    return image
+        width, height = declared_size(data)
+    except ImageFileError as exc:
+        raise MessageError("bad_compressed", f"{what}: {len(data)} bytes, {exc}") from exc
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):   # before decoding: a bomb is small
+        raise MessageError("bad_size", f"{what} of {width}x{height} pixels")
+    try:
+        return decode(data, flags, MAX_IMAGE_SIDE)
+    except ImageFileError as exc:
+        raise MessageError("bad_compressed", f"{what} {exc}") from exc
 
 
 def compressed_color_to_numpy(msg) -> np.ndarray:

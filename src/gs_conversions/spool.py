@@ -13,13 +13,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterator
 
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader
 
 from gs_core.frames import RigFrameData
 from gs_core.rig import Rig
 from gs_core.sources import FrameSource
 
 from . import rosmsg
+from .bagio import new_writer
 from .names import RIG_FRAME_TYPE, STRING_TYPE
 
 FRAME_TOPIC, CALIBRATION_TOPIC = "frame", "calibration"
@@ -34,7 +35,7 @@ class FrameSpool:
         self.bytes_written = 0
         self.frames_written = 0
         self.frames_refused = 0
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer = new_writer(self.path, "mcap", compress=False)
         self._writer.open()
         store = rosmsg.typestore()
         self._frames = self._writer.add_connection(FRAME_TOPIC, RIG_FRAME_TYPE, typestore=store)

@@ -133,8 +133,10 @@ class TopicMap:
         path = Path(path)
         try:
             data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
+        except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
             raise TopicMapError(f"{path}: cannot read a topic map: {exc}") from exc
+        except RecursionError as exc:
+            raise TopicMapError(f"{path}: nested too deeply to be a topic map") from exc
         if isinstance(data, dict):
             for node in ("rig_driver", "/rig_driver", "/**"):
                 if isinstance(data.get(node), dict) and isinstance(data[node].get("ros__parameters"), dict):

@@ -377,8 +377,10 @@ class SlamConfig:
         path = Path(path)
         try:
             data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
+        except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{path}: cannot read the configuration: {exc}") from exc
+        except RecursionError as exc:
+            raise ConfigError(f"{path}: nested too deeply to be the configuration") from exc
         if data is not None and not isinstance(data, dict):
             raise ConfigError(f"{path}: must be a mapping at the top level")
         return _build(cls, data or {}, str(path), "", copy.deepcopy(base) if base is not None else None)

@@ -21,10 +21,11 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from . import image_files
 from .durable import atomic_write_text
 from .frames import CameraImage, ImageTime, RigFrameData
 from .geometry import invert, pose_to_transform, transform_to_pose
-from .rig import MIDDLE_CAMERA, CalibrationError, CameraModel, Rig
+from .rig import MAX_IMAGE_SIDE, MIDDLE_CAMERA, CalibrationError, CameraModel, Rig
 
 RIG_FILE = "rig.yaml"
 MOTOR_FILE = "motor.txt"
@@ -32,7 +33,10 @@ GROUNDTRUTH_FILE = "groundtruth.txt"
 TUM_DEFAULT_K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
 TUM_DEPTH_SCALE = 5000.0
 # A listed image further than this from its frame's stamp is not of that frame.
+# An uncompressed 8192 x 8192 RGB image with room to spare: a larger file is no image of ours.
+MAX_IMAGE_FILE_BYTES = 3 * MAX_IMAGE_SIDE * MAX_IMAGE_SIDE + (1 << 20)
 MAX_IMAGE_OFFSET_S = 0.5
+UNIT_QUATERNION_TOLERANCE = 1e-2
 
 
 class DatasetError(ValueError):
@@ -65,14 +69,22 @@ def read_list(path: Path, columns: int) -> list[tuple[float, list[str]]]:
 
 
 def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """A TUM trajectory: (timestamps N, poses N x 4 x 4)."""
+    """A TUM trajectory: (timestamps N, poses N x 4 x 4). Each pose must be finite with a
+    unit quaternion (to the 4 decimals a TUM file may keep): a NaN or zero quaternion would
+    otherwise become a pose, and the first pose anchors a run."""
     rows = read_list(Path(path), 8)
     stamps = np.array([r[0] for r in rows])
     try:
-        poses = np.stack([pose_to_transform([float(v) for v in r[1][:3]], [float(v) for v in r[1][3:]])
-                          for r in rows]) if rows else np.zeros((0, 4, 4))
+        values = np.array([[float(v) for v in r[1]] for r in rows], dtype=np.float64).reshape(len(rows), 7)
     except ValueError as exc:
         raise DatasetError(f"{path}: non-numeric pose: {exc}") from exc
+    for index, row in enumerate(values):
+        if not (np.isfinite(row).all() and np.isfinite(stamps[index])):
+            raise DatasetError(f"{path}: pose {index} (stamp {stamps[index]}) is not finite")
+        if abs(np.linalg.norm(row[3:]) - 1.0) > UNIT_QUATERNION_TOLERANCE:
+            raise DatasetError(f"{path}: pose {index} (stamp {stamps[index]}) has a quaternion of norm "
+                               f"{np.linalg.norm(row[3:]):.4g}, not a rotation")
+    poses = np.stack([pose_to_transform(row[:3], row[3:]) for row in values]) if rows else np.zeros((0, 4, 4))
     return stamps, poses
 
 
@@ -85,17 +97,20 @@ def write_trajectory(path: Path, timestamps, poses) -> None:
 
 
 # --- images ------------------------------------------------------------------------------
+def _read_image(path: Path, flags: int, what: str) -> np.ndarray:
+    try:
+        return image_files.decode(image_files.read_regular_file(path, MAX_IMAGE_FILE_BYTES), flags, MAX_IMAGE_SIDE)
+    except image_files.ImageFileError as exc:
+        raise DatasetError(f"{path}: unreadable {what}: {exc}") from exc
+
+
 def read_rgb(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError(f"{path}: unreadable colour image")
+    image = _read_image(path, cv2.IMREAD_COLOR, "colour image")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def read_depth(path: Path, depth_scale: float) -> np.ndarray:
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(f"{path}: unreadable depth image")
+    raw = _read_image(path, cv2.IMREAD_UNCHANGED, "depth image")
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise DatasetError(f"{path}: depth must be a single-channel 16-bit PNG, got {raw.dtype} {raw.shape}")
     return raw.astype(np.float32) / np.float32(depth_scale)
@@ -202,6 +217,11 @@ class Dataset:
             self.rig = Rig.load(rig_path)
         except CalibrationError as exc:
             raise DatasetError(str(exc)) from exc
+        distorted = [cam.name for cam in self.rig.cameras if any(cam.D)]
+        if distorted:       # a dataset's images are taken as pinhole: D would be silently ignored
+            raise DatasetError(f"{rig_path}: camera(s) {', '.join(distorted)} have lens distortion D, which a "
+                               "dataset's images must not have: undistort them (rigsplat bag convert does, from "
+                               "a bag) or set D to zeros")
         self.cameras: dict[str, _CameraFiles] = {}
         rows = {}
         for cam in self.rig.cameras:

@@ -34,3 +34,31 @@ class RigFrameData:
     motor_angle: float         # rad, as the encoder (or commanded rate) reports it
     images: dict[str, CameraImage] = field(default_factory=dict)
     T_world_rig_gt: np.ndarray | None = None   # 4x4 ground truth rig pose, when known
+
+
+# No RGB-D camera runs near this: a frame whose index is further from a known frame's than
+# this rate allows over the time between their stamps is not of the same sequence.
+MAX_PLAUSIBLE_FRAME_RATE_HZ = 1000.0
+
+
+def sequence_mismatch(index: int, timestamp: float, known: dict[int, float]) -> str | None:
+    """Why frame (index, timestamp) cannot belong to the sequence whose frames `known` holds
+    (index -> stamp in seconds), or None. Checked against the known frames nearest in index
+    on either side: a later index must have a later stamp, and the index gap must fit the
+    stamp gap at MAX_PLAUSIBLE_FRAME_RATE_HZ. A copy of a frame under a far index (one
+    forged message that would otherwise own the sequence's future) fails both."""
+    if not known or index in known:
+        return None
+    lower = max((i for i in known if i < index), default=None)
+    upper = min((i for i in known if i > index), default=None)
+    for neighbour in (lower, upper):
+        if neighbour is None:
+            continue
+        index_gap, stamp_gap = index - neighbour, timestamp - known[neighbour]
+        if stamp_gap * index_gap <= 0:
+            return (f"frame {index} stamped {timestamp:.3f} s is not on the same side of frame {neighbour} "
+                    f"({known[neighbour]:.3f} s) in time as in index")
+        if abs(index_gap) > MAX_PLAUSIBLE_FRAME_RATE_HZ * abs(stamp_gap) + 1:
+            return (f"frame {index} is {abs(index_gap)} frames from frame {neighbour} but only "
+                    f"{abs(stamp_gap):.3f} s apart")
+    return None

@@ -4,14 +4,18 @@ Frames are offered as they arrive (the intake thread) and taken by the tracking 
 - the newest frame not yet tracked is tracked live, from the last live pose and the motor's
   turn since, whatever the gap; the older frames it jumped over are kept as skipped;
 - when no newer frame waits (the turn has ended, or tracking outpaces the rig), the skipped
-  frames are tracked afterwards, oldest first, each from its nearest tracked neighbour
-  (FrameTracker.track_afterwards), so the trajectory ends with a pose for every frame.
+  frames are tracked afterwards, each from its nearest tracked neighbour
+  (FrameTracker.track_afterwards), so the trajectory ends with a pose for every frame. The
+  next is the skipped frame whose pose would be the fewest afterwards-trackings away from a
+  live one (then the nearest, then the oldest): a gap is filled from both of its ends
+  toward the middle, so an error compounds over half the gap, not all of it.
 The live pose of a frame is published at once; a frame tracked afterwards only goes to the
 mapper. `waiting_limit` bounds the frames held in memory: beyond it the oldest skipped frame
 is given up (counted as not_kept), never the newest.
 """
 from __future__ import annotations
 
+import bisect
 import threading
 import time
 from collections import Counter
@@ -41,6 +45,7 @@ class LiveTracker:
         self.waiting_limit = max(1, waiting_limit)
         self.counts: Counter[str] = Counter()
         self.anchors: dict[int, Anchor] = {}
+        self._depth: dict[int, int] = {}            # per anchor: trackings afterwards from a live frame
         self.latencies_s: list[float] = []          # arrival to live pose, per live frame
         self._fresh: dict[int, Job] = {}            # newer than every tracked frame
         self._skipped: dict[int, Job] = {}
@@ -73,7 +78,8 @@ class LiveTracker:
 
     def take(self, timeout: float | None = None, afterwards: bool = True) -> Job | None:
         """The next job: the newest fresh frame (the older fresh ones become skipped), else,
-        with `afterwards`, the oldest skipped one; None after `timeout` without either."""
+        with `afterwards`, the skipped one nearest a tracked frame; None after `timeout`
+        without either."""
         with self._ready:
             if not self._ready.wait_for(lambda: self._fresh or (afterwards and self._skipped), timeout):
                 return None
@@ -83,9 +89,25 @@ class LiveTracker:
                 self._skipped.update(self._fresh)
                 self._fresh.clear()
                 return job
-            job = self._skipped.pop(min(self._skipped))
+            job = self._skipped.pop(self._nearest_skipped())
             job.mode = AFTERWARDS
             return job
+
+    def _nearest_skipped(self) -> int:
+        if not self.anchors:
+            return min(self._skipped)
+        tracked = sorted(self.anchors)
+
+        def cost(index: int) -> tuple[int, int, int]:
+            anchor = self._anchor_for(index, tracked)
+            return self._depth[anchor] + 1, abs(index - anchor), index
+        return min(self._skipped, key=cost)
+
+    def _anchor_for(self, index: int, tracked: list[int]) -> int:
+        """The tracked frame to track `index` from: the nearest, the shallowest among equals."""
+        at = bisect.bisect_left(tracked, index)
+        sides = [tracked[j] for j in (at - 1, at) if 0 <= j < len(tracked)]
+        return min(sides, key=lambda i: (abs(index - i), self._depth[i], i))
 
     def put_back(self, job: Job) -> None:
         """A job taken but not tracked (the node was paused meanwhile) waits again."""
@@ -101,6 +123,7 @@ class LiveTracker:
     def track(self, job: Job, gmap: GaussianMap, T_world_rig0: np.ndarray | None = None,
               now: float | None = None) -> Tracked:
         frame = job.frame
+        depth = 0
         if job.mode == LIVE or not self.anchors:
             tracked = self.frontend.track(frame, gmap, T_world_rig0)
             with self._ready:
@@ -111,18 +134,20 @@ class LiveTracker:
             anchor, later = self._neighbours(frame.index)
             tracked = self.frontend.track_afterwards(frame, gmap, anchor, later)
             self.counts["tracked_afterwards"] += 1
+            depth = self._depth[anchor.index] + 1
         if tracked.from_encoder:
             self.counts["encoder_poses"] += 1
         self.anchors[frame.index] = Anchor(frame.index, tracked.T_world_rig, frame.motor_angle, frame.timestamp)
+        self._depth[frame.index] = depth
         return tracked
 
     def _neighbours(self, index: int) -> tuple[Anchor, Anchor | None]:
-        """The nearest tracked frame (by index), and the nearest on its other side (if any)."""
-        below = max((i for i in self.anchors if i < index), default=None)
-        above = min((i for i in self.anchors if i > index), default=None)
-        if below is None or (above is not None and above - index < index - below):
-            return self.anchors[above], self.anchors[below] if below is not None else None
-        return self.anchors[below], self.anchors[above] if above is not None else None
+        """The tracked frame to track from (_anchor_for), and the nearest on its other side (if any)."""
+        tracked = sorted(self.anchors)
+        chosen = self._anchor_for(index, tracked)
+        other_side = [i for i in tracked if (i > index) != (chosen > index)]
+        other = (max(other_side) if chosen > index else min(other_side)) if other_side else None
+        return self.anchors[chosen], self.anchors[other] if other is not None else None
 
     def correct(self, poses: dict[int, np.ndarray]) -> None:
         """A loop closure's poses for the anchors (the frames it names; others keep theirs)."""

@@ -195,7 +195,12 @@ class Rig:
                                        "rig.motor.axis_direction", 3)
         if np.linalg.norm(axis_direction) < 1e-9:
             raise CalibrationError(f"{source}: field 'rig.motor.axis_direction' must not be the zero vector")
+        if np.abs(axis_point).max() > MAX_TRANSLATION_M:
+            raise CalibrationError(f"{source}: field 'rig.motor.axis_point' lies beyond {MAX_TRANSLATION_M:g} m")
         rate = reader.number(motor.get("rate_deg_per_s", 90.0), "rig.motor.rate_deg_per_s")
+        if rate < 0:        # a turn the other way is the axis reversed; 0: no motor (a TUM import)
+            raise CalibrationError(f"{source}: field 'rig.motor.rate_deg_per_s' must not be negative, got {rate!r} "
+                                   "(reverse axis_direction for a turn the other way)")
         frame_rate = reader.number(rig.get("frame_rate_hz", 30.0), "rig.frame_rate_hz", positive=True)
         cam_list = reader.get(rig, "cameras", "rig")
         if not isinstance(cam_list, list) or not cam_list or len(cam_list) > MAX_CAMERAS:
@@ -213,6 +218,9 @@ class Rig:
             K = reader.vector(reader.get(cam, "K", where), f"{where}.K", 9).reshape(3, 3)
             if K[0, 0] <= 0 or K[1, 1] <= 0 or abs(K[2, 2] - 1.0) > 1e-9:
                 raise CalibrationError(f"{source}: field '{where}.K' needs fx, fy > 0 and K[2][2] = 1")
+            if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[0, 1] != 0:
+                raise CalibrationError(f"{source}: field '{where}.K' is not a pinhole matrix "
+                                       "[fx, 0, cx, 0, fy, cy, 0, 0, 1] (no skew)")
             D = tuple(float(v) for v in reader.vector(cam.get("D", [0.0] * 5), f"{where}.D", None))
             depth_scale = reader.number(cam.get("depth_scale", 1000.0), f"{where}.depth_scale", positive=True)
             T_base_cam = reader.transform(reader.get(cam, "T_base_cam", where), f"{where}.T_base_cam")

@@ -19,6 +19,7 @@ never lends it the wrong images.
 from __future__ import annotations
 
 import dataclasses
+import math
 import pickle
 import re
 import shutil
@@ -36,7 +37,7 @@ from .frames import CameraImage, ImageTime, RigFrameData
 from .gaussian_map import GaussianMap, PARAMETER_NAMES
 from .keyframes import StoredFrame
 from .loop.pose_graph import Edge
-from .map_sync import FIELDS as BLOCK_FIELDS, GaussianBlock, MapPublisher
+from .map_sync import FIELDS as BLOCK_FIELDS, MAX_ID, GaussianBlock, MapPublisher
 from .pipeline import MapBuilder
 from .rig import CalibrationError, Rig
 
@@ -45,6 +46,7 @@ FORMAT = 2
 KIND = "rigsplat-mapper-state"
 FRAMES_PREFIX = "frames-"
 RUN_PATTERN = re.compile(r"[0-9a-f]{16}")
+MAX_STAMP_S = 2.0 ** 31       # seconds: where a ROS time's int32 seconds wrap
 
 
 class StateError(RuntimeError):
@@ -73,6 +75,8 @@ def load_state(path: str | Path, device: torch.device | str = "cpu") -> tuple[Ma
     path = _file(path)
     if not path.exists():
         raise StateError(f"{path}: no saved mapper state")
+    if not path.is_file():                 # a FIFO would block the load for ever
+        raise StateError(f"{path}: not a regular file (a FIFO, a device or a folder); refused")
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:
@@ -91,7 +95,7 @@ def load_state(path: str | Path, device: torch.device | str = "cpu") -> tuple[Ma
         builder = _builder_from(state["builder"], torch.device(device), path.parent / f"{FRAMES_PREFIX}{run}")
         builder.state_run = run
         return builder, _publisher_from(state["publisher"])
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError,
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError, OverflowError,
             ConfigError, CalibrationError) as exc:
         raise StateError(f"{path}: inconsistent saved state: {exc!r}") from exc
 
@@ -177,6 +181,20 @@ def _matrix(tensor) -> np.ndarray:
     return T
 
 
+def _frame_index(value) -> int:
+    index = int(value)
+    if not 0 <= index < MAX_ID:
+        raise ValueError(f"frame index {index}")
+    return index
+
+
+def _stamp(value) -> float:
+    stamp = float(value)
+    if not (math.isfinite(stamp) and 0.0 <= stamp < MAX_STAMP_S):
+        raise ValueError(f"timestamp {stamp!r}")
+    return stamp
+
+
 def _finite(tensor, what: str) -> np.ndarray:
     values = tensor.cpu().numpy() if isinstance(tensor, torch.Tensor) else np.asarray(tensor)
     if values.dtype.kind == "f" and not np.isfinite(values).all():
@@ -196,10 +214,13 @@ def _builder_from(data: dict[str, Any], device: torch.device, frames_dir: Path) 
     keyframes.keyframes = [_stored_from(s, rig, frames_dir) for s in data["keyframes"]]
     keyframes.rand_list = [_stored_from(s, rig, frames_dir) for s in data["rand_list"]]
     keyframes._rng.bit_generator.state = data["keyframe_rng"]
-    keyframes.visits = int(data.get("keyframe_visits", 0))
-    builder.poses = {int(i): _matrix(T) for i, T in data["poses"].items()}
-    builder.timestamps = {int(i): float(t) for i, t in data["timestamps"].items()}
-    builder.motor_angles = {int(i): float(a) for i, a in data["motor_angles"].items()}
+    visits = float(data.get("keyframe_visits", 0))
+    if not (math.isfinite(visits) and 0 <= visits < MAX_ID):
+        raise ValueError(f"keyframe visits {visits!r}")
+    keyframes.visits = int(visits)
+    builder.poses = {_frame_index(i): _matrix(T) for i, T in data["poses"].items()}
+    builder.timestamps = {_frame_index(i): _stamp(t) for i, t in data["timestamps"].items()}
+    builder.motor_angles = {_frame_index(i): float(a) for i, a in data["motor_angles"].items()}
     if set(builder.timestamps) != set(builder.poses) or set(builder.motor_angles) != set(builder.poses):
         raise ValueError("poses, timestamps and motor angles name different frames")
     builder.closer.edges = [Edge(int(e["i"]), int(e["j"]), _matrix(e["T_ij"]), str(e["kind"]))
@@ -255,6 +276,8 @@ def _stored_from(data: dict[str, Any], rig: Rig, frames_dir: Path) -> StoredFram
     name = str(data["images_file"])
     if Path(name).name != name:
         raise ValueError(f"stored images named {name!r}")
+    if not (frames_dir / name).is_file():
+        raise ValueError(f"stored images {frames_dir.name}/{name}: missing, or not a regular file")
     try:
         saved = torch.load(frames_dir / name, map_location="cpu", weights_only=True)
     except (OSError, pickle.UnpicklingError, RuntimeError) as exc:
@@ -287,8 +310,13 @@ def _stored_from(data: dict[str, Any], rig: Rig, frames_dir: Path) -> StoredFram
 
 
 def _publisher_from(data: dict[str, Any]) -> MapPublisher:
-    publisher = MapPublisher(float(data["tolerance"]))
-    publisher.version = int(data["version"])
+    tolerance, version = float(data["tolerance"]), int(data["version"])
+    if not (math.isfinite(tolerance) and 0.0 <= tolerance < 1.0):
+        raise ValueError(f"publisher tolerance {tolerance!r}")
+    if not 0 <= version < MAX_ID:               # a version that wraps the messages' int64
+        raise ValueError(f"map version {version}")
+    publisher = MapPublisher(tolerance)
+    publisher.version = version
     sent = data["sent"]
     publisher._sent = GaussianBlock(*(sent[name].cpu().numpy().copy() for name in BLOCK_FIELDS))
     publisher._sent.check()

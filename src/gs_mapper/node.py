@@ -13,16 +13,21 @@ Services: ~/save and ~/load gs_interfaces/MapFile (the state a restarted mapper 
 from, in a folder: empty for state_dir, else a relative name under `state_root`, default
 state_dir; absolute paths and '..' are refused), ~/reset std_srvs/Trigger (an empty map;
 replicas follow), ~/render gs_interfaces/RenderView (the map seen by one rig camera at a rig
-pose). `allow_reset` and `allow_load` switch the two that change the map off (the launcher
-does so in live mode): anyone on the domain can call a service.
+pose). `allow_reset`, `allow_load`, `allow_save` and `allow_refine` switch those four off
+(the launcher does so in live mode): anyone on the domain can call a service.
+A tracked frame whose index does not fit its stamp against the frames already held (a copy
+under a far index) is dropped (`dropped_implausible_frame`): mapped, it would stay in every
+resume.
 Map refinement: `~/refine` std_srvs/Trigger spends mapping.refine_end_seconds (the launcher
 calls it at the end of a scan); while no frame comes for `idle_after_s`, the mapper refines
 `idle_refine_s` per tick, up to mapping.refine_end_iterations steps until the next frame (not
 in a lockstep launch).
 State: with `state_dir` set (default <out_dir>/state) the state is saved every
-`autosave_every` mapped frames (default 1: saved before the frame is acknowledged, so no
-acknowledged frame is lost); `resume:=true` starts from it (replicas get a snapshot). A
-failed save is counted (`state_save_failed`) and logged; the node and its map go on.
+`autosave_every` mapped frames, and a frame is acknowledged only once a saved state holds it
+(default 1: each frame saved, then acknowledged), so no acknowledged frame is lost;
+`resume:=true` starts from it (replicas get a snapshot). A failed save is counted
+(`state_save_failed`) and logged, and holds the acks back until a save succeeds; the node
+and its map go on.
 On shutdown, with `out_dir` set: trajectory.txt (TUM, map <- rig base), trajectory_<camera>.txt,
 keyframes.txt, map.ply and tracking_map.ply (the map replicas follow), then the state; each
 written atomically, and each independently of the others' success.
@@ -46,6 +51,7 @@ from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.durable import check_writable, remove_partials
 from gs_core.coverage import next_to_map
 from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
+from gs_core.frames import sequence_mismatch
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.outputs import write_map_outputs
 from gs_core.pipeline import MapBuilder, pick_device
@@ -68,6 +74,10 @@ PARAMETERS = {
     "state_root": Param("", "~/save and ~/load names are relative to this (empty: state_dir)"),
     "allow_reset": Param(True, "~/reset may clear the map (rigsplat launch --live: false)"),
     "allow_load": Param(True, "~/load may replace the map (rigsplat launch --live: false)"),
+    "allow_save": Param(True, "~/save may write a state on request (autosaves go on regardless; rigsplat "
+                        "launch --live: false)"),
+    "allow_refine": Param(True, "~/refine may run the end-of-scan refinement, which holds the mapper for up to "
+                          "mapping.refine_end_seconds (rigsplat launch --live: false; idle refinement goes on)"),
     "idle_refine_s": Param(0.25, "map refinement per idle tick (s) once no frame came for idle_after_s; "
                                  "0: none (rigsplat launch sets 0 in lockstep, which refines a fixed "
                                  "mapping.refine_per_frame instead, so that a replay stays deterministic)",
@@ -112,6 +122,8 @@ class GsMapper(MapperServices, SlamNode):
         self.state_dir = self.params["state_dir"] or (str(Path(self.params["out_dir"]) / "state")
                                                       if self.params["out_dir"] else "")
         self._frames_since_save = 0
+        self._not_durable: dict[int, int] = {}      # mapped, not yet in a saved state: frame -> stamp
+        self._saved_unacknowledged: dict[int, int] = {}
         self._reacks_left = 0
         self._last_resync = -float("inf")
         self.create_timer(2.0, self._reacknowledge)
@@ -155,9 +167,17 @@ class GsMapper(MapperServices, SlamNode):
         if parsed is None:
             return
         msg, frame, _ = parsed
-        if frame.index in self.builder.poses:          # a resend: it is mapped (and saved) already
+        if frame.index in self.builder.poses:          # a resend: it is mapped already
+            if frame.index in self._not_durable:       # acknowledged once a save holds it
+                self.counts["resends_not_yet_saved"] += 1
+                return
             self.counts["duplicates_reacknowledged"] += 1
             self._acknowledge(frame.index, rosmsg.header_ns(msg.header))
+            return
+        known = {**self.builder.timestamps, **{i: w[1].timestamp for i, w in self._waiting.items()}}
+        mismatch = sequence_mismatch(frame.index, frame.timestamp, known)
+        if mismatch is not None:         # mapped and saved, it would stay in every resume
+            self.drop("implausible_frame", mismatch)
             return
         self._waiting[frame.index] = parsed
         self._last_frame_at = time.monotonic()
@@ -185,15 +205,21 @@ class GsMapper(MapperServices, SlamNode):
             return
         self.counts["frames_mapped"] += 1
         self._reacks_left = 0
-        # Saved before anyone hears the frame is mapped: a mapper killed after its ack then
-        # resumes with the frame, and nothing upstream waits for a frame it lost.
+        # Acknowledged only once a saved state holds it: a mapper killed after its ack then
+        # resumes with the frame, and nothing upstream waits for a frame it lost. A save that
+        # fails (a full disk) holds the acks back until one succeeds.
+        stamp = rosmsg.header_ns(msg.header)
         self._frames_since_save += 1
         every = int(self.params["autosave_every"])
-        if self.state_dir and every > 0 and self._frames_since_save >= every:
-            self._save(self.state_dir)
-        stamp = rosmsg.header_ns(msg.header)
+        if self.state_dir and every > 0:
+            self._not_durable[frame.index] = stamp
+            if self._frames_since_save >= every and self._save(self.state_dir) is None:
+                self.get_logger().error(f"{len(self._not_durable)} mapped frame(s) not acknowledged until a save "
+                                        "of the state succeeds", throttle_duration_sec=10.0)
         self._publish_update(stamp)
-        self._acknowledge(frame.index, stamp)
+        if not (self.state_dir and every > 0):
+            self._acknowledge(frame.index, stamp)
+        self._acknowledge_saved()
         self.get_logger().debug(f"frame {frame.index} ({kind or 'plain'}, {len(self._waiting)} waiting): "
                                 f"{added} Gaussians added, {time.perf_counter() - clock:.2f} s")
         self._maybe_publish_cloud(stamp)
@@ -278,7 +304,15 @@ class GsMapper(MapperServices, SlamNode):
             return None
         self._frames_since_save = 0
         self.counts["states_saved"] += 1
+        self._saved_unacknowledged.update(self._not_durable)
+        self._not_durable.clear()
         return path
+
+    def _acknowledge_saved(self) -> None:
+        """Acknowledge the frames a save now holds (after their map update is out)."""
+        for index, stamp in sorted(self._saved_unacknowledged.items()):
+            self._acknowledge(index, stamp)
+        self._saved_unacknowledged.clear()
 
     def _publish_snapshot(self) -> None:
         self._publish_update(self.now_ns())          # bring the version up to date first

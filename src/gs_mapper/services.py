@@ -54,16 +54,23 @@ class MapperServices:
         builder, publisher = load_state(folder, self.device)
         if self.rig is not None and builder.rig.to_yaml() != self.rig.to_yaml():
             raise StateError(f"{folder}: the saved state is of another rig than the calibration in use")
-        self.builder, self.publisher = builder, publisher
-        self.rig = self.builder.rig
+        before = self.builder, self.publisher, self.rig
+        self.builder, self.publisher, self.rig = builder, publisher, builder.rig
+        try:
+            self._publish_snapshot()
+        except Exception as exc:            # a state no snapshot can carry: keep the map as it was
+            self.builder, self.publisher, self.rig = before
+            raise StateError(f"{folder}: the saved state cannot be sent to the replicas ({exc!r}); "
+                             "the map is as it was") from exc
         self.counts["states_loaded"] += 1
         self._reacks_left = 10
-        self._publish_snapshot()
         last = max(self.builder.poses) if self.builder.poses else None
         self.get_logger().info(f"state loaded from {folder}: {len(self.builder.poses)} frames (last {last}), "
                                f"{len(self.builder.map)} Gaussians, map version {self.publisher.version}")
 
     def _save_service(self, request, response):
+        if not self.params["allow_save"]:
+            return self._refuse(response, "save is switched off (parameter allow_save)")
         try:
             folder = self._service_folder(request.path)
         except ValueError as exc:
@@ -72,6 +79,7 @@ class MapperServices:
             response.success, response.message = False, "nothing to save yet"
             return response
         path = self._save(folder)
+        self._acknowledge_saved()
         response.success = path is not None
         response.path = str(path or "")
         response.message = (f"{len(self.builder.poses)} frames saved" if path is not None
@@ -107,6 +115,8 @@ class MapperServices:
         """The end-of-scan map refinement (mapping.refine_end_seconds / _iterations), progress
         logged. It changes the optimised map only (the replicas copy the tracking map), which
         is then saved, so that a restart keeps it."""
+        if not self.params["allow_refine"]:
+            return self._refuse(response, "refine is switched off (parameter allow_refine)")
         if self.builder is None or not self.builder.poses:
             response.success, response.message = False, "no map yet"
             return response
@@ -124,6 +134,7 @@ class MapperServices:
         self.counts["refinement_steps"] += report.steps
         if self.state_dir:
             self._save(self.state_dir)
+            self._acknowledge_saved()
         response.success = True
         response.message = (f"{report.steps} steps over {report.frames} stored frames in {report.seconds:.1f} s, "
                             f"loss {report.first_loss or 0:.4f} -> {report.last_loss or 0:.4f}")

@@ -54,8 +54,10 @@ from gs_core.pipeline import FrameRejected, FrameTracker, pick_device
 from gs_core.rig import Rig
 from gs_core.tracking import encoder_covariance, pose_covariance
 from gs_core.tracking_health import TRACKING
+from gs_core.trajectory import rotation_angle_deg
 from rigsplat.node_base import SlamNode
-from rigsplat.parameters import FRAME_PARAMETERS, REPLICA_PARAMETERS, Param, input_qos_parameters
+from rigsplat.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, REPLICA_PARAMETERS, Param,
+                                 input_qos_parameters)
 from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, stream_qos
 
 PARAMETERS = {
@@ -74,6 +76,8 @@ PARAMETERS = {
                            "(the launcher: 2)",
                            (0, None)),
     **REPLICA_PARAMETERS,
+    **PAUSE_PARAMETERS,
+    "allow_set_pose": Param(True, "~/set_pose may move the rig (rigsplat launch --live: false)"),
     "track_skipped": Param(True, "track the frames skipped while live once no newer frame waits, and send them "
                            "to the mapper"),
     "max_waiting_frames": Param(1000, "frames held for tracking at most; beyond, the oldest skipped one is given up "
@@ -82,6 +86,11 @@ PARAMETERS = {
                      "(empty: not written); every received frame goes to <out_dir>/received (a bag)"),
     "spool_max_mb": Param(4096, "<out_dir>/received holds at most this many MiB of frames (0: no spool); frames "
                           "past it are counted as frames_not_spooled", (0, None)),
+    # As a loop closure is held to (gs_mapper max_loop_correction_*): anyone on the domain can call it.
+    "max_set_pose_jump_m": Param(0.5, "~/set_pose moves the mount at most this far from its tracked pose "
+                                 "without `force` (m)", (0.0, None)),
+    "max_set_pose_jump_deg": Param(10.0, "~/set_pose turns the mount at most this much from its tracked pose "
+                                   "without `force` (degrees)", (0.0, 180.0)),
 }
 
 
@@ -419,6 +428,10 @@ class GsTracker(SlamNode):
             return self._set_pose(request, response)
 
     def _set_pose(self, request, response):
+        if not self.params["allow_set_pose"]:
+            self.counts["service_refused"] += 1
+            response.success, response.message = False, "refused: set_pose is switched off (parameter allow_set_pose)"
+            return response
         map_frame = self.frame_id(self.params["map_frame"])
         pose = from_rclpy(request.pose)
         given = pose.header.frame_id
@@ -434,8 +447,20 @@ class GsTracker(SlamNode):
             self._initial_pose = T_map_mount
             response.success, response.message = True, "the first frame will be tracked from this pose"
         else:
-            stamp, _ = self.odometry.last
+            stamp, T_now = self.odometry.last
             T_map_rig = T_map_mount @ np.linalg.inv(self._head_to_mount(self._last_angle))
+            jump_m = float(np.linalg.norm(T_map_rig[:3, 3] - T_now[:3, 3]))
+            jump_deg = float(rotation_angle_deg((T_now[:3, :3].T @ T_map_rig[:3, :3])[None])[0])
+            if not request.force and (jump_m > float(self.params["max_set_pose_jump_m"]) or
+                                      jump_deg > float(self.params["max_set_pose_jump_deg"])):
+                self.counts["service_refused"] += 1
+                response.success = False
+                response.message = (f"refused: {jump_m:.3f} m and {jump_deg:.1f} degrees from the tracked pose, "
+                                    f"beyond max_set_pose_jump_m {self.params['max_set_pose_jump_m']} / "
+                                    f"max_set_pose_jump_deg {self.params['max_set_pose_jump_deg']}; "
+                                    "set force to take it")
+                self.get_logger().warning(f"~/set_pose: {response.message}")
+                return response
             self.odometry.correct({self.odometry.last_index: T_map_rig})
             self.live.correct(self.odometry.poses)
             self.frontend.relocalise(T_map_rig, self._last_angle)

@@ -4,7 +4,8 @@ from __future__ import annotations
 from gs_conversions.names import FRAME_ACK_TOPIC, HEAD_FRAME, MOTOR_JOINT, NODE_PREFIX
 from gs_core.rig import DEFAULT_CAMERA_NAMES
 from gs_core.sim.choices import NOISE_NAMES, SCENE_NAMES
-from rigsplat.parameters import FRAME_PARAMETERS, Param, input_qos_parameters, output_qos_parameters
+from rigsplat.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, Param, input_qos_parameters,
+                                 output_qos_parameters)
 
 SOURCES = ("live", "sim", "dataset", "bag")
 PARAMETERS = {
@@ -22,6 +23,7 @@ PARAMETERS = {
                           "relative: in the node's namespace)"),
     "rate": Param(1.0, "replay speed (1: real time; 0: as fast as possible)", (0.0, None)),
     "lockstep": Param(False, "wait for a FrameAck of each frame before the next"),
+    **PAUSE_PARAMETERS,
     "ack_topic": Param(FRAME_ACK_TOPIC, "lockstep: where the FrameAcks arrive"),
     "ack_timeout_s": Param(30.0, "lockstep: go on without an ack after this long (s)", (0.0, None)),
     "loop": Param(False, "replay: start again at the end (at `rate`; the stamps and /clock start again too)"),

@@ -44,8 +44,9 @@ class BagPlayer(CountingNode):
             latched = topic == names.TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES)
             self._topic_publishers[topic] = self.create_publisher(message_type(typename), topic,
                                                             LATCHED_QOS if latched else stream_qos)
-        self._clock = self.create_publisher(message_type(names.CLOCK_TYPE), names.CLOCK_TOPIC, RELIABLE_QOS) \
-            if clock else None
+        # not `_clock`: rclpy's Node keeps its own clock there, which the diagnostics timer reads
+        self._clock_publisher = self.create_publisher(message_type(names.CLOCK_TYPE), names.CLOCK_TOPIC,
+                                                      RELIABLE_QOS) if clock else None
         if lockstep:
             self.create_subscription(message_type(names.FRAME_ACK_TYPE), ack_topic, self._on_ack, RELIABLE_QOS,
                                      raw=True)
@@ -85,8 +86,8 @@ class BagPlayer(CountingNode):
                     if group_start is None:
                         group_start = log_ns
                     self.pacer.wait_until_due(log_ns * 1e-9)
-                    if self._clock is not None:
-                        self._clock.publish(rosmsg.serialize(rosmsg.clock_msg(log_ns)))
+                    if self._clock_publisher is not None:
+                        self._clock_publisher.publish(rosmsg.serialize(rosmsg.clock_msg(log_ns)))
                     self._topic_publishers[topic].publish(bytes(data))
                     self.counts["messages"] += 1
                     if topic.endswith("/image_raw") or topic.endswith("/image_rect_raw"):

@@ -189,9 +189,15 @@ def _simulated(args, *parameters, **options):
         args.command_parser.error(str(exc))
 
 
-def _clear_output(args, path: Path) -> None:
+# The arguments that name what a command reads: an output that would remove one is refused.
+INPUT_ARGUMENTS = ("sequence", "calibration", "topics", "config", "params", "tum", "dataset", "trajectory", "map",
+                   "keyframes")
+
+
+def _clear_output(args, path: Path, *inputs: Path | None) -> None:
     """Refuse an output that holds anything (old and new files would mix) unless --overwrite,
-    which removes it first."""
+    which removes it first, but never an output that is, holds or lies inside an input (the
+    command's INPUT_ARGUMENTS and `inputs`)."""
     if not path.exists() or (path.is_dir() and not any(path.iterdir())):
         return
     if not args.overwrite:
@@ -200,6 +206,12 @@ def _clear_output(args, path: Path) -> None:
     resolved = path.resolve()
     if resolved in (Path.cwd().resolve(), *Path.cwd().resolve().parents, Path.home().resolve()):
         args.command_parser.error(f"{path} holds the current folder or is the home folder: not removing it")
+    named = [getattr(args, name, None) for name in INPUT_ARGUMENTS] + list(inputs)
+    for source in (Path(p) for p in named if p is not None and not isinstance(p, bool)):
+        source_resolved = source.resolve()
+        if source_resolved == resolved or resolved in source_resolved.parents or source_resolved in resolved.parents:
+            args.command_parser.error(f"{path} is, holds or lies inside the input {source}: not removing it "
+                                      "(give another output path)")
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path)
     else:
@@ -397,14 +409,14 @@ def cmd_launch(args) -> int:
         if args.topics is not None:
             parameters["topic_map"] = str(Path(args.topics).resolve())
         print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C")
-    _clear_output(args, args.out)
+    _clear_output(args, args.out, args.bag)
     try:
         result = launch(parameters, args.out, lockstep=args.lockstep and not args.live,
                         params_file=str(args.params) if args.params else None,
                         config=str(args.config) if args.config else None,
                         expected_frames=source.length if source is not None else None,
                         domain_id=domain_id, localhost_only=not args.live,
-                        allow_remote_reset=args.allow_remote_reset or not args.live,
+                        allow_remote_services=args.allow_remote_services or not args.live,
                         stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport,
                         mapper_netns=args.mapper_netns, lifecycle=args.lifecycle,
                         node_log_level=args.node_log_level)
@@ -610,9 +622,10 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--lockstep", action="store_true", help="each frame waits until the previous is mapped")
     launch.add_argument("--params", type=_existing_file, help="ROS 2 parameter file for the nodes")
     launch.add_argument("--config", type=_existing_file, help="SLAM configuration (YAML) for the SLAM nodes")
-    launch.add_argument("--allow-remote-reset", action="store_true",
-                        help="--live: leave gs_mapper's reset and load services open to everyone on the domain "
-                             "(default: allow_reset:=false allow_load:=false)")
+    launch.add_argument("--allow-remote-services", "--allow-remote-reset", action="store_true",
+                        help="--live: leave the services that change the run (gs_mapper's reset, load, save and "
+                             "refine, gs_tracker's set_pose, every ~/pause) open to everyone on the domain "
+                             "(default: closed)")
     launch.add_argument("--namespace", type=_namespace, metavar="NS",
                         help="run the nodes in /NS (-r __ns:=/NS) with their TF frames prefixed NS/, so that "
                              "several rigs share a domain")
@@ -666,11 +679,15 @@ def main(argv: list[str] | None = None) -> int:
     from gs_core.rig import CalibrationError
     from gs_conversions.topic_map import TopicMapError
     from gs_core.runner import NoFramesError
+    from gs_core.ply import PlyError
+    from gs_core.state import StateError
+    from gs_conversions.rosmsg import MessageError
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     # OSError: an output it may not write, a disk full: the user's to fix, not a traceback.
-    except (BagError, DatasetError, CalibrationError, ConfigError, TopicMapError, NoFramesError, OSError) as exc:
+    except (BagError, DatasetError, CalibrationError, ConfigError, TopicMapError, NoFramesError, PlyError, StateError,
+            MessageError, OSError) as exc:
         print(f"rigsplat: error: {exc}", file=sys.stderr)
         return 2
 

@@ -32,9 +32,9 @@ the same way. A node that refuses a transition, does not answer, or dies on the 
 the run with a LaunchError naming the node, the transition and its log.
 
 A live launch (localhost_only False) uses the profile that reaches other hosts, prints
-what that exposes, and starts gs_mapper with allow_reset:=false and allow_load:=false (its
-reset and load services would let anyone on the domain wipe or replace the map) unless
-allow_remote_reset.
+what that exposes, and switches off every service that changes the run (LIVE_CLOSED_SERVICES:
+anyone on the domain could wipe, replace or move the map, stall a node or fill the disk)
+unless allow_remote_services; the mapper then refines on idle time only, not at the end.
 """
 from __future__ import annotations
 
@@ -50,7 +50,8 @@ from typing import Any, Callable
 
 from gs_core.state import STATE_FILE
 from gs_conversions import names
-from rigsplat.ros_env import claim_domain_id, exposure_notice, ros_environment, write_peer_profile
+from rigsplat.ros_env import (LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
+                              ros_environment, write_peer_profile)
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
 READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC: 2, names.MAP_UPDATES_TOPIC: 2,
@@ -133,11 +134,21 @@ def log_hint(log: Path, lines: int = 3) -> str:
     return f"see {log}" + (f" (it ends: {tail[-400:]})" if tail else "")
 
 
-def live_mapper_parameters(localhost_only: bool, allow_remote_reset: bool | None) -> dict[str, bool]:
-    """gs_mapper's reset/load switches: closed on a live domain unless asked for."""
-    if allow_remote_reset is None:
-        allow_remote_reset = localhost_only
-    return {} if allow_remote_reset else {"allow_reset": False, "allow_load": False}
+# Per node, the switches of the services that change the run.
+LIVE_CLOSED_SERVICES = {
+    "gs_mapper": ("allow_reset", "allow_load", "allow_save", "allow_refine"),
+    "gs_tracker": ("allow_set_pose", "allow_pause"),
+    "rig_driver": ("allow_pause",),
+}
+
+
+def live_service_parameters(localhost_only: bool, allow_remote_services: bool | None) -> dict[str, dict[str, bool]]:
+    """Per node, the service switches to override: closed on a live domain unless asked for."""
+    if allow_remote_services is None:
+        allow_remote_services = localhost_only
+    if allow_remote_services:
+        return {}
+    return {node: {switch: False for switch in switches} for node, switches in LIVE_CLOSED_SERVICES.items()}
 
 
 def watch_notice(env: dict[str, str]) -> str:
@@ -155,7 +166,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            timeout_s: float = 3600.0, domain_id: int | None = None,
            node_parameters: dict[str, dict[str, Any]] | None = None, max_restarts: int = 3,
            on_progress: Callable[[int, dict], None] | None = None, optimise_at_end: bool = True,
-           localhost_only: bool = True, allow_remote_reset: bool | None = None, stop_grace_s: float = 60.0,
+           localhost_only: bool = True, allow_remote_services: bool | None = None, stop_grace_s: float = 60.0,
            stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
            namespace: str | None = None, transport: str = "shm", mapper_netns: str | None = None,
            lifecycle: bool = False, node_log_level: str | None = None) -> dict[str, Any]:
@@ -163,8 +174,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
     while the source plays (tests use it to kill nodes). localhost_only False lets a live
-    rig's camera drivers on other hosts be seen. allow_remote_reset (default: localhost_only)
-    leaves gs_mapper's reset and load services open. stop_grace_s, stop_limit_s and
+    rig's camera drivers on other hosts be seen. allow_remote_services (default: localhost_only)
+    leaves the LIVE_CLOSED_SERVICES open. stop_grace_s, stop_limit_s and
     restart_window_s: see the module. namespace: every node in /NAMESPACE, its TF frames
     prefixed NAMESPACE/. transport "udp": every process (the nodes and the launcher's own
     participant) on the loopback profile without shared memory, as between two hosts.
@@ -197,13 +208,14 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     if namespace:
         common["frame_prefix"] = frame_prefix(namespace)
     overrides = {**(node_parameters or {})}
-    overrides["gs_mapper"] = {**live_mapper_parameters(localhost_only, allow_remote_reset),
-                              **overrides.get("gs_mapper", {})}
+    for name, switches in live_service_parameters(localhost_only, allow_remote_services).items():
+        overrides[name] = {**switches, **overrides.get(name, {})}
     if not localhost_only:
-        closed = overrides["gs_mapper"].get("allow_reset") is False
-        print("launch: gs_mapper's reset and load services are " +
-              ("closed (allow_reset:=false allow_load:=false; --allow-remote-reset opens them)" if closed
-               else "OPEN to everyone on the domain"), file=sys.stderr, flush=True)
+        opened = [f"{name}/{switch}" for name, switches in LIVE_CLOSED_SERVICES.items() for switch in switches
+                  if overrides.get(name, {}).get(switch) is not False]
+        print("launch: the services that change the run (reset, load, save, refine, set_pose, pause) are " +
+              (f"OPEN to everyone on the domain: {', '.join(opened)}" if opened
+               else "closed (--allow-remote-services opens them)"), file=sys.stderr, flush=True)
     logs = {name: open(out / f"{name}.log", "w") for name in (*SLAM_NODES, "rig_driver")}
     processes: dict[str, subprocess.Popen] = {}
     restarts: dict[str, int] = {name: 0 for name in SLAM_NODES}
@@ -224,8 +236,9 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     def start(name: str, parameters: dict) -> None:
         parameters = {**parameters, **({"lifecycle": True} if lifecycle else {}), **overrides.get(name, {})}
         command = prefix.get(name, []) + node_command(name, parameters, params_file, namespace, node_log_level)
-        processes[name] = subprocess.Popen(command, env=env,
-                                           stdout=logs[name], stderr=subprocess.STDOUT)
+        processes[name] = subprocess.Popen(command, env={**env, LAUNCHER_PID_ENV: str(os.getpid())},
+                                           stdout=logs[name], stderr=subprocess.STDOUT,
+                                           pass_fds=held_domain_lock_fds())
         started_at[name] = time.monotonic()
         acked_at_start[name] = watcher.acked
 
@@ -287,7 +300,11 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
             acked, optimise_at_end = watcher.acked, False
         if optimise_at_end:
             loops = watcher.optimise(processes, restart, deadline=started + timeout_s)
-            refinement = watcher.refine(processes, restart, deadline=started + timeout_s)
+            if overrides.get("gs_mapper", {}).get("allow_refine") is False:
+                refinement = {"success": False, "message": "not run: ~/refine is closed (allow_refine:=false); "
+                              "the mapper refined on idle time"}
+            else:
+                refinement = watcher.refine(processes, restart, deadline=started + timeout_s)
             print(f"launch: map refinement: {refinement['message']}", file=sys.stderr, flush=True)
     finally:
         ordered = {name: processes[name] for name in ("rig_driver", *SLAM_NODES) if name in processes}

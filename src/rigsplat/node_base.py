@@ -248,6 +248,10 @@ class CountingNode(LifecycleNodeMixin, Node):
         self.create_service(message_type(names.SET_BOOL_TYPE), "~/pause", self._on_pause)
 
     def _on_pause(self, request, response):
+        if not self.params["allow_pause"]:
+            self.counts["service_refused"] += 1
+            response.success, response.message = False, "refused: pause is switched off (parameter allow_pause)"
+            return response
         self.paused = bool(request.data)
         response.success = True
         response.message = f"paused: {self._pause_means}" if self.paused else "resumed"

@@ -142,6 +142,8 @@ COUNTING_PARAMETERS = {
                        "creates its topics on configure and handles inputs only while active (~/change_state; "
                        "rigsplat launch --lifecycle drives it)"),
 }
+# For the nodes with a ~/pause service (SlamNode.create_pause_service).
+PAUSE_PARAMETERS = {"allow_pause": Param(True, "~/pause may stop this node's work (rigsplat launch --live: false)")}
 # The TF frames (REP-105), for the nodes that use them.
 MAP_FRAME_PARAMETER = {"map_frame": Param(WORLD_FRAME, "TF frame of the map")}
 FRAME_PARAMETERS = {

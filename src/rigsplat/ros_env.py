@@ -123,6 +123,7 @@ class DomainLockError(RuntimeError):
     """The per-user directory of domain locks is not safe to use."""
 
 
+LAUNCHER_PID_ENV = "RIGSPLAT_LAUNCHER_PID"   # set in the nodes a launcher starts (rosutil.die_with_launcher)
 _held_domain_locks: dict[Path, int] = {}     # lock file -> its open descriptor (the flock)
 
 
@@ -193,6 +194,13 @@ def claim_domain_id(lock_dir: Path | None = None) -> int:
         _held_domain_locks[lock_dir / f"{domain}.lock"] = fd
         return domain
     raise DomainLockError(f"no free ROS_DOMAIN_ID: the 100 locks in {lock_dir} are held or unusable")
+
+
+def held_domain_lock_fds() -> tuple[int, ...]:
+    """The descriptors of the domain locks this process holds: a child that inherits them
+    (subprocess pass_fds) holds the lock with it, so the domain stays taken while any node of
+    the run lives, even after the launcher is gone."""
+    return tuple(_held_domain_locks.values())
 
 
 def release_domain_id(domain: int, lock_dir: Path | None = None) -> None:

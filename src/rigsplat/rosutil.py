@@ -15,7 +15,7 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-from .ros_env import MALLOC_MMAP_THRESHOLD, MALLOC_TRIM_THRESHOLD
+from .ros_env import LAUNCHER_PID_ENV, MALLOC_MMAP_THRESHOLD, MALLOC_TRIM_THRESHOLD
 
 # Sensor streams: best effort, keep last (a late image is worth less than the next one).
 SENSOR_QOS = qos_profile_sensor_data
@@ -94,6 +94,27 @@ def keep_message_buffers() -> bool:
         bool(mallopt(_M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD))
 
 
+_PR_SET_PDEATHSIG = 1                                   # prctl(2)
+
+
+def die_with_launcher() -> bool:
+    """A node the launcher started (LAUNCHER_PID_ENV set) gets SIGTERM when the launcher dies,
+    even by kill -9, and stops as on Ctrl-C (outputs written, state saved) instead of running
+    on under init. False where prctl is missing (not Linux) or no launcher started the node."""
+    launcher = os.environ.get(LAUNCHER_PID_ENV, "")
+    if not launcher.isdigit():
+        return False
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return False
+    if prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        return False
+    if os.getppid() != int(launcher) and os.getppid() == 1:    # it died before the signal was armed
+        raise SystemExit("the launcher that started this node is gone")
+    return True
+
+
 def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None = None,
              on_ready: Callable[[Node], None] | None = None) -> int:
     """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive.
@@ -111,6 +132,7 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     if parameters is not None and ("--help" in own or "-h" in own):
         print(parameter_help(program, parameters), end="")
         return 0
+    die_with_launcher()
     rclpy.init(args=argv)
     try:
         node = make_node()
