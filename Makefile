@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bags clean
+.PHONY: setup demo test test-fast readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -15,7 +15,12 @@ demo: setup
 
 test: setup
 	@$(VENV)/bin/ruff check .
-	@$(PY) -m pytest -q
+	@$(PY) -m pytest -q --durations=15
+
+# For development: no DDS tests (pytest -m "not dds and not slow"; about 9 min on 2 cores). CI runs `make test`.
+test-fast: setup
+	@$(VENV)/bin/ruff check .
+	@$(PY) -m pytest -q -m "not dds and not slow"
 
 # The README's parameter tables (from the nodes' declarations) and measured figures (from
 # bench/results/*.json); tests/test_parameters.py and tests/test_readme_figures.py fail when stale.

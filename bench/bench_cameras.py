@@ -1,4 +1,4 @@
-"""The SLAM through real cameras (issue 25): their own clocks, exposure, optics, noise and
+"""The SLAM through real cameras: their own clocks, exposure, optics, noise and
 compression, against the same turn through ideal cameras.
 
     python -m bench.bench_cameras [--cases r1 triggered45 ...] [--size 320x240] [--frames N]
@@ -177,8 +177,8 @@ def main() -> int:
                                    "psnr_aligned_db_keyframes", "gaussians", "median_s_per_frame")
                if k in row} | {k: v for k, v in row.items() if k.startswith("psnr_db_clean")}, flush=True)
         rows.append(row)
-        write_results("cameras", {"size": f"{width}x{height}", "frames": args.frames, "rows": rows}, args.check)
-    return finish({"size": f"{width}x{height}", "frames": args.frames, "rows": rows}, args.check, "cameras")
+        write_results("cameras", {"size": [width, height], "frames": args.frames, "rows": rows}, args.check)
+    return finish({"size": [width, height], "frames": args.frames, "rows": rows}, args.check, "cameras")
 
 
 if __name__ == "__main__":

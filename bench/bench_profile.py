@@ -32,7 +32,7 @@ gsplat only the forward call is (backward runs inside autograd). On CUDA every t
 and kernel call synchronises the device first, so times are where the work is, not where it
 is queued.
 
-Results: bench/results/profile.json (or --output); see the README's benchmarks section.
+Results: bench/results/profile.json (or --output); see docs/results.md.
 """
 from __future__ import annotations
 

@@ -3,8 +3,9 @@
 Run from the repository root: `.venv/bin/python -m bench.bench_sim [--short] [--check]`.
 Writes bench/results/sim.json. Scene building and GL set-up happen once per simulator and
 are reported apart from the per-sequence time, which is what a dataset export pays per run.
---short: the clean room only, 30 frames, three runs (what `make test` checks); --check: see
-bench/common.py.
+--short: the clean room only, 30 frames, three runs (a quick look; its time per image carries
+more of each sequence's start-up than the full run's, so --check holds it loosely); --check:
+see bench/common.py.
 """
 from __future__ import annotations
 

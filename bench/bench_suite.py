@@ -47,7 +47,7 @@ Summary (`summary`, medians over repeats): the wall times and the ratios suite /
 (target <= 1.2; against the first --offline-threads setting, and in `suite_over_offline_by_threads`
 against each) and suite_competing / suite (target <= 2), per --node-threads setting.
 
-Results: bench/results/suite.json (or --output); see the README's benchmarks section.
+Results: bench/results/suite.json (or --output); see docs/results.md.
 """
 from __future__ import annotations
 

@@ -177,6 +177,14 @@ CLAIMS: dict[str, Claims] = {
         Figure("pose_graph_ms", "pose graph (ms)", 1, value=_pose_graph_ms),
         Figure("loop_closure_s", "closure (s)", 1),
     ), same=("size",)),
+    "cameras": Claims("rows", ("sequence",), (
+        ATE, ROTATION, PSNR,
+        Figure("psnr_aligned_db_keyframes", "PSNR keyframes, exposure aligned (dB)", 1, at_least=(1.0, 1.0)),
+        Figure("psnr_aligned_db_clean_all", "PSNR against the noise-free images, aligned (dB)", 1,
+               at_least=(1.0, 1.0)),
+        Figure("gaussians", "Gaussians", 0, at_most=(1.25, 0.0)),
+        Figure("median_s_per_frame", "s / frame", 2, at_most=(2.0, 0.0)),
+    ), same=("size",), command="python -m bench.bench_cameras --cases CASE... --check"),
     "raster": Claims("entries", ("backend", "width", "height", "gaussians"), (
         Figure("fwd_bwd_ms", "fwd+bwd (ms)", 1, at_most=(3.0, 0.0)),
         Figure("fwd_ms", "fwd (ms)", 1, at_most=(3.0, 0.0)),

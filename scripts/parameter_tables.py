@@ -1,7 +1,7 @@
-"""Write the README's node parameter tables from the nodes' own Param declarations.
+"""Write the documents' node parameter tables from the nodes' own Param declarations.
 
-    python scripts/parameter_tables.py           # rewrite README.md between the markers
-    python scripts/parameter_tables.py --check   # exit 1 if README.md is out of date
+    python scripts/parameter_tables.py           # rewrite README.md and docs/*.md between the markers
+    python scripts/parameter_tables.py --check   # exit 1 if a document is out of date
 
 Each table sits between `<!-- parameters: NODE -->` and `<!-- /parameters -->`; the text
 around them is left alone. tests/test_parameters.py runs the check, so a parameter added,
@@ -37,13 +37,13 @@ def render(text: str) -> str:
     def table(match: re.Match) -> str:
         node = match.group(2)
         if node not in NODES:
-            raise SystemExit(f"README.md: a parameter table for {node!r}, which is none of {', '.join(NODES)}")
+            raise SystemExit(f"the documents: a parameter table for {node!r}, which is none of {', '.join(NODES)}")
         seen.append(node)
         return match.group(1) + parameter_table(declared(node)) + match.group(3)
     rendered = BLOCK.sub(table, text)
     missing = sorted(set(NODES) - set(seen))
     if missing:
-        raise SystemExit(f"README.md: no '<!-- parameters: NODE -->' table for {', '.join(missing)}")
+        raise SystemExit(f"the documents: no '<!-- parameters: NODE -->' table for {', '.join(missing)}")
     return rendered
 
 

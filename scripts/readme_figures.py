@@ -1,7 +1,7 @@
-"""Write the README's measured figures from bench/results/*.json.
+"""Write the documents' measured figures from bench/results/*.json.
 
-    python scripts/readme_figures.py           # rewrite README.md between the markers
-    python scripts/readme_figures.py --check   # exit 1 if README.md is out of date
+    python scripts/readme_figures.py           # rewrite README.md and docs/*.md between the markers
+    python scripts/readme_figures.py --check   # exit 1 if a document is out of date
 
 Each table sits between `<!-- figures: NAME -->` and `<!-- /figures -->`, NAME a results
 file (bench/results/NAME.json); the text around them is left alone. Which figures a table
@@ -71,7 +71,7 @@ def block(name: str, results: dict | None = None) -> str:
     """The README text for results file `name` (default: the committed bench/results/NAME.json)."""
     claims = _claims_of(name)
     if not claims:
-        raise SystemExit(f"README.md: a figures block for {name!r}, which no claim in bench/common.py reads")
+        raise SystemExit(f"the documents: a figures block for {name!r}, which no claim in bench/common.py reads")
     results = claimed(claims[0]) if results is None else results
     lines: list[str] = []
     checked: list[str] = []
@@ -105,7 +105,7 @@ def render(text: str, results: dict[str, dict] | None = None) -> str:
     wanted = sorted({CLAIM_FILES.get(c, c) for c in CLAIMS if (RESULTS_DIR / f"{CLAIM_FILES.get(c, c)}.json").exists()})
     missing = sorted(set(wanted) - set(seen))
     if missing:
-        raise SystemExit(f"README.md: no '<!-- figures: NAME -->' block for {', '.join(missing)}")
+        raise SystemExit(f"the documents: no '<!-- figures: NAME -->' block for {', '.join(missing)}")
     return rendered
 
 

@@ -12,8 +12,16 @@ from rigsplat.ros_env import claim_domain_id, release_domain_id, ros_environment
 
 
 def pytest_configure(config):
+    config.addinivalue_line("markers", "dds: starts nodes as processes and talks DDS (every tests/*_dds.py)")
+    config.addinivalue_line("markers", "slow: a whole turn or a benchmark run; left out of `make test-fast`")
     ros_home = tempfile.mkdtemp(prefix="rigsplat-ros-home-")
     os.environ.update(ros_environment(domain_id=claim_domain_id(), localhost_only=True, ros_home=ros_home))
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.path.stem.endswith("_dds"):
+            item.add_marker(pytest.mark.dds)
 
 
 @pytest.fixture(scope="session")

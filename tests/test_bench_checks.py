@@ -14,9 +14,10 @@ SHORT_CASES = {
     # Deterministic (fixed seeds): the simulator's pose noise, the encoder model and the
     # ATE / rotation metrics, held to 0.002 of the claimed figures.
     "encoder_alone": ["bench.bench_slam", "--encoder-only", "--sequences", "room3n1"],
-    # The clean room, 30 frames: time per image within 3x the claim.
-    "sim": ["bench.bench_sim", "--short"],
 }
+# No timed case: speed is what `make bench` checks (bench-sim --check and the others), on a
+# quiet machine; in a test it measures the machine's load (the simulator's clean room ran
+# 19-28 ms an image here against a bound of 22.6 while other tests ran beside it).
 
 
 @pytest.mark.parametrize("case", sorted(SHORT_CASES))

@@ -1,4 +1,4 @@
-"""The `rigsplat` command's manners (issue 14): a bad argument is one line and exit code 2,
+"""The `rigsplat` command's manners: a bad argument is one line and exit code 2,
 never a traceback; an output that holds anything is refused without --overwrite; a folder
 that is neither a dataset nor a bag is called that; `--version`; `launch` on
 $ROS_DOMAIN_ID where set, and it says how to watch the run."""
@@ -211,3 +211,9 @@ def test_bad_files_given_to_a_command_are_one_line_each(tmp_path, capsys):
     refused(["run", str(BAG), "--out", str(tmp_path / "out"), "--topics", str(topics)], capsys,
             "/rig/calibration is std_msgs/msg/String, not sensor_msgs/msg/Image")
     assert not (tmp_path / "out").exists()
+
+
+def test_the_summary_line_shows_psnr_to_two_decimals_and_says_when_none_was_scored():
+    from rigsplat.cli import _psnr_summary
+    line = _psnr_summary({"keyframe": {"psnr_db": 33.93759934107462}, "non_keyframe": {"psnr_db": None}})
+    assert line == "PSNR: keyframes 33.94 dB, other views none scored"

@@ -1,4 +1,4 @@
-"""The SLAM configuration refuses values that would hurt, naming the key (issue 12)."""
+"""The SLAM configuration refuses values that would hurt, naming the key."""
 import pytest
 
 from gs_core.config import ConfigError, SlamConfig

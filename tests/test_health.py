@@ -1,4 +1,4 @@
-"""Health without DDS (issue 14, item 6): the levels and rates of rigsplat.health, and the
+"""Health without DDS: the levels and rates of rigsplat.health, and the
 Odometry covariance from the geometric tracker's normal matrix."""
 import numpy as np
 import pytest

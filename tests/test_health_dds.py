@@ -1,4 +1,4 @@
-"""Health and QoS over DDS (issue 14, items 5 and 6): /diagnostics every second while nothing
+"""Health and QoS over DDS: /diagnostics every second while nothing
 arrives, WARN after input_timeout_s; a SLAM node says it waits for the calibration; a
 reliable-only subscriber gets rig_driver's frames under the default (REP-2003) output QoS."""
 import time

@@ -1,4 +1,4 @@
-"""Validation where data comes in (issue 12): every case here was accepted before."""
+"""Validation where data comes in: every case here was accepted before."""
 import numpy as np
 import pytest
 import torch

@@ -1,4 +1,4 @@
-"""Lifecycle nodes, ~/pause and ~/set_pose over DDS (issue 14, item 7).
+"""Lifecycle nodes, ~/pause and ~/set_pose over DDS.
 
 A lifecycle node (`lifecycle:=true`) starts unconfigured, reads its parameters and creates its
 topics on configure, publishes only while active, and lets go of its topics on cleanup; the

@@ -1,4 +1,4 @@
-"""rig_driver's live source without DDS (issue 14, item 8): its callbacks fed CDR bytes on a
+"""rig_driver's live source without DDS: its callbacks fed CDR bytes on a
 stand-in node. Extrinsics from the calibration or /tf_static, and neither refused; the motor
 joint by name; distortion undone; compressed transports and a topic map."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Names, frames and pacing without DDS (issue 14, items 1-3): relative topics, the
+"""Names, frames and pacing without DDS: relative topics, the
 launcher's namespace, prefixed frames, and a looped replay paced at its rate."""
 import pytest
 
@@ -40,3 +40,11 @@ def test_a_looped_replay_is_paced_pass_after_pass():
             pacer.wait_until_due(100 + i / 30)
         pacer.next_pass()
     assert now[0] == pytest.approx((3 * 30 - 1) / 30 / 2.0)      # 90 frames at 30 Hz, half speed
+
+
+def test_the_viewer_line_names_the_variable_the_wheels_fast_dds_reads_and_what_to_open():
+    from rigsplat.launch import watch_notice
+    notice = watch_notice({"ROS_DOMAIN_ID": "37", "FASTRTPS_DEFAULT_PROFILES_FILE": "/p.xml",
+                           "FASTDDS_DEFAULT_PROFILES_FILE": "/p.xml", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    assert "ROS_DOMAIN_ID=37 FASTRTPS_DEFAULT_PROFILES_FILE=/p.xml ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET" in notice
+    assert "FASTDDS_" not in notice and "fixed frame 'map'" in notice and "/map/cloud" in notice

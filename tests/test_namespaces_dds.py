@@ -1,4 +1,4 @@
-"""Names and frames over DDS (issue 14, items 1 and 2): two rig_driver + gs_tracker pairs in
+"""Names and frames over DDS: two rig_driver + gs_tracker pairs in
 two namespaces on one domain, each tracking its own stream, with prefixed and renamed TF
 frames; a /tf + /tf_static listener in this process composes the chains."""
 import json

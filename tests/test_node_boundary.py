@@ -1,4 +1,4 @@
-"""The nodes' boundary, in one process (issue 12): no callback, service or timer ends a node;
+"""The nodes' boundary, in one process: no callback, service or timer ends a node;
 the calibration is latched; the mapper's services stay inside their root; a failed save is
 counted and costs neither the map nor the outputs."""
 from __future__ import annotations
@@ -155,9 +155,12 @@ def test_partials_left_by_a_killed_save_are_removed_at_start(ros, tmp_path):
 def test_resync_requests_get_at_most_one_snapshot_per_interval(mapper):
     snapshots = []
     mapper._publish_snapshot = lambda: snapshots.append(1)
+    request = rosmsg.serialize(rosmsg.string_msg("anyone"))
     for _ in range(50):                              # a flood from anyone on the domain
-        mapper._on_resync(b"")
+        mapper._on_resync(request)
     assert len(snapshots) == 1 and mapper.counts["resyncs_throttled"] == 49
+    mapper._on_resync(b"\x00")                       # not a request at all: a counted drop
+    assert mapper.counts["dropped_undecodable"] == 1 and mapper.counts["resyncs_throttled"] == 49
 
 
 def test_a_slam_node_takes_half_the_cores_unless_the_config_says_how_many(ros, tmp_path):
@@ -274,6 +277,30 @@ def test_a_forged_frame_under_a_far_index_is_dropped_and_the_sequence_maps_on(ma
     assert mapper.counts["dropped_implausible_frame"] == 1 and 10**6 not in mapper._waiting
     receive(frames[5])
     assert list(mapper._waiting) == [5]
+
+
+def test_a_loop_closure_is_decoded_and_held_to_the_poses_the_node_has(mapper):
+    import numpy as np
+
+    from gs_conversions import rosmsg_map
+    from gs_core.loop import LoopClosureResult
+    poses = {i: np.eye(4) for i in range(3)}
+
+    def message(moved: dict, accepted: bool = True) -> bytes:
+        result = LoopClosureResult(2, 0, accepted, poses={**poses, **moved})
+        return rosmsg.serialize(rosmsg_map.loop_closure(result, 0))
+
+    far = np.eye(4)
+    far[0, 3] = 5.0
+    assert mapper.vetted_loop_closure(message({}), poses, strict=True).poses.keys() == poses.keys()
+    assert mapper.vetted_loop_closure(message({2: far}), poses) is None                # 5 m: no drift
+    assert mapper.vetted_loop_closure(message({7: far}), poses, strict=True) is None   # a frame never seen
+    assert mapper.vetted_loop_closure(message({7: far}), poses) is not None            # left out, not owned
+    assert mapper.vetted_loop_closure(message({2: far}, accepted=False), poses) is None
+    assert mapper.vetted_loop_closure(message({2**62: far}), poses) is None            # an index that would wrap
+    assert mapper.counts["dropped_bad_value"] == 1
+    assert mapper.counts["dropped_implausible_loop"] == 2
+    assert sum(v for k, v in mapper.counts.items() if k.startswith("dropped_")) == 3     # the refused one: uncounted
 
 
 def test_a_state_that_cannot_be_sent_to_the_replicas_is_not_half_loaded(mapper, tmp_path, monkeypatch):

@@ -1,6 +1,6 @@
-"""Node parameters (issue 14): every one described, ranged and read-only; an integer for a
+"""Node parameters: every one described, ranged and read-only; an integer for a
 double taken; an unknown, mistyped or out-of-range override refused in one line; `--help`
-answered without starting rclpy; the README's tables generated from the declarations."""
+answered without starting rclpy; the documents' tables generated from the declarations."""
 from __future__ import annotations
 
 import importlib
@@ -138,12 +138,12 @@ def test_python_m_node_help_exits_0_before_ros():
 
 
 def test_the_readme_tables_are_the_declarations():
-    readme = (REPO / "README.md").read_text()
+    readme = load_script("readme_blocks").read_documents()
     assert TABLES.render(readme) == readme, "run python scripts/parameter_tables.py"
     assert "| `max_loop_correction_deg` | double | `10.0` | 0.0 .. 180.0 |" in readme
 
 
 def test_a_table_out_of_step_with_a_declaration_is_rewritten():
-    readme = (REPO / "README.md").read_text()
+    readme = load_script("readme_blocks").read_documents()
     stale = readme.replace("replay speed (1: real time; 0: as fast as possible)", "replay speed")
     assert stale != readme and TABLES.render(stale) == readme

@@ -1,4 +1,4 @@
-"""The README's measured figures are bench/results/*.json (scripts/readme_figures.py), and a
+"""The documents' measured figures are bench/results/*.json (scripts/readme_figures.py), and a
 benchmark's --check holds a run to them (bench/common.py CLAIMS): both fail when they should."""
 from __future__ import annotations
 
@@ -9,21 +9,20 @@ import pytest
 
 from bench import common
 from tests.helpers import load_script
-from tests.ros_processes import REPO
 
 
 FIGURES = load_script("readme_figures")
 
 
 def test_the_readme_figures_are_the_results_files():
-    readme = (REPO / "README.md").read_text()
+    readme = load_script("readme_blocks").read_documents()
     assert FIGURES.render(readme) == readme, "run python scripts/readme_figures.py (make readme)"
     for name in ("slam", "encoder_alone", "ablation", "raster", "sim", "state", "transport"):
         assert f"<!-- figures: {name} -->" in readme
 
 
 def test_a_regenerated_results_file_makes_the_readme_stale():
-    readme = (REPO / "README.md").read_text()
+    readme = load_script("readme_blocks").read_documents()
     slam = common.claimed("slam")
     changed = copy.deepcopy(slam)
     changed["runs"][0]["ate_cm_mid_first_pose_known"] += 0.01

@@ -1,4 +1,4 @@
-"""Bags as robots record them (issue 14, item 12): realsense2_camera's topics under a
+"""Bags as robots record them: realsense2_camera's topics under a
 per-camera namespace, image_transport's `compressed` colour (jpeg, png) and `compressedDepth`
 depth, the motor controller's JointState, and a /tf_static without the rig's transforms,
 written here with rosbags alone. `rigsplat run` and `bag convert` take the calibration from

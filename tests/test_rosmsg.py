@@ -90,3 +90,13 @@ def test_nan_pose_and_size_mismatch_are_rejected():
     with pytest.raises(rosmsg.MessageError) as info:
         rosmsg.rig_frame_from_msg(msg, rig)
     assert info.value.reason == "missing_camera"
+
+
+def test_a_32fc1_depth_image_keeps_metres_beyond_millimetres_and_past_65_m():
+    depth = np.array([[0.0, 1.2345678, 70.25], [np.nan, -1.0, 2.0]], dtype=np.float32)
+    msg = rosmsg.depth_image(depth, 0, "cam", "32FC1")
+    assert msg.encoding == "32FC1" and msg.step == 3 * 4
+    expected = np.array([[0.0, 1.2345678, 70.25], [0.0, 0.0, 2.0]], np.float32)
+    np.testing.assert_array_equal(rosmsg.depth_to_numpy(msg), expected)
+    rounded = rosmsg.depth_to_numpy(rosmsg.depth_image(depth, 0, "cam"))     # a driver's 16UC1
+    np.testing.assert_allclose(rounded, [[0.0, 1.235, 0.0], [0.0, 0.0, 2.0]], atol=1e-6)

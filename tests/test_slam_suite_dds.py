@@ -160,6 +160,7 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
         def rendered():
             answer = _call(node, render, view)
             assert answer.success, answer.message
+            assert answer.depth.encoding == "32FC1"              # metres, as RenderView.srv says
             return (rosmsg.color_to_numpy(from_rclpy(answer.color)),
                     rosmsg.depth_to_numpy(from_rclpy(answer.depth)))
 

@@ -1,4 +1,4 @@
-"""Time over DDS (issue 14, item 3): /clock from rig_driver's replays and `rigsplat bag play
+"""Time over DDS: /clock from rig_driver's replays and `rigsplat bag play
 --clock`, use_sim_time honoured by the node base, and `loop` at `rate`."""
 import time
 

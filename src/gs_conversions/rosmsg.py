@@ -112,14 +112,21 @@ def color_image(rgb: np.ndarray, stamp_ns: int, frame_id: str):
                             is_bigendian=0, step=width * 3, data=rgb.reshape(-1))
 
 
-def depth_image(depth_m: np.ndarray, stamp_ns: int, frame_id: str):
-    """REP-118 16UC1 millimetres; missing and out-of-range readings are 0."""
-    millimetres = np.nan_to_num(depth_m.astype(np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
-    millimetres[(millimetres < 0) | (millimetres > 65535)] = 0.0
-    data = np.round(millimetres).astype("<u2")
+def depth_image(depth_m: np.ndarray, stamp_ns: int, frame_id: str, encoding: str = "16UC1"):
+    """REP-118 depth: 16UC1 millimetres (what a camera driver sends), or 32FC1 metres (a
+    render: no millimetre rounding, no 65 m cap); missing and out-of-range readings are 0."""
+    if encoding == "16UC1":
+        millimetres = np.nan_to_num(depth_m.astype(np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
+        millimetres[(millimetres < 0) | (millimetres > 65535)] = 0.0
+        data = np.round(millimetres).astype("<u2")
+    elif encoding == "32FC1":
+        data = np.nan_to_num(depth_m.astype("<f4"), nan=0.0, posinf=0.0, neginf=0.0)
+        data[data < 0] = 0.0
+    else:
+        raise ValueError(f"depth_image encodes 16UC1 or 32FC1, not {encoding!r}")
     height, width = data.shape
-    return msg_class(IMAGE_TYPE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding="16UC1",
-                            is_bigendian=0, step=width * 2, data=data.view(np.uint8).reshape(-1))
+    return msg_class(IMAGE_TYPE)(header=header(stamp_ns, frame_id), height=height, width=width, encoding=encoding,
+                            is_bigendian=0, step=width * data.itemsize, data=data.view(np.uint8).reshape(-1))
 
 
 def camera_info(cam: CameraModel, stamp_ns: int, frame_id: str):

@@ -21,8 +21,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class TrackingConfig:
-    # Per pyramid level. Measured on room3n1 (30 frames): [30, 20, 10] and [20, 12, 6] give
-    # the same ATE (0.142 / 0.143 cm); Adam rarely meets the convergence test before the cap.
+    # Per pyramid level; Adam rarely meets the convergence test before the cap.
     iterations: list[int] = field(default_factory=lambda: [20, 12, 6])
     scales: list[float] = field(default_factory=lambda: [0.25, 0.5, 1.0])  # resolution per level
     lr_translation: float = 1e-3          # Adam step at the coarsest level, metres
@@ -36,7 +35,7 @@ class TrackingConfig:
     target: str = "splatted"
     # Which Gaussians tracking renders: "fresh" copies of the densified Gaussians as they were
     # added, or the "optimised" map. Mapping makes the optimised map reproduce the raw images,
-    # which no longer matches a splatted target: measured, that drifts (see the issue notes).
+    # which no longer matches a splatted target: tracking against it drifts.
     map: str = "fresh"
     silhouette_threshold: float = 0.99    # paper: pixels with S(p) < 0.99 are ignored
     depth_weight: float = 1.0             # L_track = 1 L1(depth) + 0.5 L1(colour)
@@ -47,34 +46,21 @@ class TrackingConfig:
     # How the motor prior is combined with the past: "none" takes the bare encoder pose,
     # "last" applies the last correction, "velocity" the last correction extrapolated at
     # constant velocity. A prediction further than `prior_gate` sigmas from the bare prior
-    # falls back to it. Measured on room3n1 (first 30 frames, 320x240): the axis wobble is
-    # new each frame, so carrying a correction over adds last frame's wobble to this one's;
-    # "velocity" amplified it until tracking was lost (frame 38).
+    # falls back to it. The axis wobble is new each frame: carrying a correction over adds
+    # last frame's wobble to this one's.
     prior: str = "none"
     prior_gate: float = 5.0
     use_motor_prior: bool = True          # False: constant velocity of the rig pose (SplaTAM-like)
     # The encoder pose as a Gaussian prior in the loss: weight * |xi / sigma|^2, xi the
     # deviation from T_world_base * Rot(axis, angle). It keeps frame-to-map tracking from
     # wandering where the images say little; too strong and it is all tracking follows.
-    # Measured (room3n1, first 30 frames, 320x240, ATE mid, first pose known; the encoder pose
-    # alone is 0.190 cm off): weight 0.02 -> 0.175 cm (with prior "last"), 0.001 -> 0.142 cm,
-    # 0 -> 0.517 cm.
     prior_weight: float = 0.001
     prior_sigma_translation: float = 0.003   # metres: the axis wobble of a real motor
     prior_sigma_rotation: float = 0.005      # radians (0.3 degrees)
     # "render": the paper's render-and-compare against the Gaussian map (the keys above);
     # "geometric": point-to-plane Gauss-Newton of the three cameras' depth against earlier
-    # frames' depth (gs_core/geometric_tracking.py; the icp_* and encoder_* keys below).
-    # Measured, whole turn, 320x240, first pose known, ATE of the mid camera / rotation RMSE
-    # (tracking alone: bench/bench_tracking.py; render: bench/results/slam.json, whole SLAM;
-    # geometric with the photometric term below, its default):
-    #   room3    geometric 0.043 cm / 0.010 deg   render 0.18 cm   (the encoder alone: exact)
-    #   room3n1  geometric 0.055 cm / 0.017 deg   render 0.29 cm   (encoder 0.296 cm / 0.320 deg)
-    #   office3n1 geometric 0.084 cm / 0.052 deg  render 0.29 cm   (encoder 0.296 cm / 0.320 deg)
-    # Tracking 1.5-2 s a frame on the loaded 2-core CPU (one thread; 0.5-1 s without the
-    # photometric term). `rigsplat run --no-loop --frames 40` (photometric term off, same
-    # loaded machine, one thread): room3n1 geometric 0.029 cm, 11.0 s a frame, keyframe PSNR
-    # 33.1 dB; render 0.197 cm, 14.8 s a frame, 32.5 dB.
+    # frames' depth (gs_core/geometric_tracking.py; the icp_* and encoder_* keys below): on
+    # the simulator's turns it is several times more accurate than render, and faster.
     method: str = "geometric"
     # Geometric method. Pyramid factors (1 = full resolution) and Gauss-Newton steps per level.
     icp_factors: list[int] = field(default_factory=lambda: [4, 2, 1])
@@ -87,28 +73,18 @@ class TrackingConfig:
     icp_huber: float = 2.0                # Huber kernel, in sigmas
     icp_damping: float = 1e-6             # Levenberg-Marquardt damping, relative to trace(H) / 6
     # Where a projected point meets the reference: the "nearest" pixel's point and normal, or
-    # their "bilinear" blend at the projection. Measured on office3 (clean), frame 3 against
-    # frame 0 from the true pose: nearest settles 1.37 mm off, bilinear 0.02 mm (a half-pixel
-    # offset along a slightly wrong normal pulls the same way for every point of a wall).
+    # their "bilinear" blend at the projection: with "nearest", a half-pixel offset along a
+    # slightly wrong normal pulls every point of a wall the same way.
     icp_association: str = "bilinear"
-    icp_symmetric: bool = False           # residual along the mean of both normals (no gain measured)
+    icp_symmetric: bool = False           # residual along the mean of both normals (no gain found)
     # Who computes the normal equations: "auto" is the compiled kernel (raster/icp_kernel.cpp)
     # where the tensors are on the CPU and it is built, else torch; "torch" always torch (the
     # specification the kernel is tested against).
     icp_normal_equations: str = "auto"
     # Grey-level term on the same pairs (0 switches it off): sigma in [0, 1] grey units, and the
     # least image gradient (per pixel) a pair needs to say anything. Depth alone leaves a slide
-    # along a wall loosely held, and on noisy depth that drifts. Measured, whole turn, ATE mid /
-    # rotation, 0.03 against 0 (off):
-    #   room3 (clean)    0.043 cm / 0.010 deg   against 0.017 / 0.008
-    #   room3n1          0.055 / 0.017          against 0.052 / 0.018
-    #   office3n1        0.084 / 0.052          against 0.136 / 0.028
-    #   workshop, kinect-disparity depth, other rig geometry (untuned; the encoder 0.300 cm / 0.304
-    #   deg)             0.100 / 0.036          against 0.309 / 0.055
-    #   office 4 deg n1 at 160x120 (encoder 0.302 / 0.320): 0.081 / 0.177 against 0.301 / 0.030
-    # at about twice the time (1.5-2 s a frame on the loaded 2-core CPU, 320x240). It is biased
-    # by itself: from the true pose of office3 (clean) frame 1 against frame 0 it settles 0.4 mm
-    # off, where depth alone settles 0.04 mm off (not yet understood; see the issue notes).
+    # along a wall loosely held, and on noisy depth that drifts; on clean depth the term
+    # costs a little (its own bias is not understood yet).
     icp_photometric_sigma: float = 0.03
     icp_photometric_min_gradient: float = 0.01
     # Axial depth noise sigma(z) = a + b z^2 (m), for the weights: Kinect-like sensors
@@ -117,9 +93,7 @@ class TrackingConfig:
     icp_sigma_depth_quadratic: float = 0.0025
     # The local reference: frames kept once they are this far (rotation or translation) from
     # every kept one; the tracker aligns to up to `count` of them within `max_deg`, and to the
-    # last frame when `last` is set. Measured on office3n1 (whole turn): these 0.136 cm;
-    # spacing 5 deg, count 5: 0.122 cm at 1.4x the time; spacing 20, reach 45, count 4, no last
-    # frame: 0.265 cm; normal window 7: 0.144 cm.
+    # last frame when `last` is set.
     icp_reference_spacing_deg: float = 10.0
     icp_reference_spacing_m: float = 0.1
     icp_reference_max_deg: float = 25.0
@@ -128,27 +102,21 @@ class TrackingConfig:
     # Which kept references a frame may align to: "novel", only frames within loop.tau_t
     # frames of it (the paper's timestamp split carried over to the geometric method), or
     # "all": a rig that has turned once then aligns to the first turn's frames, which closes
-    # the loop in tracking but snaps only the last frames onto the first. MEASURED (room3n2,
-    # whole turn, 160x120, mid camera, ATE cm / rotation RMSE deg / last frame deg): all, no
-    # loop closure 0.190 / 0.067 / 0.034; novel, no loop closure 0.191 / 0.074 / 0.117;
-    # novel + loop closure (geometric edge, no BA) 0.132 / 0.023 / 0.015.
+    # the loop in tracking but snaps only the last frames onto the first; loop closure then
+    # spreads the correction over the turn.
     icp_references: str = "novel"
     # The encoder in the geometric method: "absolute" is a prior on T_world_base Rot(axis, s a),
     # "increment" on the last pose times the encoder's turn since the last frame (blind to a
-    # creeping base), "none" only starts from it. All start from the increment. Measured on
-    # room3n2 (n1 + 0.5 % encoder scale + base creep; the encoder alone 0.441 cm / 1.189 deg):
-    # increment 0.067 cm / 0.017 deg, increment without scale estimate 0.067 / 0.017, absolute
-    # 0.077 / 0.016, absolute without scale estimate 0.074 / 0.018: with the adaptive sigmas
-    # none of them holds tracking to the drifting encoder.
+    # creeping base), "none" only starts from it. All start from the increment; with the
+    # adaptive sigmas below none of them holds tracking to a drifting encoder.
     encoder_prior: str = "increment"
     # Estimate the encoder's scale s online from the tracked angles (least squares of tracked
     # against reported turn since the first frame, pulled to 1 by `encoder_scale_weight` rad^2).
     encoder_scale_estimate: bool = True
     encoder_scale_weight: float = 0.01
     # The prior's sigmas follow the RMS of the last `window` frames' distance between tracked
-    # pose and prior, between these floors and prior_sigma_* (gs_core/encoder_model.py).
-    # Measured, whole turn: room3 (exact encoder) 0.051 -> 0.017 cm, 0.0117 -> 0.0078 deg with
-    # it; room3n1 0.052 cm either way, office3n1 0.136 cm either way.
+    # pose and prior, between these floors and prior_sigma_* (gs_core/encoder_model.py): an
+    # exact encoder is then trusted as much as it deserves, a noisy one no more.
     encoder_sigma_adaptive: bool = True
     encoder_sigma_window: int = 20
     encoder_sigma_floor_translation: float = 0.0001   # m
@@ -178,23 +146,18 @@ class MappingConfig:
     lambda_side: float = 0.5              # paper: lambda, weight of the up/down cameras (0.4 real)
     ssim_weight: float = 0.2              # L_m = 0.8 L1(colour) + 0.2 D-SSIM + 2 L1(depth)
     depth_weight: float = 2.0
-    # Measured on room3, 320x240, 40 frames, forgetting_render "all", keyframe PSNR / depth L1:
-    # (means 1e-4, colours 2.5e-3) 31.9 dB / 0.29 cm; (2e-4, 5e-3) 33.0 / 0.25;
-    # (2e-4, 1e-2) 32.6 / 0.26; (5e-4, 5e-3) 32.2 / 0.26; log-scale step 1e-3 instead: 32.0 / 0.31.
+    # Adam steps of the mapping (the best pair of a sweep on room3).
     lr_means: float = 2e-4
     lr_colors: float = 5e-3
     lr_opacity: float = 5e-2
     # Log-scale step. Splats start two pixels wide (densify.subsample) and must shrink where
-    # the texture is finer; measured on room3, first 30 frames (forgetting_render "novel"),
-    # keyframe PSNR: 1e-3 -> 32.0 dB, 1e-2 -> 33.4 dB, 2e-2 (with lr_colors 5e-3) -> 33.4 dB.
+    # the texture is finer.
     lr_scales: float = 1e-2
     anti_forgetting: bool = True          # one keyframe and one rand-list frame not overlapping
     # Where an anti-forgetting view holds history and novel Gaussians, only the novel ones are
     # used: "novel" renders only them (the paper's wording), "all" renders the whole map and
     # updates only them. Rendered alone, novel Gaussians are trained to stand in for the history
-    # ones behind and around them and turn into floaters over old views. Measured on room3,
-    # 320x240, 70 frames, no loop: keyframe PSNR 27.9 -> 32.0 dB, depth L1 3.90 -> 0.35 cm
-    # (frames 0-25: 17-26 dB -> 29-34 dB), same ATE (0.170 cm).
+    # ones behind and around them and turn into floaters over old views.
     forgetting_render: str = "all"
     overlap_threshold: float = 0.2        # fraction of pixels of one view that reproject into another
     # Which stored views each frame revisits against forgetting (gs_core/refinement.py):
@@ -209,10 +172,8 @@ class MappingConfig:
     revisit_updates: str = "all"
     # How many of a frame's other targets (the overlapping keyframe, the revisits) join each
     # mapping iteration beside the frame itself, taken in turn; 0: all of them, every
-    # iteration (the paper's schedule). Measured, 320x240, first 40 frames, end-of-scan
-    # refinement 400 steps, keyframe PSNR: room3 35.18 (0) -> 34.87 dB (1), office3 33.63 ->
-    # 33.23 dB, for half the mapping renders (1.4-2.1x less mapping time, loaded machine);
-    # with densify.detail_gradient 0.1 beside it 35.71 and 34.87 dB.
+    # iteration (the paper's schedule). One costs a few tenths of a dB for half the mapping
+    # renders, which densify.detail_gradient more than wins back.
     targets_per_iteration: int = 1
     # Map refinement (stalest first, one stored frame per step): steps after every frame
     # (a fixed count keeps a replay deterministic), and at the end of a scan (`rigsplat run`,
@@ -222,11 +183,7 @@ class MappingConfig:
     refine_end_iterations: int = 800
     # The end-of-scan refinement's step sizes fall geometrically to this fraction of the
     # mapping ones as its budget (steps or seconds, whichever is nearer) is spent; 1 keeps
-    # them constant. Measured on room3's whole turn, 320x240, from one saved state
-    # (keyframe PSNR / other views / SSIM): constant, 400 steps 36.70 / 36.08 dB / 0.973;
-    # 400 steps to 0.3x 37.16 / 36.48 / 0.976, 0.1x 37.13, 0.03x 37.06; 800 steps to 0.1x
-    # 37.32 / 36.54 / 0.977 (50 s on 2 cores); 1200 steps 37.46 (74 s: over the 60 s bound).
-    # With constant steps, more than 400 had lowered PSNR again.
+    # them constant (with constant steps, more refinement lowered PSNR again).
     refine_end_lr_final: float = 0.1
     prune_every: int = 5
     min_opacity: float = 0.005
@@ -239,21 +196,15 @@ class DensifyConfig:
     depth_error_factor: float = 50.0      # ... or where the observation is nearer by > 50 x median error
     subsample: int = 2                    # back-project every n-th pixel (radius grows to match)
     # Where the colour changes by more than this per pixel (0..1), every pixel, one pixel wide
-    # (0: off, the paper's uniform grid; mapping.sample_grids). Measured with
-    # mapping.targets_per_iteration 1, first 40 frames, keyframe PSNR: room3 34.87 (off) ->
-    # 35.71 dB, office3 33.23 -> 34.87 dB (SSIM 0.962 -> 0.971, depth L1 0.21 -> 0.18 cm);
-    # office3's whole turn (all targets every iteration): 256k -> 384k Gaussians.
+    # (0: off, the paper's uniform grid; mapping.sample_grids): fine texture gets splats of
+    # its own size.
     detail_gradient: float = 0.1
     # Residual densification, once at the start of the end-of-scan refinement: where a
     # stored view's render misses the colour by more than this (mean absolute over the
     # channels, 0..1) on a surface the map already has (silhouette > 0.9, depth within
     # `residual_depth_tolerance` of the observed), one-pixel splats are back-projected there
-    # (0: off), at most `residual_max_fraction` of the map's size in all. Off by default:
-    # measured on office3's whole turn, 320x240, from one saved state, 800 refinement steps
-    # (keyframe PSNR / other views): off 35.81 / 34.27 dB; 0.05 35.96 / 34.33; 0.1 35.99 /
-    # 34.35, each adding the 30 % the bound allows (389k -> 506k Gaussians, past the 500k a
-    # turn the map may hold), and 0.05's 800 steps took 19 % longer: texture finer than the
-    # splats is not what holds office3 below 37 dB.
+    # (0: off), at most `residual_max_fraction` of the map's size in all. Off by default: it
+    # gains a tenth of a dB for 30 % more Gaussians.
     residual_threshold: float = 0.0
     residual_depth_tolerance: float = 0.05
     residual_max_fraction: float = 0.3
@@ -289,7 +240,7 @@ class LoopConfig:
     edge_reference_spacing_deg: float = 10.0   # the loop server keeps a frame every this many degrees
     # A loop edge within this many loop sigmas of the odometry (translation and rotation) has
     # nothing to correct: closing it would only add the edge's and the bundle adjustment's
-    # noise (measured on a drift-free turn: 0.49 -> 1.23 mm). 0 closes every loop.
+    # noise. 0 closes every loop.
     min_correction_sigmas: float = 0.5
     odometry_sigma_rotation: float = 0.002     # rad, per odometry edge
     odometry_sigma_translation: float = 0.002  # m
@@ -303,30 +254,22 @@ class LoopConfig:
     refine_iterations: int = 0
     refine_views: str = "moved"
     refine_moved_m: float = 0.0005
-    # Bin-wise pose refinement against the map, then a last pose graph (the paper). MEASURED
-    # (room3n2, 160x120, novel references, geometric edge): with it 0.169 cm / 0.123 deg /
-    # 27.57 dB keyframe PSNR, without 0.132 cm / 0.023 deg / 27.92 dB (no loop: 0.191 /
-    # 0.074 / 27.87): rendering the middle camera against the map measures a pose less well
-    # than the geometric edge and odometry it then overrides, so it is off by default.
+    # Bin-wise pose refinement against the map, then a last pose graph (the paper). Off by
+    # default: rendering the middle camera against the map measures a pose less well than the
+    # geometric edge and the odometry it would override.
     bundle_adjustment: bool = False
     bin_size: int = 5                     # N: frames per bin, optimised as one batch
-    # Coarse to fine: per level the resolution and the most iterations of the bin's Adam.
-    # MEASURED (room n2 320x240, loop 108-0, 44 stored frames, 2 loaded cores): [10, 5] BA
-    # 16.6 s, ATE 0.49 -> 1.23 mm; [5, 3] 14.1 s, 1.23 mm; the per-frame BA before, at
-    # [0.5, 1.0] x [10, 10], 37 s, 2.88 mm. A render costs ~25 ms even at 80x60.
+    # Coarse to fine: per level the resolution and the most iterations of the bin's Adam (a
+    # render costs about 25 ms even at 80x60, so few and small).
     bundle_scales: list[float] = field(default_factory=lambda: [0.25, 0.5])
     bundle_iterations: list[int] = field(default_factory=lambda: [5, 3])
     # The bin's neighbours held to the pose graph's relative poses (odometry sigmas), weighted
     # like tracking.prior_weight; 0 is the paper's bare sum of per-frame losses, which under a
-    # fixed map separates per frame (bin_size then only sets the shared stopping). MEASURED
-    # (80x60 n2 turn, 0.05 deg/frame yaw drift injected, F_j 1.12 deg off): 0 -> F_j
-    # 0.24 deg / 6.8 mm, last pose graph 42 -> 11; 0.001 -> 0.26 deg / 6.7 mm, 25 -> 6.
+    # fixed map separates per frame (bin_size then only sets the shared stopping).
     bundle_odometry_weight: float = 0.001
     # What BA's poses are pulled to, weighted as tracking's encoder prior: "pose_graph" (the
     # corrected pose BA starts from), "encoder" (the encoder pose, as tracking; the paper's
-    # BA names none) or "none". MEASURED, same turn: pose_graph 0.26 deg / 6.7 mm (last pose
-    # graph 25 -> 6); none 0.24 deg / 7.4 mm (139 -> 25); encoder 0.45 deg / 6.4 mm (218 ->
-    # 28: a 0.5 % encoder scale error puts its drift back). Pose graph alone: 0.29 deg / 6.9 mm.
+    # BA names none) or "none". The encoder puts an encoder's scale error back.
     bundle_prior: str = "pose_graph"
     # The last pose graph holds the adjusted poses with these sigmas (the paper fixes them;
     # 1e-6 gave the same F_j error as 2e-4 on the turn above, with bundle_prior none).

@@ -17,7 +17,6 @@ from rclpy.action import ActionServer
 
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.loop import LoopCloser
-from gs_core.loop.plausibility import implausible_correction
 from gs_core.pipeline import LoopServer, frame_views, pick_device
 from gs_core.rig import Rig
 from rigsplat.node_base import SlamNode
@@ -133,17 +132,9 @@ class GsLoop(SlamNode):
         return result
 
     def _on_applied(self, data: bytes) -> None:
-        try:
-            result = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
-        except rosmsg.MessageError as exc:
-            self.drop(exc.reason, f"loop closure: {exc}")
-            return
-        known = {i: T for i, T in result.poses.items() if i in self.server.poses}
-        why = implausible_correction(known, self.server.poses) if known else None
-        if why is not None:
-            self.drop("implausible_loop", f"applied loop closure ignored: {why}")
-            return
-        self.server.applied(result)
+        result = self.vetted_loop_closure(data, self.server.poses)
+        if result is not None:
+            self.server.applied(result)
 
 
 def main(args=None) -> int:

@@ -45,12 +45,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.durable import check_writable, remove_partials
 from gs_core.coverage import next_to_map
-from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
+from gs_core.loop.plausibility import CorrectionLimits
 from gs_core.frames import sequence_mismatch
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.outputs import write_map_outputs
@@ -254,21 +252,10 @@ class GsMapper(MapperServices, SlamNode):
         self._acknowledge(last, rosmsg.stamp_to_ns(self.builder.timestamps[last]))
 
     def _on_proposal(self, data: bytes) -> None:
-        try:
-            proposal = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
-        except rosmsg.MessageError as exc:
-            self.drop(exc.reason, f"loop closure: {exc}")
-            return
-        if not proposal.accepted:
-            return
         limits = CorrectionLimits(float(self.params["max_loop_correction_m"]),
                                   float(self.params["max_loop_correction_deg"]))
-        why = implausible_correction(proposal.poses, self.builder.poses, limits)
-        if why is None and proposal.loop_edge is not None:
-            why = implausible_correction({0: proposal.loop_edge.T_ij}, {0: np.eye(4)},
-                                         CorrectionLimits(100.0, 180.0, 100.0))
-        if why is not None:
-            self.drop("implausible_loop", f"loop closure {proposal.partner}-{proposal.frame} refused: {why}")
+        proposal = self.vetted_loop_closure(data, self.builder.poses, limits, strict=True)
+        if proposal is None:
             return
         result = self.builder.apply_loop(proposal)
         self.counts["loops_applied"] += 1
@@ -282,6 +269,11 @@ class GsMapper(MapperServices, SlamNode):
                                f"{1000 * result.correction_m:.1f} mm")
 
     def _on_resync(self, data: bytes) -> None:
+        try:
+            rosmsg.deserialize(data, names.STRING_TYPE)        # who asks; what does not decode is no request
+        except Exception as exc:         # rosbags raises several types on bad CDR
+            self.drop("undecodable", f"map resync request: {type(exc).__name__}: {exc}")
+            return
         if self.builder is None:
             return
         # A snapshot is the whole map: one per request would let any process flood the domain.

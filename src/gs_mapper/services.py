@@ -160,6 +160,6 @@ class MapperServices:
         rgb = (out.color.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
         stamp, frame_id = self.now_ns(), self.frame_id(names.camera_frame(name))
         response.color = to_rclpy(rosmsg.color_image(rgb, stamp, frame_id))
-        response.depth = to_rclpy(rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id))
+        response.depth = to_rclpy(rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id, "32FC1"))
         response.success, response.message = True, f"{name}, {len(self.builder.map)} Gaussians"
         return response

@@ -48,7 +48,6 @@ from gs_core.durable import atomic_write_text
 from gs_core.keyframes import KeyframeDatabase
 from gs_core.live import LIVE, LiveTracker
 from gs_core.lockstep import LockstepGate
-from gs_core.loop.plausibility import implausible_correction
 from gs_core.odometry import MapOdometry
 from gs_core.pipeline import FrameRejected, FrameTracker, pick_device
 from gs_core.rig import Rig
@@ -502,18 +501,10 @@ class GsTracker(SlamNode):
             self._apply_loop(data)
 
     def _apply_loop(self, data: bytes) -> None:
-        try:
-            accepted, poses = rosmsg_map.loop_closure_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
-        except rosmsg.MessageError as exc:
-            self.drop(exc.reason, f"loop closure: {exc}")
+        result = self.vetted_loop_closure(data, self.odometry.poses)
+        if result is None or not self.odometry.known(result.poses) or self.odometry.last_index is None:
             return
-        known = self.odometry.known(poses)
-        if not accepted or not known or self.odometry.last_index is None:
-            return
-        why = implausible_correction({i: poses[i] for i in known}, self.odometry.poses)
-        if why is not None:
-            self.drop("implausible_loop", f"loop closure not applied: {why}")
-            return
+        poses = result.poses
         # Loop corrections go into map -> odom, so odom -> rig_base does not jump (REP-105).
         correction = self.odometry.correct(poses)
         self.live.correct(self.odometry.poses)

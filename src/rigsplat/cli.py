@@ -194,6 +194,14 @@ INPUT_ARGUMENTS = ("sequence", "calibration", "topics", "config", "params", "tum
                    "keyframes")
 
 
+def _psnr_summary(summary: dict) -> str:
+    """The views' PSNR as the summary lines of `run` and `launch` show it."""
+    def decibels(value) -> str:
+        return f"{value:.2f} dB" if isinstance(value, (int, float)) else "none scored"
+    return "PSNR: " + ", ".join(f"{label} {decibels(summary.get(key, {}).get('psnr_db'))}"
+                                for label, key in (("keyframes", "keyframe"), ("other views", "non_keyframe")))
+
+
 def _clear_output(args, path: Path, *inputs: Path | None) -> None:
     """Refuse an output that holds anything (old and new files would mix) unless --overwrite,
     which removes it first, but never an output that is, holds or lies inside an input (the
@@ -346,9 +354,7 @@ def cmd_run(args) -> int:
           f"s/frame")
     if mid:
         print(f"ATE (mid camera, first pose known): {mid['rmse_m'] * 100:.3f} cm")
-    psnr = {kind: summary[kind]["psnr_db"] for kind in ("keyframe", "non_keyframe")}
-    print("PSNR: " + ", ".join(f"{kind} views {value:.2f} dB" for kind, value in psnr.items() if value is not None)
-          + f"; outputs in {args.out}")
+    print(f"{_psnr_summary(summary)}; outputs in {args.out}")
     return 0
 
 
@@ -387,7 +393,7 @@ def cmd_launch(args) -> int:
         args.command_parser.error("--calibration and --topics are for --bag and --live")
     if args.live and args.transport == "udp":
         args.command_parser.error("--transport udp is the loopback profile; for a live rig on several hosts see "
-                                  "the README, \"Running the mapper on a second machine\"")
+                                  "docs/slam_nodes.md, \"Running the mapper on a second machine\"")
     domain_id = args.domain_id          # given, or $ROS_DOMAIN_ID
     if domain_id is None and args.live:          # ROS's default, where a robot's camera drivers are
         domain_id = 0
@@ -443,7 +449,7 @@ def cmd_launch(args) -> int:
         summary = metrics["views"]["summary"]
         if result["ate_cm_mid_first_pose_known"] is not None:
             print(f"ATE (mid camera, first pose known): {result['ate_cm_mid_first_pose_known']:.3f} cm")
-        print(f"PSNR keyframes {summary['keyframe']['psnr_db']}, others {summary['non_keyframe']['psnr_db']} dB")
+        print(_psnr_summary(summary))
         result["live"] = live_report(source, args.out, result)
         metrics["live"] = result["live"]
         write_metrics_json(args.out / "metrics.json", metrics)

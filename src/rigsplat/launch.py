@@ -155,10 +155,12 @@ def watch_notice(env: dict[str, str]) -> str:
     """Which domain the run is on and the environment a viewer needs to see it: a private domain
     no one is told of cannot be watched, and a viewer finds nodes on the loopback profile
     only with the same profile."""
-    names = ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+    # FASTRTPS_: the name the wheels' Fast DDS 2.14 reads (FASTDDS_ is only read from 3.0 on).
+    names = ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE")
     settings = " ".join(f"{name}={env[name]}" for name in names if env.get(name))
     return (f"the nodes are on ROS_DOMAIN_ID {env.get('ROS_DOMAIN_ID', '0')}; to watch them (RViz, Foxglove "
-            f"bridge, ros2 topic), start the viewer with: {settings}")
+            f"bridge, ros2 topic), start the viewer with: {settings} (fixed frame 'map'; /slam/path, "
+            f"/map/cloud, /tf)")
 
 
 def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, params_file: str | None = None,
@@ -185,6 +187,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     lifecycle: lifecycle nodes, configured and activated by the launcher (see the module).
     node_log_level: every node's own logger at that level (node_command).
     A run that cannot go on raises LaunchError."""
+    from rclpy.executors import ExternalShutdownException
     if namespace:
         namespace = namespaced(namespace)
     out = Path(out)
@@ -296,7 +299,9 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
             watcher.bring_up(["rig_driver"], processes, out, ("configure", "activate"))
         try:
             acked = watcher.follow(processes, expected_frames, progress, started + timeout_s, restart, on_progress)
-        except KeyboardInterrupt:     # Ctrl-C: stop (the nodes save what they have), no optimisation
+        # Ctrl-C: stop (the nodes save what they have), no optimisation. rclpy's own SIGINT
+        # handler may get there first and end the spin with ExternalShutdownException.
+        except (KeyboardInterrupt, ExternalShutdownException):
             acked, optimise_at_end = watcher.acked, False
         if optimise_at_end:
             loops = watcher.optimise(processes, restart, deadline=started + timeout_s)

@@ -10,6 +10,7 @@ import json
 import time
 from collections import Counter, deque
 
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.client import Client
 from rclpy.clock import Clock, ClockType
@@ -25,6 +26,8 @@ from rclpy.timer import Timer
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.config import ConfigError, SlamConfig
 from gs_core.durable import atomic_write_text
+from gs_core.loop import LoopClosureResult
+from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import MapGap, MapReplica
 from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
 from gs_core.threads import CoreShare, apply_threads
@@ -541,6 +544,30 @@ class SlamNode(CountingNode):
         except Exception as exc:          # a message rosbags cannot decode at all
             self.drop("undecodable", str(exc))
         return None
+
+    def vetted_loop_closure(self, data: bytes, reference: dict, limits: CorrectionLimits = CorrectionLimits(),
+                            strict: bool = False) -> LoopClosureResult | None:
+        """A LoopClosure message as a result this node may apply, held to `reference` (the
+        poses it has, by index): None, counted, where it does not decode or would move a frame
+        further than a drift can (gs_core.loop.plausibility); None, uncounted, where the loop
+        was refused upstream. strict: every frame it names must be in `reference` (the map's
+        owner); else the frames this node does not have are left out of the check."""
+        try:
+            result = rosmsg_map.loop_result_from_msg(rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE))
+        except rosmsg.MessageError as exc:
+            self.drop(exc.reason, f"loop closure: {exc}")
+            return None
+        if not result.accepted:
+            return None
+        poses = result.poses if strict else {i: T for i, T in result.poses.items() if i in reference}
+        why = implausible_correction(poses, reference, limits) if poses or strict else None
+        if why is None and result.loop_edge is not None:      # an edge past any room is no edge
+            why = implausible_correction({0: result.loop_edge.T_ij}, {0: np.eye(4)},
+                                         CorrectionLimits(100.0, 180.0, 100.0))
+        if why is not None:
+            self.drop("implausible_loop", f"loop closure {result.partner}-{result.frame} refused: {why}")
+            return None
+        return result
 
     def keep_replica(self, device, on_update=None) -> MapReplica:
         """Follow the mapper's /map/updates into a replica; a missed update asks for a resync.

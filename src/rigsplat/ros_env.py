@@ -115,7 +115,7 @@ def exposure_notice(env: dict[str, str]) -> str:
     return (f"DDS exposure: ROS_DOMAIN_ID {domain}, profile {profile or '(Fast DDS defaults)'}; {where}. "
             f"Anyone who reaches it on domain {domain} can publish on every topic the nodes subscribe to "
             f"and call their services and actions: DDS here has no authentication (SROS2 needs a Fast DDS "
-            f"built with security, which the wheels' is not; see the README).")
+            f"built with security, which the wheels' is not; see docs/setup.md).")
 
 
 # --- private domain ids ------------------------------------------------------------------------
