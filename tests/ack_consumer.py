@@ -1,9 +1,10 @@
 """A lockstep consumer for tests: acknowledges the first N frames it sees, then goes quiet.
 
-    python tests/ack_consumer.py --ack-first N --out result.json [--duration S]
+    python tests/ack_consumer.py --ack-first N --out result.json [--duration S] [--ack-ahead]
 
 A frame is counted when the middle camera's colour image arrives; the k-th one (0-based)
-is acknowledged (FrameAck stamped with the image's stamp) while k < N.
+is acknowledged (FrameAck stamped with the image's stamp) while k < N. --ack-ahead: at the
+first frame, also an acknowledgement stamped 2^31 s (of a frame not yet played).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ def main() -> int:
     parser.add_argument("--ack-first", type=int, required=True)
     parser.add_argument("--out", required=True)
     parser.add_argument("--duration", type=float, default=15.0)
+    parser.add_argument("--ack-ahead", action="store_true")
     args = parser.parse_args()
     rclpy.init()
     node = rclpy.create_node("ack_consumer")
@@ -32,6 +34,8 @@ def main() -> int:
         index = len(seen)
         stamp = rosmsg.leading_stamp_ns(data)
         seen.append(stamp)
+        if index == 0 and args.ack_ahead:
+            acks.publish(rosmsg.serialize(rosmsg.frame_ack(10 ** 6, (2 ** 31 - 1) * 10 ** 9, "ack_consumer")))
         if index < args.ack_first:
             acks.publish(rosmsg.serialize(rosmsg.frame_ack(index, stamp, "ack_consumer")))
 

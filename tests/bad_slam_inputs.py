@@ -6,7 +6,7 @@ Once the tracker, the mapper and the loop server have subscribed and rig_driver 
 published the calibration: rig frames with a mono8
 colour image and with a depth image one pixel wider than its camera; tracked frames and
 loop closures with NaN poses; map updates whose arrays disagree with their ids. Writes how many of each it sent
-(fuzz_slam_inputs.py sends malformed CDR).
+(fuzz_slam_inputs.py sends malformed CDR). Signed under RIGSPLAT_AUTH_KEY where it has one.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ import numpy as np
 import rclpy
 
 from gs_conversions import names, rosmsg, rosmsg_map
+from gs_conversions.authentication import SIGNED_TYPES, Authenticator
 from gs_core.loop import LoopClosureResult
 from gs_core.map_sync import GaussianBlock, MapDelta
 from gs_conversions.sources import from_path
@@ -52,8 +53,13 @@ def main() -> int:
     print("publishing", flush=True)
     sent = {}
 
+    # An insider: with the run's key (RIGSPLAT_AUTH_KEY) its messages reach the nodes' parsers.
+    auth = Authenticator.from_environment()
+
     def send(kind: str, label: str, message) -> None:
-        pubs[kind].publish(rosmsg.serialize(message))
+        data = rosmsg.serialize(message)
+        typename = message.__msgtype__
+        pubs[kind].publish(auth.sign(typename, data) if typename in SIGNED_TYPES else data)
         sent[label] = sent.get(label, 0) + 1
 
     for _ in range(REPEAT):

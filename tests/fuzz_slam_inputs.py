@@ -6,7 +6,8 @@ Truncated, bit-flipped and oversized CDR on every topic a SLAM node or rig_drive
 to (fuzz_cdr.py), then requests the mapper's services must refuse: paths outside its state
 root, a switched-off reset and load, an unknown camera, NaN and non-unit poses. Run it while
 tracking is under way (a sample frame 0 is then stale). Writes how many mutations went out
-per topic and kind, and what each service answered.
+per topic and kind, and what each service answered. Signed under RIGSPLAT_AUTH_KEY where it
+has one (an insider's garbage, which reaches the parsers).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from rclpy.duration import Duration
 
 import fuzz_cdr          # beside this script
 from gs_conversions import rosmsg
+from gs_conversions.authentication import SIGNED_TYPES, TAG_BYTES, Authenticator
 from gs_conversions.sources import from_path
 from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, to_rclpy
 
@@ -47,13 +49,16 @@ def main() -> int:
 def fuzz(node, frame, rig) -> dict[str, int]:
     """Every mutation of every sample, on its topic; returns how many went out per topic and kind."""
     rng = np.random.default_rng(7)
+    auth = Authenticator.from_environment()
     counts: dict[str, int] = {}
     for name, (topic, typename, data) in fuzz_cdr.samples(frame, rig).items():
         qos = LATCHED_QOS if name == "calibration" else RELIABLE_QOS
         publisher = node.create_publisher(message_type(typename), topic, qos)
         wait_for_readers(node, publisher, topic)
         for kind, payload in fuzz_cdr.mutations(data, typename, rig, rng):
-            publisher.publish(payload)
+            # An insider (the run's key, where it has one): the mutation reaches the parser.
+            signed = typename in SIGNED_TYPES and len(payload) > TAG_BYTES + 4
+            publisher.publish(auth.sign(typename, payload) if signed else payload)
             counts[f"{name}/{kind}"] = counts.get(f"{name}/{kind}", 0) + 1
             time.sleep(0.05)
         # Destroyed with samples unacknowledged, a reliable writer takes them back from a busy

@@ -43,6 +43,28 @@ def test_a_replica_follows_additions_changes_removals_and_moves():
     assert replica.version == publisher.version == 2
 
 
+def test_a_map_taken_from_the_replica_is_left_whole_by_the_next_delta():
+    """A tracker renders the map it took while its executor applies the next update: that
+    map keeps its size and values (a half-applied delta had grown means and not colours)."""
+    owner, publisher, replica = GaussianMap(), MapPublisher(), MapReplica()
+    _add(owner, 40, frame=0, seed=0)
+    replica.apply(publisher.delta(owner))
+    taken = replica.map
+    before = {name: getattr(taken, name).detach().clone() for name in ("ids", "means", "colors", "anchor_frame")}
+    with torch.no_grad():
+        owner.colors[:5] += 0.1
+    owner.keep(torch.arange(len(owner)) % 5 != 0)
+    _add(owner, 15, frame=1, seed=1)
+    owner.correct_anchor_frames({0: np.eye(4)}, {0: make_transform(np.eye(3), np.array([0.1, 0.0, 0.0]))})
+    replica.apply(publisher.delta(owner))
+    assert_same(replica, owner)
+    assert replica.map is not taken
+    for name, values in before.items():
+        assert torch.equal(getattr(taken, name).detach(), values), name
+    assert len({len(getattr(taken, name)) for name in ("means", "log_scales", "colors", "opacity_logits",
+                                                       "anchor_frame", "anchor_time", "ids")}) == 1
+
+
 def test_a_dropped_delta_is_detected_and_a_snapshot_resyncs():
     owner, publisher, replica = GaussianMap(), MapPublisher(), MapReplica()
     _add(owner, 10, frame=0, seed=0)

@@ -40,24 +40,50 @@ def test_a_raising_callback_service_or_timer_is_counted_and_the_node_goes_on(ros
         node.destroy_node()
 
 
-def test_the_first_calibration_is_latched_and_a_rival_or_a_deeply_nested_one_is_refused(ros):
+@pytest.fixture
+def slam_node(ros):
+    """A bare SlamNode, made when the test asks (after it has set the environment)."""
     from rigsplat.node_base import SlamNode
-    ros()
-    node = SlamNode("latch_test", {})
-    try:
-        first, rival = default_rig(64, 48), default_rig(80, 60)
+    made = []
 
-        def send(text: str):
-            node._on_calibration(rosmsg.serialize(rosmsg.string_msg(text)))
-        send(first.to_yaml())
-        send(rival.to_yaml())
-        send("[" * 50_000 + "]" * 50_000)
-        send(first.to_yaml())                        # the same again (a restarted driver): fine
-        assert node.rig.to_yaml() == first.to_yaml()
-        assert node.counts["dropped_calibration_changed"] == 1 and node.counts["dropped_bad_calibration"] == 1
-        assert sum(v for k, v in node.counts.items() if k.startswith("dropped_")) == 2
-    finally:
+    def make(name: str):
+        ros()
+        made.append(SlamNode(name, {}))
+        return made[-1]
+    yield make
+    for node in made:
         node.destroy_node()
+
+
+def _send_calibration(node, text: str) -> None:
+    node._on_calibration(rosmsg.serialize(rosmsg.string_msg(text)))
+
+
+def test_the_first_calibration_is_latched_and_a_rival_or_a_deeply_nested_one_is_refused(slam_node):
+    node = slam_node("latch_test")
+    first, rival = default_rig(64, 48), default_rig(80, 60)
+    _send_calibration(node, first.to_yaml())
+    _send_calibration(node, rival.to_yaml())
+    _send_calibration(node, "[" * 50_000 + "]" * 50_000)
+    _send_calibration(node, first.to_yaml())               # the same again (a restarted driver): fine
+    assert node.rig.to_yaml() == first.to_yaml()
+    assert node.counts["dropped_calibration_changed"] == 1 and node.counts["dropped_bad_calibration"] == 1
+    assert sum(v for k, v in node.counts.items() if k.startswith("dropped_")) == 2
+
+
+def test_with_the_runs_key_a_rival_calibration_latched_first_is_refused_and_the_signed_one_taken(slam_node,
+                                                                                                 monkeypatch):
+    from gs_conversions.authentication import KEY_ENV, Authenticator, new_key
+    key = new_key()
+    monkeypatch.setenv(KEY_ENV, key)
+    node = slam_node("latch_signed_test")
+    ours, rival = default_rig(64, 48), default_rig(80, 60)
+    _send_calibration(node, rival.to_yaml())                               # a peer's, latched before the run
+    _send_calibration(node, Authenticator(bytes.fromhex(new_key())).sign_text(rival.to_yaml()))  # another key's
+    assert node.rig is None
+    _send_calibration(node, Authenticator(bytes.fromhex(key)).sign_text(ours.to_yaml()))        # rig_driver's
+    assert node.rig is not None and node.rig.to_yaml() == ours.to_yaml()
+    assert node.counts["dropped_unauthenticated"] == 2, node.counts
 
 
 @pytest.fixture

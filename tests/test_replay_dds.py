@@ -11,8 +11,9 @@ SAMPLE_BAG = REPO / "bags" / "sample_room3_160x120"
 
 def test_lockstep_play_waits_for_each_acknowledgement(tmp_path):
     out = tmp_path / "consumer.json"
+    # and, at the first frame, an acknowledgement stamped 2^31 s (a frame not yet played: no ack)
     consumer = Process("consumer", [sys.executable, str(REPO / "tests" / "ack_consumer.py"), "--ack-first", "3",
-                                    "--out", str(out), "--duration", "12"], tmp_path)
+                                    "--out", str(out), "--duration", "12", "--ack-ahead"], tmp_path)
     assert consumer.wait_for_log("consumer ready", 20), consumer.log()
     player = Process("player", [sys.executable, "-m", "rigsplat.cli", "bag", "play", str(SAMPLE_BAG), "--lockstep",
                                 "--ack-timeout", "60", "--wait-for-subscribers", "1"], tmp_path)

@@ -1,6 +1,7 @@
 """The node suite over DDS, separate processes on this session's domain: a lockstep replay
 of the sample bag through rig_driver, gs_tracker, gs_mapper and gs_loop."""
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gs_conversions.authentication import KEY_ENV, new_key
 from gs_core.config import SlamConfig
 from gs_core.runner import camera_ate_cm, run_sequence
 from gs_conversions.sources import from_path
@@ -23,6 +25,16 @@ FAST = FAST_SLAM
 @pytest.fixture(scope="module")
 def suite_run(tmp_path_factory, ros_domain_id):
     root = tmp_path_factory.mktemp("suite")
+    # The run's key, shared with the fuzzers below: insiders, whose garbage reaches the parsers
+    # (test_authentication_dds.py has an outsider's).
+    os.environ[KEY_ENV] = new_key()
+    try:
+        yield _suite_run(root, ros_domain_id)
+    finally:
+        os.environ.pop(KEY_ENV, None)
+
+
+def _suite_run(root: Path, ros_domain_id: int):
     config = root / "fast.yaml"
     config.write_text(json.dumps(FAST))        # JSON is YAML
     listener = subprocess.Popen([sys.executable, str(Path(__file__).with_name("other_stack.py")),

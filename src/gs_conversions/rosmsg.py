@@ -23,6 +23,7 @@ from gs_core.geometry import make_transform, quaternion_to_matrix, transform_to_
 from gs_core.image_time import depth_in_color_view, image_times
 from gs_core.rig import MAX_IMAGE_SIDE, CameraModel, Rig
 
+from .authentication import TAG_BYTES
 from .names import (CAMERA_INFO_TYPE, CLOCK_TYPE, DIAGNOSTIC_ARRAY_TYPE, FRAME_ACK_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE,
                     MOTOR_JOINT, ODOMETRY_TYPE, PATH_TYPE, POSE_STAMPED_TYPE, POSE_TYPE, RIG_CAMERA_TYPE, RIG_FRAME,
                     RIG_FRAME_TYPE, STRING_TYPE, TF_MESSAGE_TYPE, TF_STATIC_TOPIC, WORLD_FRAME, RigTopics,
@@ -212,7 +213,13 @@ def string_msg(text: str):
 
 def frame_ack(frame_index: int, stamp_ns: int, consumer: str):
     """stamp_ns: the acknowledged frame's own stamp; lockstep players match acks by it."""
-    return msg_class(FRAME_ACK_TYPE)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer)
+    return msg_class(FRAME_ACK_TYPE)(header=header(stamp_ns, RIG_FRAME), frame_index=frame_index, consumer=consumer,
+                                     auth_tag=unsigned_tag())
+
+
+def unsigned_tag() -> np.ndarray:
+    """The auth_tag field before gs_conversions.authentication signs the serialized message."""
+    return np.zeros(TAG_BYTES, dtype=np.uint8)
 
 
 def diagnostic_status(name: str, values: dict, level: int = 0, message: str = ""):

@@ -10,7 +10,7 @@ from gs_core.map_sync import MAX_GAUSSIANS, MAX_ID, GaussianBlock, MapDelta
 
 from .names import (GAUSSIAN_BLOCK_TYPE, LOOP_CLOSURE_TYPE, MAP_UPDATE_TYPE, POINT_CLOUD2_TYPE, POINT_FIELD_TYPE,
                     TRACKED_FRAME_TYPE, WORLD_FRAME)
-from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg
+from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg, unsigned_tag
 FLOAT32 = 7                            # sensor_msgs/PointField datatypes
 # x y z, rgb packed as a float (RViz's convention), then what a splat viewer needs.
 CLOUD_FIELDS = ("x", "y", "z", "rgb", "opacity", "scale", "anchor_time")
@@ -53,7 +53,7 @@ def map_update(delta: MapDelta, stamp_ns: int, frame_id: str = WORLD_FRAME):
     return msg_class(MAP_UPDATE_TYPE)(header=header(stamp_ns, frame_id), version=delta.version,
                                  base_version=delta.base_version, full=delta.full,
                                  added=gaussian_block(delta.added), changed=gaussian_block(delta.changed),
-                                 removed_ids=delta.removed.astype(np.uint64))
+                                 removed_ids=delta.removed.astype(np.uint64), auth_tag=unsigned_tag())
 
 
 def map_delta_from_msg(msg) -> MapDelta:
@@ -69,7 +69,7 @@ def map_delta_from_msg(msg) -> MapDelta:
 def tracked_frame(rig_frame_msg, T_world_rig: np.ndarray, kind: str | None, stamp_ns: int,
                   frame_id: str = WORLD_FRAME):
     return msg_class(TRACKED_FRAME_TYPE)(header=header(stamp_ns, frame_id), frame=rig_frame_msg,
-                                    pose=pose_msg(T_world_rig), kind=kind or "")
+                                    pose=pose_msg(T_world_rig), kind=kind or "", auth_tag=unsigned_tag())
 
 
 def loop_closure(result: LoopClosureResult, stamp_ns: int, frame_id: str = WORLD_FRAME):
@@ -79,7 +79,7 @@ def loop_closure(result: LoopClosureResult, stamp_ns: int, frame_id: str = WORLD
                                    frame_j=result.frame, relative_pose=pose_msg(edge), accepted=result.accepted,
                                    reason=result.reason, frame_indices=np.asarray(indices, dtype=np.uint64),
                                    poses=[pose_msg(result.poses[i]) for i in indices],
-                                   correction_m=float(result.correction_m))
+                                   correction_m=float(result.correction_m), auth_tag=unsigned_tag())
 
 
 def loop_result_from_msg(msg) -> LoopClosureResult:

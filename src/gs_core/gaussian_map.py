@@ -76,6 +76,21 @@ class GaussianMap:
         # values to float rounding); a mapping frame takes 8-20 steps, the refinement 400.
         return torch.optim.Adam(groups, eps=1e-15, fused=True)
 
+    def shallow_copy(self) -> "GaussianMap":
+        """Another map over the same tensors: adding, removing and set_rows replace tensors,
+        never write into them, so what is done to the copy leaves this map as it was."""
+        copy = GaussianMap.__new__(GaussianMap)
+        copy.__dict__.update(self.__dict__)
+        return copy
+
+    def set_rows(self, rows: torch.Tensor, values: Mapping[str, torch.Tensor]) -> None:
+        """Give the Gaussians at `rows` these values (parameters by name, anchor_frame,
+        anchor_time), each into a new tensor (see shallow_copy)."""
+        for name, value in values.items():
+            old = getattr(self, name)
+            new = old.detach().index_put((rows,), torch.as_tensor(value).to(old.device, old.dtype))
+            setattr(self, name, torch.nn.Parameter(new) if name in PARAMETER_NAMES else new)
+
     # --- adding and removing ------------------------------------------------------------
     def append(self, means: torch.Tensor, log_scales: torch.Tensor, colors: torch.Tensor,
                opacity_logits: torch.Tensor, anchor_frame: int | torch.Tensor,

@@ -18,6 +18,7 @@ import torch
 from .gaussian_map import GaussianMap
 
 FIELDS = ("ids", "means", "log_scales", "colors", "opacity_logits", "anchor_frame", "anchor_time")
+ROW_FIELDS = FIELDS[1:]              # what a changed Gaussian gets, by its id
 # What a map of a room can hold. A delta or snapshot beyond these (from a bug or from anyone
 # on the domain) is refused rather than let a replica allocate or render it.
 MAX_GAUSSIANS = 1_000_000
@@ -150,38 +151,35 @@ class MapReplica:
         for block in (delta.added, delta.changed):
             block.check()
         if delta.full:
-            self.map = GaussianMap(self.map.device)
-            self._append(delta.added)
-            self.version = delta.version
+            gmap = GaussianMap(self.map.device)
+            self._append(gmap, delta.added)
+            self.map, self.version = gmap, delta.version
             return
         if (self.version or 0) != delta.base_version:
             self.gaps += 1
             raise MapGap(f"map delta {delta.base_version} -> {delta.version} does not follow version "
                          f"{self.version}")
+        # On a copy, swapped in whole: a thread rendering the replica (a tracker's) holds the
+        # map it took, never one half updated (means grown, colours not yet).
+        gmap = self.map.shallow_copy()
         if len(delta.removed):
-            keep = ~torch.as_tensor(np.isin(self.map.ids.cpu().numpy(), delta.removed))
-            self.map.keep(keep.to(self.map.device))
+            gmap.keep(~torch.as_tensor(np.isin(gmap.ids.cpu().numpy(), delta.removed)).to(gmap.device))
         if len(delta.changed):
-            ids = self.map.ids.cpu().numpy()
+            ids = gmap.ids.cpu().numpy()
             rows = np.searchsorted(ids, delta.changed.ids)
             if (rows >= len(ids)).any() or (ids[np.minimum(rows, len(ids) - 1)] != delta.changed.ids).any():
                 self.gaps += 1
                 raise MapGap("a changed Gaussian is not in the replica")
-            index = torch.as_tensor(rows, device=self.map.device)
-            with torch.no_grad():
-                for name in ("means", "log_scales", "colors", "opacity_logits"):
-                    getattr(self.map, name)[index] = torch.as_tensor(getattr(delta.changed, name)).to(
-                        self.map.device, self.map.dtype)
-                self.map.anchor_frame[index] = torch.as_tensor(delta.changed.anchor_frame).to(self.map.device)
-                self.map.anchor_time[index] = torch.as_tensor(delta.changed.anchor_time).to(self.map.device)
-        self._append(delta.added)
-        self.version = delta.version
+            gmap.set_rows(torch.as_tensor(rows, device=gmap.device),
+                          {name: getattr(delta.changed, name) for name in ROW_FIELDS})
+        self._append(gmap, delta.added)
+        self.map, self.version = gmap, delta.version
 
-    def _append(self, block: GaussianBlock) -> None:
-        block.check()
+    @staticmethod
+    def _append(gmap: GaussianMap, block: GaussianBlock) -> None:
         if not len(block):
             return
-        self.map.append(torch.as_tensor(block.means), torch.as_tensor(block.log_scales),
-                        torch.as_tensor(block.colors), torch.as_tensor(block.opacity_logits),
-                        torch.as_tensor(block.anchor_frame), torch.as_tensor(block.anchor_time),
-                        ids=torch.as_tensor(block.ids))
+        gmap.append(torch.as_tensor(block.means), torch.as_tensor(block.log_scales),
+                    torch.as_tensor(block.colors), torch.as_tensor(block.opacity_logits),
+                    torch.as_tensor(block.anchor_frame), torch.as_tensor(block.anchor_time),
+                    ids=torch.as_tensor(block.ids))

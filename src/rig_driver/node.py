@@ -98,6 +98,8 @@ class RigDriver(LiveInputs, CountingNode):
         p = self.params
         for topic, message in rosmsg.rig_description(rig, self.now_ns(), self.topics, p["head_frame"],
                                                      p["frame_prefix"]):
+            if topic == self.topics.calibration:          # the SLAM nodes take only a signed one
+                message = rosmsg.string_msg(self.auth.sign_text(message.data))
             self._latched[topic].publish(rosmsg.serialize(message))
 
     def _publish_frame(self, frame: RigFrameData, rig: Rig) -> None:

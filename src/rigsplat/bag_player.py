@@ -40,6 +40,8 @@ class BagPlayer(CountingNode):
         # Raw and compressed (image_transport) image topics alike: what discovery must reach first.
         self._image_topics = [topic for topic, (typename, _) in self.bag.topic_summary().items()
                               if typename in (names.IMAGE_TYPE, COMPRESSED_IMAGE_TYPE)]
+        self._calibration_topics = {topic for topic, (typename, _) in self.bag.topic_summary().items()
+                                    if topic.endswith(LATCHED_TOPICS_SUFFIXES) and typename == names.STRING_TYPE}
         for topic, (typename, _) in self.bag.topic_summary().items():
             latched = topic == names.TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES)
             self._topic_publishers[topic] = self.create_publisher(message_type(typename), topic,
@@ -56,7 +58,16 @@ class BagPlayer(CountingNode):
         self._thread.start()
 
     def _on_ack(self, data: bytes) -> None:
-        self.pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).header))
+        if not self.pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).header)):
+            self.drop("ack_of_unsent_frame", "an acknowledgement of a frame not yet played")
+
+    def _vouched(self, topic: str, data: bytes) -> bytes:
+        """A recorded calibration signed under this player's key (a node with a key takes no
+        other); the rest as recorded."""
+        if not (self.auth.enabled and topic in self._calibration_topics):
+            return data
+        text = rosmsg.deserialize(data, names.STRING_TYPE).data
+        return rosmsg.serialize(rosmsg.string_msg(self.auth.sign_text(text)))
 
     def _wait_for_subscribers(self) -> None:
         """Hold the first message until every image topic has that many subscribers: what is
@@ -88,10 +99,11 @@ class BagPlayer(CountingNode):
                     self.pacer.wait_until_due(log_ns * 1e-9)
                     if self._clock_publisher is not None:
                         self._clock_publisher.publish(rosmsg.serialize(rosmsg.clock_msg(log_ns)))
-                    self._topic_publishers[topic].publish(bytes(data))
-                    self.counts["messages"] += 1
                     if topic.endswith("/image_raw") or topic.endswith("/image_rect_raw"):
                         image_stamp = max(image_stamp or 0, self._image_stamp(topic, log_ns, data))
+                        self.pacer.sending(image_stamp)        # an ack of a later frame is no ack
+                    self._topic_publishers[topic].publish(self._vouched(topic, bytes(data)))
+                    self.counts["messages"] += 1
                 if group_start is not None:
                     frame_index = self._end_group(image_stamp, frame_index)
                 if not self.loop:

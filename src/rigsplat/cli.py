@@ -431,6 +431,9 @@ def cmd_launch(args) -> int:
         return 2
     print(f"launch: {result['frames_acknowledged']} frames mapped in {result['wall_s']:.1f} s; "
           f"exit codes {result['exit_codes']}; restarts {result['restarts']}")
+    if result["unauthenticated"]:
+        print(f"launch: {result['unauthenticated']} acknowledgements or loop closures on the domain were not "
+              f"signed by this run's nodes and were not counted (see RIGSPLAT_AUTH_KEY in docs/setup.md)")
     trajectory = args.out / "trajectory.txt"
     if not trajectory.exists():
         print(f"launch: the mapper wrote no trajectory; see the logs in {args.out}")

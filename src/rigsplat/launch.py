@@ -50,6 +50,7 @@ from typing import Any, Callable
 
 from gs_core.state import STATE_FILE
 from gs_conversions import names
+from gs_conversions.authentication import KEY_ENV, Authenticator, AuthKeyError, new_key
 from rigsplat.ros_env import (LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
                               ros_environment, write_peer_profile)
 
@@ -203,6 +204,12 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         prefix["gs_mapper"] = ["ip", "netns", "exec", mapper_netns]
     # Node logs go to files: unbuffered, so a stalled run's log says where it stands.
     env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    # The run's key (gs_conversions.authentication): the user's, to share it, else a new one.
+    env[KEY_ENV] = env.get(KEY_ENV) or new_key()
+    try:
+        Authenticator.from_environment(env)
+    except AuthKeyError as exc:
+        raise LaunchError(str(exc)) from exc
     print(f"launch: {watch_notice(env)}", file=sys.stderr, flush=True)
     exposure = exposure_notice(env)
     if not localhost_only:
@@ -332,7 +339,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
             "exit_codes": {name: p.returncode for name, p in processes.items()}, "restarts": restarts,
             "final_optimisation": loops, "final_refinement": refinement,
             "loops_applied": watcher.loops, "counts": counts, "out": str(out),
-            "killed_at_stop": killed, "exposure": exposure}
+            "killed_at_stop": killed, "exposure": exposure, "unauthenticated": watcher.unauthenticated}
 
 
 def node_output_signature(out: Path, name: str) -> tuple:
@@ -404,6 +411,8 @@ class _Watcher:
         self._acked_frames: set[int] = set()
         self.applied = 0
         self.loops: list[dict] = []          # the loop closures the mapper applied
+        self.auth = Authenticator.from_environment(env)
+        self.unauthenticated = 0             # acks and loop closures not from this run's nodes
         # Deep: acks queue up while the launcher is busy (a supervisor hook, an optimise call).
         self.node.create_subscription(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, self._on_ack,
                                       MAP_QOS, raw=True)
@@ -423,6 +432,9 @@ class _Watcher:
     def _on_ack(self, data: bytes) -> None:
         """Progress is the set of frames acknowledged: a repeated, foreign or garbled ack is no progress."""
         from gs_conversions import rosmsg
+        if not self.auth.verify(names.FRAME_ACK_TYPE, data):
+            self.unauthenticated += 1
+            return
         try:
             self._acked_frames.add(int(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).frame_index))
         except Exception:          # noqa: BLE001 - anyone on the domain can publish here
@@ -441,18 +453,23 @@ class _Watcher:
             return
 
     def frames_left(self) -> int:
-        """Frames the tracker took in that are not acknowledged yet, or that the tracker or the
-        mapper report waiting (0 where they have not said)."""
+        """Frames the tracker took in that are not acknowledged yet (less those it failed to
+        track, which no mapper will see), or that the tracker or the mapper report waiting (0
+        where they have not said)."""
         def number(node: str, key: str) -> int:
             try:
                 return int(float(self.node_values.get(node, {}).get(key, 0)))
             except ValueError:
                 return 0
-        unacknowledged = number("gs_tracker", "frames_received") - number("gs_tracker", "frames_not_kept") - self.acked
+        unacknowledged = number("gs_tracker", "frames_received") - number("gs_tracker", "frames_not_kept") \
+            - number("gs_tracker", "frames_failed") - self.acked
         return max(unacknowledged, number("gs_tracker", "frames_waiting") + number("gs_mapper", "frames_waiting"), 0)
 
     def _on_applied(self, data: bytes) -> None:
         from gs_conversions import rosmsg
+        if not self.auth.verify(names.LOOP_CLOSURE_TYPE, data):
+            self.unauthenticated += 1
+            return
         try:
             msg = rosmsg.deserialize(data, names.LOOP_CLOSURE_TYPE)
         except Exception:          # noqa: BLE001 - anyone on the domain can publish here

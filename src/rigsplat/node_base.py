@@ -24,6 +24,7 @@ from rclpy.time_source import TimeSource
 from rclpy.timer import Timer
 
 from gs_conversions import names, rosmsg, rosmsg_map
+from gs_conversions.authentication import KEY_ENV, SIGNED_TYPES, Authenticator, AuthKeyError
 from gs_core.config import ConfigError, SlamConfig
 from gs_core.durable import atomic_write_text
 from gs_core.loop import LoopClosureResult
@@ -33,7 +34,7 @@ from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
 from gs_core.threads import CoreShare, apply_threads
 from rigsplat.health import HealthMonitor
 from rigsplat.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
+from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, class_typename, message_type
 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
@@ -95,6 +96,13 @@ class CountingNode(LifecycleNodeMixin, Node):
             read_only = not self.lifecycle or key == "lifecycle"
             self.declare_parameter(key, values[key], param.descriptor(read_only), ignore_override=True)
         self.params = self._read_parameters()
+        try:
+            self.auth = Authenticator.from_environment()
+        except AuthKeyError as exc:
+            self.destroy_node()
+            raise SystemExit(str(exc)) from exc
+        self.get_logger().info("the suite's messages are signed and checked (RIGSPLAT_AUTH_KEY)" if self.auth.enabled
+                               else f"no {KEY_ENV}: messages from anyone on the domain are taken")
         self.counts: Counter[str] = Counter()
         self._last_logged: dict[str, float] = {}
         self.finished = False
@@ -307,11 +315,17 @@ class CountingNode(LifecycleNodeMixin, Node):
             return guarded(*args)
         if kwargs.get("raw"):
             limit = int(float(self.params["max_message_mb"]) * 2 ** 20)
+            signed = class_typename(msg_type) if self.auth.enabled else None
+            signed = signed if signed in SIGNED_TYPES else None
 
             def bounded(data: bytes):
                 if len(data) > limit:
                     self.drop("oversized", f"{topic}: {len(data)} bytes (max_message_mb "
                                            f"{self.params['max_message_mb']})")
+                    return None
+                if signed is not None and not self.auth.verify(signed, data):
+                    self.drop("unauthenticated", f"{topic}: a message not signed under this run's key "
+                                                 f"({KEY_ENV}); is its publisher one of the suite's?")
                     return None
                 return handle(data)
             subscription = super().create_subscription(msg_type, topic, bounded, qos_profile, **kwargs)
@@ -331,6 +345,14 @@ class CountingNode(LifecycleNodeMixin, Node):
                 publisher.on_activate(None)
         else:
             publisher = super().create_publisher(*args, **kwargs)
+        auth = getattr(self, "auth", None)          # rclpy's own publishers come before it
+        typename = class_typename(args[0] if args else kwargs["msg_type"])
+        if auth is not None and auth.enabled and typename in SIGNED_TYPES:
+            publish = publisher.publish
+
+            def publish_signed(data: bytes) -> None:        # the nodes publish CDR bytes
+                publish(auth.sign(typename, data))
+            publisher.publish = publish_signed
         return self._own(publisher)
 
     def create_service(self, srv_type, srv_name, callback, **kwargs):
@@ -474,14 +496,21 @@ class SlamNode(CountingNode):
 
     def _on_calibration(self, data: bytes) -> None:
         """The first valid calibration is latched: a rig cannot change under a map, and a
-        different one later (from anyone on the domain) is refused and counted."""
+        different one later (from anyone on the domain) is refused and counted. With a key
+        (gs_conversions.authentication), only rig_driver's counts: a rival latched before
+        the run is refused however early it came."""
         if len(data) > MAX_CALIBRATION_BYTES:
             self.drop("bad_calibration", f"{len(data)} bytes (at most {MAX_CALIBRATION_BYTES})")
             return
         try:
-            rig = Rig.from_yaml(rosmsg.deserialize(data, names.STRING_TYPE).data, "calibration topic")
+            text = rosmsg.deserialize(data, names.STRING_TYPE).data
+            rig = Rig.from_yaml(text, "calibration topic")
         except (CalibrationError, ValueError) as exc:
             self.drop("bad_calibration", str(exc))
+            return
+        if not self.auth.verify_text(text):
+            self.drop("unauthenticated", f"a calibration not signed under this run's key ({KEY_ENV}): not from "
+                                         f"this suite's rig_driver; refused")
             return
         if self.rig is not None:
             if rig.to_yaml() != self.rig.to_yaml():

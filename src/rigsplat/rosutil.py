@@ -47,9 +47,14 @@ def message_type(typename: str):
 
 
 def rclpy_typename(message) -> str:
-    """'pkg/msg/Name' of an rclpy message (its class lives in module pkg.msg._name)."""
-    package, kind = type(message).__module__.split(".")[:2]
-    return f"{package}/{kind}/{type(message).__name__}"
+    """'pkg/msg/Name' of an rclpy message."""
+    return class_typename(type(message))
+
+
+def class_typename(cls) -> str:
+    """'pkg/msg/Name' of an rclpy message class (it lives in module pkg.msg._name)."""
+    package, kind = cls.__module__.split(".")[:2]
+    return f"{package}/{kind}/{cls.__name__}"
 
 
 def to_rclpy(message):

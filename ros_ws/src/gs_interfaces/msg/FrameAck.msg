@@ -2,3 +2,4 @@
 std_msgs/Header header            # stamp: the acknowledged frame's own stamp
 uint64 frame_index
 string consumer                   # node name of the acknowledging consumer
+uint8[32] auth_tag                # HMAC-SHA256 of every byte before it (gs_conversions.authentication); zeros unsigned

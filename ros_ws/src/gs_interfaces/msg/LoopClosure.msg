@@ -8,3 +8,4 @@ string reason                     # why not, when refused
 uint64[] frame_indices            # every frame the pose graph moved ...
 geometry_msgs/Pose[] poses        # ... and its corrected pose (map <- rig base)
 float64 correction_m              # how far frame_j moved
+uint8[32] auth_tag                # HMAC-SHA256 of every byte before it (gs_conversions.authentication); zeros unsigned

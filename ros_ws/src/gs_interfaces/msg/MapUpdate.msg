@@ -8,3 +8,4 @@ bool full
 GaussianBlock added
 GaussianBlock changed             # new state of Gaussians that moved (mapping, loop correction)
 uint64[] removed_ids
+uint8[32] auth_tag                # HMAC-SHA256 of every byte before it (gs_conversions.authentication); zeros unsigned
