@@ -1,7 +1,7 @@
 """Real time against offline: the node suite on a bag replayed at its own rate (nothing waits
 for the SLAM), beside `rigsplat run` on the same frames.
 
-    python -m bench.bench_live SEQUENCE_DIR [...] [--fps 3] [--encoder-readings 1] [--save]
+    python -m bench.bench_live SEQUENCE_DIR [...] [--encoder-readings 1] [--save | --check]
 
 Each SEQUENCE_DIR (a `rigsplat sim` folder; stamps 1/fps apart) is converted to a bag with
 `--encoder-readings` motor readings a frame period between the image stamps (none at an
@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import RESULTS_DIR, write_results  # noqa: E402
+from bench.common import RESULTS_DIR, add_check_option, finish, write_results  # noqa: E402
 
 RIGSPLAT = [sys.executable, "-m", "rigsplat.cli"]
 
@@ -57,7 +57,7 @@ def bench_sequence(sequence: Path, work: Path, encoder_readings: int) -> dict:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).resolve().parents[1]).stdout.strip()
     return {
-        "sequence": str(sequence), "commit": commit, "encoder_readings_per_frame": encoder_readings,
+        "sequence": sequence.name, "commit": commit, "encoder_readings_per_frame": encoder_readings,
         "live_poses_ate_cm_mid": live.get("live_ate_cm_mid"),
         "live_poses_worst_cm_mid": live.get("live_max_error_cm_mid"),
         "frames": live.get("source_frames"), "frames_received": live.get("frames_received"),
@@ -86,20 +86,22 @@ def main() -> int:
     parser.add_argument("--encoder-readings", type=int, default=1)
     parser.add_argument("--save", action="store_true", help="write bench/results/live.json")
     parser.add_argument("--merge", action="store_true", help="with --save: keep live.json's rows of other sequences")
+    add_check_option(parser)
     args = parser.parse_args()
     runs = []
     for sequence in args.sequences:
         with tempfile.TemporaryDirectory(prefix="rigsplat-bench-live-") as work:
             runs.append(bench_sequence(sequence, Path(work), args.encoder_readings))
         print(json.dumps(runs[-1]), flush=True)
-    if args.save:
+    if args.save and not args.check:
         if args.merge and (RESULTS_DIR / "live.json").exists():
             names = {run["sequence"] for run in runs}
             kept = [run for run in json.loads((RESULTS_DIR / "live.json").read_text())["runs"]
                     if run["sequence"] not in names]
             runs = kept + runs
-        write_results("live", {"runs": runs})
-    return 0
+    if args.save or args.check:
+        write_results("live", {"runs": runs}, check=args.check)
+    return finish({"runs": runs}, args.check, "live")
 
 
 if __name__ == "__main__":

@@ -55,9 +55,10 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from bench.common import machine_facts
+from bench.common import add_check_option, finish, machine_facts
 
-PROJECT_PACKAGES = ("gs_core", "gs_conversions", "gs_tracker", "gs_mapper", "gs_loop", "rig_driver", "rigsplat")
+PROJECT_PACKAGES = ("gs_core", "gs_conversions", "gs_node", "gs_tracker", "gs_mapper", "gs_loop", "rig_driver",
+                    "rigsplat")
 
 # (region name, "module:Qualified.name"): methods are patched on their class; module functions in
 # every project module that holds them (a name imported with `from .x import f` is a copy).
@@ -650,11 +651,12 @@ def summarise(profiler: Profiler, metrics: dict, wall: float, source_open_s: flo
     }
 
 
-def write(figures: dict, output: Path | None) -> Path:
-    """bench/results/profile.json (bench.common.write_results' layout), or `output`."""
+def write(figures: dict, output: Path | None, check: bool = False) -> Path:
+    """bench/results/profile.json (bench.common.write_results' layout; under --check
+    bench/results/checks/), or `output`."""
     if output is None:
         from bench.common import write_results
-        return write_results("profile", figures)
+        return write_results("profile", figures, check=check)
     payload = {"benchmark": "profile",
                "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                "machine": machine_facts(), **figures}
@@ -678,11 +680,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="a SlamConfig key (mapping.refine_end_iterations=20), repeatable")
     parser.add_argument("--out", help="keep the run's outputs here (default: a temporary folder)")
     parser.add_argument("--output", type=Path, help="the results file (default bench/results/profile.json)")
+    add_check_option(parser)
     args = parser.parse_args(argv)
     figures = {"command": shlex.join(["python", "-m", "bench.bench_profile", *argv]),
                **profile_run(args.sequence, args.size, args.frames or None, args.threads, args.loop,
                              args.overrides, args.config, args.out)}
-    path = write(figures, args.output)
+    path = write(figures, args.output, args.check)
     split = figures["split_s_per_frame"]
     print(f"{figures['source']['frames']} frames, {figures['wall_s']:.1f} s; median s per frame "
           f"{figures['median_s_per_frame']}: " + ", ".join(f"{k} {v['median']:.3f}" for k, v in split.items()
@@ -692,7 +695,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{figures['peak_rss_mb']} MB, {figures['gaussians_end']} Gaussians; wrote {path}")
     if figures["instrumentation"]["missing"]:
         print("not instrumented (not found): " + ", ".join(figures["instrumentation"]["missing"]), file=sys.stderr)
-    return 0
+    return finish(figures, args.check, "profile")
 
 
 if __name__ == "__main__":

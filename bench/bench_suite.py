@@ -70,7 +70,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import RESULTS_DIR, machine_facts
+from bench.common import CHECKS_DIR, RESULTS_DIR, add_check_option, finish, machine_facts
 from gs_core.threads import machine_and_own_cpu_s
 
 REPO = Path(__file__).resolve().parents[1]
@@ -381,7 +381,7 @@ def _offline_torch_threads(config: Path | None) -> int:
 
 def run_suite(bag: Path, folder: Path, config: Path | None, threads: str, competing: bool, domain_id: int | None,
               timeout_s: float) -> dict[str, Any]:
-    from rigsplat.ros_env import claim_domain_id, release_domain_id
+    from gs_node.ros_env import claim_domain_id, release_domain_id
     out = folder / "out"
     domain = claim_domain_id() if domain_id is None else domain_id
     command = [sys.executable, "-m", "rigsplat.cli", "launch", "--bag", str(bag), "--lockstep", "--out", str(out),
@@ -474,7 +474,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", type=Path, default=RESULTS_DIR / "suite.json")
     parser.add_argument("--note", default="", help="how it was run (the machine's other work, the tree), kept in "
                                                    "the results")
+    add_check_option(parser)
     args = parser.parse_args(argv)
+    if args.check and args.output == RESULTS_DIR / "suite.json":
+        args.output = CHECKS_DIR / "suite.json"          # the committed claim stays as it was
     for option, values in (("--node-threads", args.node_threads), ("--offline-threads", args.offline_threads)):
         for value in values:
             if value != "default" and not (value.isdigit() and int(value) > 0):
@@ -548,7 +551,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = write(complete=True)
     print(json.dumps(summary, indent=2))
     print(f"wrote {args.output}")
-    return 0 if all(r.get("returncode") == 0 for r in runs) else 1
+    if not all(r.get("returncode") == 0 for r in runs):
+        return 1
+    return finish(json.loads(args.output.read_text()), args.check, "suite")
 
 
 if __name__ == "__main__":

@@ -51,7 +51,7 @@ def run_subscriber(out: str, expected: int, timeout: float) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image
     from gs_conversions import rosmsg
-    from rigsplat.rosutil import SENSOR_QOS, keep_message_buffers
+    from gs_node.rosutil import SENSOR_QOS, keep_message_buffers
     keep_message_buffers()
     rclpy.init()
     node = rclpy.create_node("transport_sink")
@@ -92,7 +92,7 @@ def run_publisher(frames: int, width: int, height: int, out: str) -> None:
     import rclpy
     from sensor_msgs.msg import Image
     from gs_conversions import rosmsg
-    from rigsplat.rosutil import SENSOR_QOS, keep_message_buffers
+    from gs_node.rosutil import SENSOR_QOS, keep_message_buffers
     keep_message_buffers()
     rclpy.init()
     node = rclpy.create_node("transport_source")
@@ -142,7 +142,7 @@ def measure_once(frames: int, width: int, height: int, profile: str | None, doma
     """One run. profile: "rigsplat", "udp" (rigsplat's without shared memory) or None (Fast
     DDS defaults). Ours run with the nodes' environment (ros_env.ros_environment: the profile,
     discovery range SYSTEM_DEFAULT); the defaults with rmw's LOCALHOST range."""
-    from rigsplat.ros_env import ros_environment
+    from gs_node.ros_env import ros_environment
     base = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
     load = round(os.getloadavg()[0], 2)
     with tempfile.TemporaryDirectory() as tmp:
@@ -221,7 +221,7 @@ def main() -> int:
     if args.role == "source":
         run_publisher(args.frames, width, height, args.out)
         return 0
-    from rigsplat.ros_env import claim_domain_id
+    from gs_node.ros_env import claim_domain_id
     domain = claim_domain_id()          # none a test or another run of this user holds
     other = "udp" if args.profile == "udp" else None
     runs = [measure(args.frames, width, height, profile, domain, args.repeats) for profile in ("rigsplat", other)]

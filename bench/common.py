@@ -141,6 +141,15 @@ def _pose_graph_ms(row: dict) -> list[float]:
             if loop.get("accepted") and "pose_graph" in loop.get("seconds", {})]
 
 
+def _suite(row: dict) -> dict:
+    """bench_suite's summary of the nodes at their first thread setting."""
+    return row["summary"]["by_node_threads"][row["node_threads"][0]]
+
+
+def _first_run(row: dict, kind: str) -> dict:
+    return next((run for run in row.get("runs", []) if run.get("kind") == kind and run.get("returncode") == 0), {})
+
+
 # Timings depend on the machine: they are held to 2-3x the claim, which a run on another
 # machine of the same kind meets and a regression that loses the kernel's speed does not.
 # Trajectory and map figures are held to 1.25x (+ a little) and 1 dB; the encoder-alone
@@ -185,6 +194,45 @@ CLAIMS: dict[str, Claims] = {
         Figure("gaussians", "Gaussians", 0, at_most=(1.25, 0.0)),
         Figure("median_s_per_frame", "s / frame", 2, at_most=(2.0, 0.0)),
     ), same=("size",), command="python -m bench.bench_cameras --cases CASE... --check"),
+    "live": Claims("runs", ("sequence",), (
+        Figure("live_poses_ate_cm_mid", "live poses ATE mid (cm)", 3, at_most=(1.25, 0.02)),
+        Figure("live_poses_worst_cm_mid", "worst live pose (cm)", 3, at_most=(1.5, 0.05)),
+        Figure("frames_tracked_live", "tracked live", 0),
+        Figure("frames_tracked_afterwards", "afterwards", 0),
+        Figure("final_trajectory_frames", "final trajectory frames", 0, at_least=(1.0, 0.0)),
+        Figure("final_ate_cm_mid", "final ATE mid (cm)", 3, at_most=(1.25, 0.02)),
+        Figure("final_rotation_deg", "final rotation (deg)", 3, at_most=(1.25, 0.02)),
+        Figure("final_psnr_db_other", "final PSNR other views (dB)", 1, at_least=(1.0, 1.0)),
+        Figure("offline_ate_cm_mid", "offline ATE mid (cm)", 3),
+        Figure("offline_psnr_db_other", "offline PSNR other views (dB)", 1),
+        Figure("tracker_latency_median_s", "tracker latency median (s)", 2, at_most=(2.0, 0.0)),
+        Figure("live_over_offline_wall", "wall, launch / run", 2, at_most=(1.25, 0.0)),
+        Figure("offline_median_s_per_frame", "offline s / frame", 2, at_most=(2.0, 0.0)),
+    ), command="python -m bench.bench_live SEQUENCE_DIR... --check"),
+    "profile": Claims(None, (), (
+        Figure("median_s_per_frame", "s / frame", 2, at_most=(2.0, 0.0)),
+        Figure("median_s_per_frame_slam", "s / frame of the SLAM alone", 2, at_most=(2.0, 0.0)),
+        Figure("peak_rss_mb", "peak RSS (MB)", 0, at_most=(1.25, 0.0)),
+        Figure("gaussians_end", "Gaussians at the end", 0),
+        Figure("accuracy_ate", "ATE mid (cm)", 3, at_most=(1.25, 0.02),
+               value=lambda row: row["accuracy"]["ate_cm_mid_first_pose_known"]),
+        Figure("accuracy_psnr", "PSNR keyframes (dB)", 1, at_least=(1.0, 1.0),
+               value=lambda row: row["accuracy"]["psnr_db_keyframes"]),
+    ), same=("source",), command="python -m bench.bench_profile --frames 0 --check"),
+    "suite": Claims(None, (), (
+        Figure("offline_wall_s", "rigsplat run (s)", 1, at_most=(2.0, 0.0),
+               value=lambda row: row["summary"]["offline_wall_s"]),
+        Figure("suite_wall_s", "rigsplat launch --lockstep (s)", 1, at_most=(2.0, 0.0),
+               value=lambda row: _suite(row)["suite_wall_s"]),
+        Figure("suite_over_offline", "launch / run", 2, at_most=(1.25, 0.0),
+               value=lambda row: _suite(row)["suite_over_offline"]),
+        Figure("competing_over_suite", "launch beside a competing process / alone", 2, at_most=(1.25, 0.0),
+               value=lambda row: _suite(row).get("competing_over_suite")),
+        Figure("offline_ate", "ATE mid of the run (cm)", 3, at_most=(1.25, 0.02),
+               value=lambda row: _first_run(row, "offline").get("ate_cm_mid_first_pose_known")),
+        Figure("suite_ate", "ATE mid of the launch (cm)", 3, at_most=(1.25, 0.02),
+               value=lambda row: _first_run(row, "suite").get("ate_cm_mid_first_pose_known")),
+    ), same=("bag", "repeats", "node_threads", "offline_threads")),
     "raster": Claims("entries", ("backend", "width", "height", "gaussians"), (
         Figure("fwd_bwd_ms", "fwd+bwd (ms)", 1, at_most=(3.0, 0.0)),
         Figure("fwd_ms", "fwd (ms)", 1, at_most=(3.0, 0.0)),

@@ -31,7 +31,7 @@ def declared(node: str) -> dict:
 
 def render(text: str) -> str:
     """`text` with every marked table rewritten from the declarations."""
-    from rigsplat.parameters import parameter_table
+    from gs_node.parameters import parameter_table
     seen = []
 
     def table(match: re.Match) -> str:

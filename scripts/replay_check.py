@@ -23,7 +23,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from rigsplat.ros_env import claim_domain_id, ros_environment  # noqa: E402
+from gs_node.ros_env import claim_domain_id, ros_environment  # noqa: E402
 
 DEMO_BAG = REPO / "bags" / "sample_room3_160x120"
 
@@ -67,7 +67,7 @@ def receive(expected: int, out: Path, start_player) -> dict:
     import cv2
     import rclpy
     from gs_conversions import names, rosmsg
-    from rigsplat.rosutil import RELIABLE_QOS, message_type
+    from gs_node.rosutil import RELIABLE_QOS, message_type
     rclpy.init()
     node = rclpy.create_node("rigsplat_demo")
     ack_pub = node.create_publisher(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, RELIABLE_QOS)

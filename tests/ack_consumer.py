@@ -15,7 +15,7 @@ import time
 import rclpy
 
 from gs_conversions import names, rosmsg
-from rigsplat.rosutil import RELIABLE_QOS, message_type
+from gs_node.rosutil import RELIABLE_QOS, message_type
 
 
 def main() -> int:

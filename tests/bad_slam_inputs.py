@@ -23,7 +23,7 @@ from gs_conversions.authentication import SIGNED_TYPES, Authenticator
 from gs_core.loop import LoopClosureResult
 from gs_core.map_sync import GaussianBlock, MapDelta
 from gs_conversions.sources import from_path
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
+from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
 
 REPEAT = 3
 

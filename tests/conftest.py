@@ -8,7 +8,7 @@ import tempfile
 import pytest
 import torch
 
-from rigsplat.ros_env import claim_domain_id, release_domain_id, ros_environment
+from gs_node.ros_env import claim_domain_id, release_domain_id, ros_environment
 
 
 def pytest_configure(config):

@@ -23,7 +23,7 @@ import fuzz_cdr          # beside this script
 from gs_conversions import rosmsg
 from gs_conversions.authentication import SIGNED_TYPES, TAG_BYTES, Authenticator
 from gs_conversions.sources import from_path
-from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, to_rclpy
+from gs_node.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, to_rclpy
 
 MATCH_TIMEOUT_S = 60.0
 ACK_TIMEOUT_S = 60.0

@@ -155,7 +155,7 @@ def test_netns_addresses_refuses_a_namespace_that_does_not_exist():
 
 
 def test_the_peer_profile_names_each_address_for_the_transport_and_for_discovery(tmp_path):
-    from rigsplat.ros_env import write_peer_profile
+    from gs_node.ros_env import write_peer_profile
     profile = ET.parse(write_peer_profile(tmp_path / "p.xml", ["192.0.2.1", "192.0.2.7"])).getroot()
     assert [e.text for e in profile.iterfind(".//f:interfaceWhiteList/f:address", NS)] == ["192.0.2.1", "192.0.2.7"]
     assert [e.text for e in profile.iterfind(".//f:initialPeersList//f:address", NS)] == ["192.0.2.1", "192.0.2.7"]

@@ -21,7 +21,7 @@ from gs_conversions import names, rosmsg
 from gs_conversions.authentication import KEY_ENV
 from gs_conversions.bagio import RigBag
 from gs_core.geometry import make_transform
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
+from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type
 
 
 def rival_calibration(bag_path: str):

@@ -50,7 +50,7 @@ BAD_ARGUMENTS = [
     (["launch", "--sim", "--stop-grace", "-5", "--out", "OUT"], ["--stop-grace"]),
     (["launch", "--sim", "--config", "/no/such/config.yaml", "--out", "OUT"], ["--config", "no such file"]),
     (["launch", "--out", "OUT"], ["exactly one source"]),
-    (["launch", "--live", "--out", "OUT"], ["needs --calibration"]),
+    (["launch", "--live", "--transport", "udp", "--out", "OUT"], ["--transport udp is the loopback profile"]),
     (["run", str(BAG), "--frames", "-2", "--out", "OUT"], ["--frames"]),
     (["bag", "play", str(BAG), "--rate", "-1"], ["--rate"]),
     (["bag", "play", str(BAG), "--ack-timeout", "0"], ["--ack-timeout", "> 0"]),

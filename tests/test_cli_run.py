@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from gs_core.rig import default_rig
 from rigsplat.cli import main
 from tests.helpers import FAST_SLAM
 
@@ -25,13 +26,21 @@ def test_run_on_a_bag_with_a_config_file_over_the_baseline(tmp_path, capsys):
     assert "frames 6" in capsys.readouterr().out
 
 
-def test_launch_takes_exactly_one_source_and_live_needs_a_calibration(tmp_path):
+def test_launch_takes_exactly_one_source_and_live_takes_the_extrinsics_from_tf_static_without_a_calibration(
+        tmp_path):
+    from rigsplat.cli import _launch_source, build_parser
     with pytest.raises(SystemExit, match="exactly one source"):
         main(["launch", "--out", str(tmp_path)])
     with pytest.raises(SystemExit, match="exactly one source"):
         main(["launch", "--bag", str(BAG), "--sim", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit, match="needs --calibration"):
-        main(["launch", "--live", "--out", str(tmp_path)])
+    # live: rig_driver reads the drivers' /tf_static where no calibration is given
+    # (tests/test_live_inputs.py), so the launch hands it none
+    source, parameters = _launch_source(build_parser().parse_args(["launch", "--live", "--out", str(tmp_path)]))
+    assert source is None and parameters == {"source": "live"}
+    default_rig(64, 48).save(tmp_path / "rig.yaml")
+    _, parameters = _launch_source(build_parser().parse_args(["launch", "--live", "--calibration",
+                                                              str(tmp_path / "rig.yaml"), "--out", str(tmp_path)]))
+    assert parameters == {"source": "live", "calibration": str((tmp_path / "rig.yaml").resolve())}
 
 
 def test_launch_on_a_simulated_sequence_runs_the_suite_and_evaluates_it(tmp_path, ros_domain_id):

@@ -1,12 +1,12 @@
-"""The per-user domain locks (rigsplat.ros_env.claim_domain_id): nothing another user plants
+"""The per-user domain locks (gs_node.ros_env.claim_domain_id): nothing another user plants
 in the temp directory is followed, truncated or trusted."""
 import os
 import stat
 
 import pytest
 
-from rigsplat import ros_env
-from rigsplat.ros_env import DomainLockError, claim_domain_id, domain_lock_dir, release_domain_id
+from gs_node import ros_env
+from gs_node.ros_env import DomainLockError, claim_domain_id, domain_lock_dir, release_domain_id
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import sys
 import time
 import xml.etree.ElementTree as ET
 
-from rigsplat.ros_env import FASTDDS_LIVE_PROFILE, FASTDDS_PROFILE, exposure_notice, ros_environment
+from gs_node.ros_env import FASTDDS_LIVE_PROFILE, FASTDDS_PROFILE, exposure_notice, ros_environment
 from tests.ros_processes import REPO, Process
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}

@@ -1,11 +1,11 @@
-"""Health without DDS: the levels and rates of rigsplat.health, and the
+"""Health without DDS: the levels and rates of gs_node.health, and the
 Odometry covariance from the geometric tracker's normal matrix."""
 import numpy as np
 import pytest
 import torch
 
 from gs_core.tracking import TrackingResult, pose_covariance, skew
-from rigsplat.health import ERROR, OK, WARN, HealthMonitor
+from gs_node.health import ERROR, OK, WARN, HealthMonitor
 
 
 def monitor(timeout=2.0, window=5.0):

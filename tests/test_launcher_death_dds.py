@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from rigsplat.ros_env import domain_lock_dir
+from gs_node.ros_env import domain_lock_dir
 from tests.ros_processes import REPO
 
 

@@ -1,15 +1,19 @@
 """The packages' layers: gs_core (the SLAM) imports nothing of ROS, not even its message code;
-gs_conversions (ROS messages and bags, with rosbags) runs without a ROS runtime."""
+gs_conversions (ROS messages and bags, with rosbags) runs without a ROS runtime; gs_node (the
+node framework) imports none of the nodes nor the rigsplat applications."""
 import ast
 from pathlib import Path
 
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-NODES = ("rigsplat", "gs_tracker", "gs_mapper", "gs_loop", "rig_driver")
+APPLICATIONS = ("rigsplat", "gs_tracker", "gs_mapper", "gs_loop", "rig_driver")
+NODES = ("gs_node", *APPLICATIONS)
 FORBIDDEN = {
     "gs_core": ("rclpy", "rosbags", "rcl_interfaces", "gs_interfaces", "gs_conversions", *NODES),
     "gs_conversions": ("rclpy", "rcl_interfaces", *NODES),
+    # the node framework: under every node and the CLI, above none of them
+    "gs_node": APPLICATIONS,
 }
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from gs_conversions import names
 from rigsplat.launch import LaunchError, launch
-from rigsplat.ros_env import claim_domain_id, release_domain_id
+from gs_node.ros_env import claim_domain_id, release_domain_id
 from tests.helpers import FAST_SLAM
 
 # rig_driver's simulator, small, looped, at half its 30 Hz: frames keep coming for as long as a test needs.
@@ -57,7 +57,7 @@ class Graph:
         return bool(until())
 
     def call(self, srv_type: str, service: str, request=None, timeout_s: float = 30.0):
-        from rigsplat.rosutil import message_type
+        from gs_node.rosutil import message_type
         kind = message_type(srv_type)
         client = self.probe.create_client(kind, service)
         try:
@@ -73,7 +73,7 @@ class Graph:
 
     def change(self, node: str, transition: str) -> bool:
         from lifecycle_msgs.msg import Transition
-        from rigsplat.rosutil import message_type
+        from gs_node.rosutil import message_type
         # By label: 'shutdown' is a transition of every primary state (each with its own id).
         request = message_type(names.CHANGE_STATE_TYPE).Request(transition=Transition(label=transition))
         return self.call(names.CHANGE_STATE_TYPE, f"{node}/change_state", request).success
@@ -82,7 +82,7 @@ class Graph:
         return {name for name, _ in self.probe.get_service_names_and_types()}
 
     def listen(self, topic: str, typename: str, qos=None) -> list:
-        from rigsplat.rosutil import RELIABLE_QOS, message_type
+        from gs_node.rosutil import RELIABLE_QOS, message_type
         seen: list = []
         self.probe.create_subscription(message_type(typename), topic, seen.append, qos or RELIABLE_QOS)
         return seen
@@ -114,7 +114,7 @@ def graph(own_domain_id, tmp_path):
 def test_a_lifecycle_rig_driver_reads_its_parameters_on_configure_and_publishes_only_while_active(graph):
     from rclpy.parameter import Parameter
     from rig_driver.node import RigDriver
-    from rigsplat.rosutil import LATCHED_QOS
+    from gs_node.rosutil import LATCHED_QOS
     g = graph({"rig_driver": {**SIM, "lifecycle": True}})
     driver = g.add(RigDriver())
     assert g.state("rig_driver") == "unconfigured"
@@ -193,7 +193,7 @@ def _mount_pose(msg) -> np.ndarray:
 
 def _pose_request(T: np.ndarray, frame_id: str = "map", force: bool = False):
     from gs_core.geometry import matrix_to_quaternion
-    from rigsplat.rosutil import message_type
+    from gs_node.rosutil import message_type
     request = message_type(names.SET_POSE_TYPE).Request()
     request.pose.header.frame_id = frame_id
     request.force = force
@@ -302,7 +302,7 @@ def test_set_pose_before_the_first_frame_is_the_first_frames_pose(graph, tmp_pat
 
 
 def _set_bool(value: bool):
-    from rigsplat.rosutil import message_type
+    from gs_node.rosutil import message_type
     return message_type(names.SET_BOOL_TYPE).Request(data=value)
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from gs_conversions import rosmsg
 from gs_conversions.image_transport import compressed_color, compressed_depth
-from gs_conversions.names import RigTopics
+from gs_conversions.names import CAMERA_INFO_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, RigTopics
 from gs_conversions.undistort import Undistorter
 from rig_driver.live import LiveInputs
 from rig_driver.parameters import PARAMETERS
@@ -20,19 +20,26 @@ from tests.helpers import small_rig, synthetic_frames
 class StandIn(LiveInputs):
     """What LiveInputs needs of RigDriver, recorded."""
 
-    def __init__(self, **params):
+    def __init__(self, graph: dict[str, str] | None = None, **params):
         self.params = {name: param.default for name, param in PARAMETERS.items()}
         self.params.update(params)
         self.topics = RigTopics("rig")
-        self.subscriptions, self.frames, self.descriptions = {}, [], []
-        self.drops, self.errors = [], []
+        # The ROS graph: topic -> type (default: rigsplat's layout of the cameras, published)
+        self.graph = graph if graph is not None else rigsplat_graph(self.topics, self.params["camera_names"])
+        self.timers = []
+        self.subscriptions, self.frames, self.descriptions, self.links = {}, [], [], []
+        self.drops, self.errors, self.warnings = [], [], []
         self.finished, self.exit_code = False, 0
 
     def get_logger(self):
         stand_in = self
 
         class Logger:
-            info = warning = staticmethod(lambda text: None)
+            info = staticmethod(lambda text: None)
+
+            @staticmethod
+            def warning(text):
+                stand_in.warnings.append(text)
 
             @staticmethod
             def error(text):
@@ -41,18 +48,53 @@ class StandIn(LiveInputs):
 
     def create_subscription(self, msg_type, topic, callback, qos, raw=False, expected=False):
         self.subscriptions[topic] = callback
+        return topic
+
+    def destroy_input(self, topic):
+        del self.subscriptions[topic]
 
     def create_timer(self, period, callback):
         self.timer = callback
+        self.timers.append(callback)
+        return type("Timer", (), {"cancel": lambda timer: self.timers.remove(callback)})()
+
+    def get_topic_names_and_types(self):
+        return [(topic, [typename]) for topic, typename in self.graph.items()]
+
+    def get_namespace(self):
+        return "/"
+
+    def frame_id(self, name):
+        return name
 
     def drop(self, reason, detail):
         self.drops.append((reason, detail))
 
-    def _publish_rig_description(self, rig):
+    def _publish_rig_description(self, rig, driver_links=None):
         self.descriptions.append(rig)
+        self.links.append(driver_links)
 
     def _publish_frame(self, frame, rig):
         self.frames.append((frame, rig))
+
+
+def rigsplat_graph(topics: RigTopics, cameras) -> dict[str, str]:
+    """rigsplat's layout as the ROS graph names it (absolute)."""
+    graph = {"/" + topics.motor: JOINT_STATE_TYPE}
+    for name in cameras:
+        graph.update({"/" + topics.info(name): CAMERA_INFO_TYPE, "/" + topics.color(name): IMAGE_TYPE,
+                      "/" + topics.depth(name): IMAGE_TYPE})
+    return graph
+
+
+def realsense_graph(cameras, motor: str = "/motor/joint_states") -> dict[str, str]:
+    """realsense2_camera's topics, one namespace a camera, colour and aligned depth."""
+    graph = {motor: JOINT_STATE_TYPE}
+    for name in cameras:
+        graph.update({f"/cam_{name}/color/camera_info": CAMERA_INFO_TYPE, f"/cam_{name}/color/image_raw": IMAGE_TYPE,
+                      f"/cam_{name}/aligned_depth_to_color/image_raw": IMAGE_TYPE,
+                      f"/cam_{name}/depth/image_rect_raw": IMAGE_TYPE})
+    return graph
 
 
 def feed(node: StandIn, rig, frame, joint="rig_motor", frame_ids=None, cameras=None, compressed=False):
@@ -120,6 +162,47 @@ def test_live_takes_the_extrinsics_from_tf_static_through_the_drivers_frames(rig
     assert [frame.index for frame, _ in node.frames] == [0, 1, 2] and not node.drops
     for cam in rig.cameras:
         np.testing.assert_allclose(node.frames[-1][1].camera(cam.name).T_base_cam, cam.T_base_cam, atol=1e-6)
+
+
+def _driver_tree(rig, ids: dict[str, str]) -> list:
+    """What realsense2_camera latches: <cam>_link -> its optical frame (a turn and an offset)."""
+    static = []
+    for cam in rig.cameras:
+        optical = np.eye(4)
+        optical[:3, :3] = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
+        optical[:3, 3] = [0.0, 0.015, 0.0]
+        static.append(rosmsg.transform_stamped(optical, 0, f"{cam.name}_link", ids[cam.name]))
+    return static
+
+
+def test_with_a_calibration_the_drivers_tf_trees_are_joined_under_the_rig(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names))
+    node._start_live()
+    ids = {cam.name: f"{cam.name}_color_optical_frame" for cam in rig.cameras}
+    node.subscriptions["/tf_static"](rosmsg.serialize(rosmsg.tf_message(_driver_tree(rig, ids)[:2])))
+    feed(node, rig, frames[0], frame_ids=ids)
+    # the first frame joins what is known: two drivers' trees, and the third camera's lone frame
+    links = node.links[-1]
+    assert set(links) == {"up_link", "mid_link", "down_color_optical_frame"}, links
+    tree = {t.child_frame_id: (t.header.frame_id, rosmsg.transform_from_msg(t.transform))
+            for t in _driver_tree(rig, ids)[:2]}
+    for cam in rig.cameras[:2]:
+        np.testing.assert_allclose(links[f"{cam.name}_link"] @ tree[ids[cam.name]][1], cam.T_base_cam, atol=1e-9)
+    np.testing.assert_allclose(links["down_color_optical_frame"], rig.camera("down").T_base_cam)
+    joined = len(node.links)
+    feed(node, rig, frames[1], frame_ids=ids)
+    assert len(node.links) == joined                    # nothing new: not published again
+    node.subscriptions["/tf_static"](rosmsg.serialize(rosmsg.tf_message(_driver_tree(rig, ids))))
+    assert set(node.links[-1]) == {"up_link", "mid_link", "down_link"}     # the third driver's tree, seen later
+
+
+def test_images_in_the_rigs_own_frames_need_no_join(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names))
+    node._start_live()
+    feed(node, rig, frames[0])                          # frame ids cam_<name>: the rig's own
+    assert node.links == [None] and node.frames
 
 
 def test_live_without_calibration_or_tf_static_is_refused_with_a_clear_error(rig_and_frames, monkeypatch):
@@ -196,3 +279,45 @@ def test_a_topic_map_file_selects_realsense_compressed_topics(rig_and_frames, tm
     assert len(node.frames) == 3 and not node.drops, node.drops
     np.testing.assert_array_equal(node.frames[0][0].images["up"].rgb, frames[0].images["up"].rgb)
 
+
+
+def test_without_a_topic_map_the_realsense_layout_is_found_on_the_graph(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(graph=realsense_graph(rig.camera_names), source="live", calibration=str(path))
+    node._start_live()
+    assert node._topic_map.layout == "realsense" and not node.timers[-1:] == [node._follow_the_graph]
+    assert "/cam_up/aligned_depth_to_color/image_raw" in node.subscriptions
+    assert "rig/up/color/image_raw" not in node.subscriptions            # rigsplat's, given up
+    assert node._topic_map.motor == "/motor/joint_states"
+
+
+def test_drivers_that_come_up_later_are_followed_until_an_image_arrives(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(graph={}, source="live", calibration=str(path))
+    node._start_live()
+    assert node._topic_map.layout == "rigsplat" and "rig/up/color/image_raw" in node.subscriptions
+    look = node.timers[-1]
+    node.graph.update(realsense_graph(rig.camera_names[:2]))
+    look()
+    assert node._topic_map.layout == "rigsplat"                     # two of three cameras: not yet
+    node.graph.update(realsense_graph(rig.camera_names))
+    look()
+    assert node._topic_map.layout == "realsense" and look not in node.timers
+
+
+def test_once_images_come_on_rigsplats_layout_it_stays_there(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(graph={}, source="live", calibration=str(path))
+    node._start_live()
+    look = node.timers[-1]
+    feed(node, rig, frames[0])
+    node.graph.update(realsense_graph(rig.camera_names))             # another rig's drivers, later
+    look()
+    assert node._topic_map.layout == "rigsplat" and len(node.frames) == 1 and look not in node.timers
+
+
+def test_rigsplats_layout_published_on_the_graph_settles_it_at_once(rig_and_frames):
+    rig, frames, path = rig_and_frames
+    node = StandIn(source="live", calibration=str(path))            # the graph: rigsplat's layout
+    node._start_live()
+    assert node._topic_map.layout == "rigsplat" and node._discovery_timer is None

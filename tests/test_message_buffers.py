@@ -14,7 +14,7 @@ import pytest
 # freed: the minor page faults of 100 rounds.
 CHURN = """
 import ctypes, resource, sys
-from rigsplat.rosutil import keep_message_buffers
+from gs_node.rosutil import keep_message_buffers
 print(keep_message_buffers() if sys.argv[1] == "keep" else None)
 libc = ctypes.CDLL(None)
 libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
@@ -53,7 +53,7 @@ def test_a_malloc_setting_in_the_environment_is_left_alone():
 
 
 def test_the_launcher_environment_carries_the_thresholds_unless_the_user_set_one():
-    from rigsplat.ros_env import MALLOC_MMAP_THRESHOLD, ros_environment
+    from gs_node.ros_env import MALLOC_MMAP_THRESHOLD, ros_environment
     env = ros_environment(base={})
     assert env["MALLOC_MMAP_THRESHOLD_"] == str(MALLOC_MMAP_THRESHOLD) and int(env["MALLOC_TRIM_THRESHOLD_"]) > 0
     mine = ros_environment(base={"MALLOC_TRIM_THRESHOLD_": "131072"})

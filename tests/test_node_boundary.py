@@ -7,14 +7,14 @@ import pytest
 
 from gs_conversions import names, rosmsg
 from gs_core.rig import default_rig
-from rigsplat.rosutil import RELIABLE_QOS, message_type
+from gs_node.rosutil import RELIABLE_QOS, message_type
 
 TRIGGER = "std_srvs/srv/Trigger"
 
 
 def test_a_raising_callback_service_or_timer_is_counted_and_the_node_goes_on(ros):
-    from rigsplat.node_base import CountingNode
-    from rigsplat.parameters import Param
+    from gs_node.node_base import CountingNode
+    from gs_node.parameters import Param
     ros()
     node = CountingNode("boundary_test", {"max_message_mb": Param(1.0, "a small limit to cross")})
     try:
@@ -43,7 +43,7 @@ def test_a_raising_callback_service_or_timer_is_counted_and_the_node_goes_on(ros
 @pytest.fixture
 def slam_node(ros):
     """A bare SlamNode, made when the test asks (after it has set the environment)."""
-    from rigsplat.node_base import SlamNode
+    from gs_node.node_base import SlamNode
     made = []
 
     def make(name: str):
@@ -195,7 +195,7 @@ def test_a_slam_node_takes_half_the_cores_unless_the_config_says_how_many(ros, t
     import os
     import rclpy
     import torch
-    from rigsplat.node_base import SlamNode
+    from gs_node.node_base import SlamNode
     before = torch.get_num_threads()
     config = tmp_path / "slam.yaml"
     config.write_text("threads: 3\n")
@@ -346,3 +346,20 @@ def test_a_state_that_cannot_be_sent_to_the_replicas_is_not_half_loaded(mapper, 
     with pytest.raises(StateError, match="the map is as it was"):
         mapper._load(str(tmp_path / "other"))
     assert (mapper.builder, mapper.publisher) == before and mapper.counts["states_loaded"] == 0
+
+
+def test_the_mapper_provides_what_its_services_mixin_takes(mapper):
+    from gs_mapper.services import MapperServicesHost
+    assert isinstance(mapper, MapperServicesHost)
+
+
+def test_the_rig_driver_provides_what_its_live_inputs_mixin_takes(ros, tmp_path):
+    from rig_driver.live import LiveInputsHost
+    from rig_driver.node import RigDriver
+    default_rig(64, 48).save(tmp_path / "rig.yaml")
+    ros(["-p", "source:=live", "-p", f"calibration:={tmp_path / 'rig.yaml'}"])
+    driver = RigDriver()
+    try:
+        assert isinstance(driver, LiveInputsHost)
+    finally:
+        driver.destroy_node()

@@ -13,7 +13,7 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 
-from rigsplat.node_base import CountingNode, ParameterError, SlamNode
+from gs_node.node_base import CountingNode, ParameterError, SlamNode
 from tests.helpers import load_script
 from tests.ros_processes import REPO
 
@@ -115,11 +115,11 @@ def test_a_typo_in_a_parameter_name_ends_the_driver_before_it_starts_a_source():
 
 @pytest.mark.parametrize("node", NODES)
 def test_help_lists_the_parameters_and_exits_without_starting_rclpy(monkeypatch, capsys, node):
-    import rigsplat.rosutil
+    import gs_node.rosutil
 
     def no_rclpy(*_, **__):
         raise AssertionError("--help started rclpy")
-    monkeypatch.setattr(rigsplat.rosutil.rclpy, "init", no_rclpy)
+    monkeypatch.setattr(gs_node.rosutil.rclpy, "init", no_rclpy)
     module, cls = node_module(node)
     for flag in ("--help", "-h"):
         assert module.main([node, flag]) == 0

@@ -149,7 +149,7 @@ def test_a_mapper_resumed_from_the_saved_state_serves_save_render_reset_and_load
     """The state the mapper saved at the end of the run, loaded by a new mapper process."""
     import rclpy
     from gs_conversions import rosmsg
-    from rigsplat.rosutil import from_rclpy, message_type, to_rclpy
+    from gs_node.rosutil import from_rclpy, message_type, to_rclpy
     from tests.ros_processes import start_node
     root, _, _ = suite_run
     mapper = start_node("gs_mapper.node", tmp_path, {"resume": True, "state_dir": str(root / "dds" / "state"),

@@ -90,7 +90,7 @@ def test_use_sim_time_makes_the_node_stamps_follow_clock(ros):
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from rigsplat.node_base import CountingNode
+    from gs_node.node_base import CountingNode
     ros(["-p", "use_sim_time:=true", "-p", "stats_period_s:=0.05"])
     node = CountingNode("sim_time_node", {})
     assert node.get_parameter("use_sim_time").value is True

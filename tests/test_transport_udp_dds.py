@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rigsplat.launch import launch
-from rigsplat.ros_env import FASTDDS_LIVE_PROFILE, FASTDDS_PROFILE, FASTDDS_UDP_PROFILE, ros_environment
+from gs_node.ros_env import FASTDDS_LIVE_PROFILE, FASTDDS_PROFILE, FASTDDS_UDP_PROFILE, ros_environment
 from tests.helpers import FAST_SLAM
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}

@@ -33,6 +33,7 @@ from .mcap_records import MCAP_MAGIC, seal_chunk_crcs
 from .image_transport import COMPRESSED_IMAGE_TYPE, image_to_numpy
 from .names import (CAMERA_INFO_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, RIG_FRAME, STRING_TYPE, TF_STATIC_TOPIC,
                     RigTopics, camera_frame)
+from .static_tree import lookup_static
 from .topic_map import TopicMap, TopicMapError
 from .undistort import DistortionError, undistorter_for
 
@@ -395,20 +396,6 @@ class RigBag:
     def _frame(self, assembled, index: int, truth: dict[int, np.ndarray]) -> RigFrameData:
         gt = truth.get(assembled.stamp_ns)
         return RigFrameData(index, assembled.stamp_ns * 1e-9, assembled.motor_angle, assembled.images, gt)
-
-
-def lookup_static(tree: dict[str, tuple[str, np.ndarray]], parent: str, child: str) -> np.ndarray | None:
-    """T_parent_child through the static tree, or None when `child` does not hang below `parent`."""
-    T = np.eye(4)
-    frame, seen = child, set()
-    while frame != parent:
-        if frame not in tree or frame in seen:
-            return None
-        seen.add(frame)
-        up, T_up_frame = tree[frame]
-        T = T_up_frame @ T
-        frame = up
-    return T
 
 
 def bag_source(path: str | Path, calibration: Rig | None = None, topic_map: TopicMap | None = None) -> FrameSource:

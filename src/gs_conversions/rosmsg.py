@@ -195,11 +195,16 @@ def path(poses: list, stamp_ns: int, frame_id: str = WORLD_FRAME):
     return msg_class(PATH_TYPE)(header=header(stamp_ns, frame_id), poses=poses)
 
 
-def rig_static_tf(rig: Rig, stamp_ns: int, head_frame: str = RIG_FRAME, frame_prefix: str = ""):
-    """The extrinsics, rig_base (the head) -> cam_<name>, for /tf_static; every frame id
-    prefixed with frame_prefix."""
-    return tf_message([transform_stamped(cam.T_base_cam, stamp_ns, frame_prefix + head_frame,
-                                         frame_prefix + camera_frame(cam.name)) for cam in rig.cameras])
+def rig_static_tf(rig: Rig, stamp_ns: int, head_frame: str = RIG_FRAME, frame_prefix: str = "",
+                  driver_links: dict[str, np.ndarray] | None = None):
+    """The extrinsics, rig_base (the head) -> cam_<name>, for /tf_static; every frame id of
+    the rig's prefixed with frame_prefix. driver_links: the head -> the root of a camera
+    driver's own tree (gs_conversions.static_tree), its frame names as the driver gives them."""
+    head = frame_prefix + head_frame
+    transforms = [transform_stamped(cam.T_base_cam, stamp_ns, head, frame_prefix + camera_frame(cam.name))
+                  for cam in rig.cameras]
+    transforms += [transform_stamped(T, stamp_ns, head, root) for root, T in (driver_links or {}).items()]
+    return tf_message(transforms)
 
 
 def clock_msg(stamp_ns: int):
@@ -265,9 +270,11 @@ def rig_frame(frame: RigFrameData, rig: Rig, head_frame: str = RIG_FRAME, frame_
 
 # --- a rig as its drivers publish it ----------------------------------------------------------
 def rig_description(rig: Rig, stamp_ns: int, topics: RigTopics = RigTopics(), head_frame: str = RIG_FRAME,
-                    frame_prefix: str = "") -> list[tuple[str, object]]:
-    """(topic, message) of what a rig latches once: the extrinsics on /tf_static, the calibration text."""
-    return [(TF_STATIC_TOPIC, rig_static_tf(rig, stamp_ns, head_frame, frame_prefix)),
+                    frame_prefix: str = "", driver_links: dict[str, np.ndarray] | None = None
+                    ) -> list[tuple[str, object]]:
+    """(topic, message) of what a rig latches: the extrinsics (and driver_links, see
+    rig_static_tf) on /tf_static, the calibration text."""
+    return [(TF_STATIC_TOPIC, rig_static_tf(rig, stamp_ns, head_frame, frame_prefix, driver_links)),
             (topics.calibration, string_msg(rig.to_yaml()))]
 
 

@@ -19,9 +19,9 @@ from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.loop import LoopCloser
 from gs_core.pipeline import LoopServer, frame_views, pick_device
 from gs_core.rig import Rig
-from rigsplat.node_base import SlamNode
-from rigsplat.parameters import MAP_FRAME_PARAMETER, REPLICA_PARAMETERS
-from rigsplat.rosutil import MAP_QOS, message_type, run_node
+from gs_node.node_base import SlamNode
+from gs_node.parameters import MAP_FRAME_PARAMETER, REPLICA_PARAMETERS
+from gs_node.rosutil import MAP_QOS, message_type, run_node
 
 PARAMETERS = {
     **MAP_FRAME_PARAMETER,

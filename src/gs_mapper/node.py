@@ -57,9 +57,9 @@ from gs_core.refinement import RefineBudget
 from gs_core.rig import Rig
 from gs_core.state import StateError, save_state
 from gs_mapper.services import MapperServices
-from rigsplat.node_base import SlamNode
-from rigsplat.parameters import MAP_FRAME_PARAMETER, Param
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type, run_node
+from gs_node.node_base import SlamNode
+from gs_node.parameters import MAP_FRAME_PARAMETER, Param
+from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type, run_node
 
 PARAMETERS = {
     **MAP_FRAME_PARAMETER,

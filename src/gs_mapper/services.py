@@ -2,21 +2,45 @@
 ~/reset and ~/refine (std_srvs/Trigger) and ~/render (gs_interfaces/RenderView). See gs_mapper.node."""
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path, PurePosixPath
+from typing import Protocol, runtime_checkable
 
 import numpy as np
+import torch
 
 from gs_conversions import names, rosmsg
+from gs_core.config import SlamConfig
+from gs_core.map_sync import MapPublisher
 from gs_core.pipeline import MapBuilder
 from gs_core.refinement import RefineBudget
 from gs_core.state import StateError, load_state
 from gs_core.view_eval import render_views
-from rigsplat.rosutil import from_rclpy, message_type, to_rclpy
+from gs_node.rosutil import from_rclpy, message_type, to_rclpy
+
+
+@runtime_checkable
+class MapperServicesHost(Protocol):
+    """What MapperServices takes from the node it is mixed into (GsMapper, a SlamNode)."""
+
+    params: dict
+    counts: Counter
+    config: SlamConfig
+    device: torch.device
+    publisher: MapPublisher
+    state_dir: str
+
+    def create_service(self, srv_type, srv_name, callback, **kwargs): ...
+    def get_logger(self): ...
+    def frame_id(self, name: str) -> str: ...
+    def now_ns(self) -> int: ...
+    def _save(self, folder: str) -> Path | None: ...
+    def _publish_snapshot(self) -> None: ...
+    def _acknowledge_saved(self) -> None: ...
 
 
 class MapperServices:
-    """The services of GsMapper (a SlamNode with `builder`, `publisher`, `state_dir`, `device`,
-    `_save` and `_publish_snapshot`) and the loading of a saved state."""
+    """The services of GsMapper (a MapperServicesHost) and the loading of a saved state."""
 
     def create_services(self) -> None:
         self.create_service(message_type(names.MAP_FILE_TYPE), "~/save", self._save_service)

@@ -54,10 +54,10 @@ from gs_core.rig import Rig
 from gs_core.tracking import encoder_covariance, pose_covariance
 from gs_core.tracking_health import TRACKING
 from gs_core.trajectory import rotation_angle_deg
-from rigsplat.node_base import SlamNode
-from rigsplat.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, REPLICA_PARAMETERS, Param,
+from gs_node.node_base import SlamNode
+from gs_node.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, REPLICA_PARAMETERS, Param,
                                  input_qos_parameters)
-from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, stream_qos
+from gs_node.rosutil import MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, stream_qos
 
 PARAMETERS = {
     "frame_topic": Param(names.RigTopics(names.NODE_PREFIX).frame,

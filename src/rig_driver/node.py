@@ -32,8 +32,8 @@ from gs_core.rig import Rig
 from gs_core.sources import FrameSource, simulated
 from rig_driver.live import LiveInputs
 from rig_driver.parameters import PARAMETERS
-from rigsplat.node_base import CountingNode
-from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, run_node, stream_qos
+from gs_node.node_base import CountingNode
+from gs_node.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, run_node, stream_qos
 
 
 class RigDriver(LiveInputs, CountingNode):
@@ -49,7 +49,7 @@ class RigDriver(LiveInputs, CountingNode):
         self.topics = names.RigTopics(p["topic_prefix"])
         self._stop = threading.Event()
         self._thread = None
-        self._pending_description: Rig | None = None
+        self._pending_description: tuple[Rig, dict | None] | None = None
         self._pacer = self._new_pacer()
         self._output_qos = stream_qos(p["output_reliability"], p["output_depth"], force_reliable=p["lockstep"])
         self._frame_pub = self.create_publisher(message_type(names.RIG_FRAME_TYPE), self.topics.frame,
@@ -76,8 +76,8 @@ class RigDriver(LiveInputs, CountingNode):
 
     def activate_node(self) -> None:
         if self._pending_description is not None:
-            rig, self._pending_description = self._pending_description, None
-            self._publish_rig_description(rig)
+            (rig, links), self._pending_description = self._pending_description, None
+            self._publish_rig_description(rig, links)
         if self.params["source"] != "live" and self._thread is None:
             # The source is opened on the replay thread: the simulator's GL context is bound
             # to the thread that creates it.
@@ -89,15 +89,16 @@ class RigDriver(LiveInputs, CountingNode):
         return Pacer(rate=float(p["rate"]), lockstep=bool(p["lockstep"]), ack_timeout_s=float(p["ack_timeout_s"]))
 
     # --- shared output -------------------------------------------------------------------
-    def _publish_rig_description(self, rig: Rig) -> None:
-        """/tf_static (the extrinsics) and the calibration text, latched (once active: an
-        inactive lifecycle publisher drops what it is given)."""
+    def _publish_rig_description(self, rig: Rig, driver_links: dict[str, np.ndarray] | None = None) -> None:
+        """/tf_static (the extrinsics, and the links to the camera drivers' trees) and the
+        calibration text, latched (once active: an inactive lifecycle publisher drops what it
+        is given). Again with new links: the one latched message holds them all."""
         if not self.active:
-            self._pending_description = rig
+            self._pending_description = (rig, driver_links)
             return
         p = self.params
         for topic, message in rosmsg.rig_description(rig, self.now_ns(), self.topics, p["head_frame"],
-                                                     p["frame_prefix"]):
+                                                     p["frame_prefix"], driver_links):
             if topic == self.topics.calibration:          # the SLAM nodes take only a signed one
                 message = rosmsg.string_msg(self.auth.sign_text(message.data))
             self._latched[topic].publish(rosmsg.serialize(message))

@@ -4,7 +4,7 @@ from __future__ import annotations
 from gs_conversions.names import FRAME_ACK_TOPIC, HEAD_FRAME, MOTOR_JOINT, NODE_PREFIX
 from gs_core.rig import DEFAULT_CAMERA_NAMES
 from gs_core.sim.choices import NOISE_NAMES, SCENE_NAMES
-from rigsplat.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, Param, input_qos_parameters,
+from gs_node.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, Param, input_qos_parameters,
                                  output_qos_parameters)
 
 SOURCES = ("live", "sim", "dataset", "bag")
@@ -16,7 +16,11 @@ PARAMETERS = {
                          "live and empty: from /tf_static, else refused)"),
     "topic_map": Param("", "live, bag: a file saying which topic is which camera (camera_names, camera_namespaces, "
                        "color_transport, depth_transport, motor_topic, motor_joint; see gs_conversions.topic_map; "
-                       "empty: camera_names under topic_prefix)"),
+                       "empty: rigsplat's layout, or realsense2_camera's where the ROS graph shows it, see "
+                       "discovery_timeout_s)"),
+    "discovery_timeout_s": Param(10.0, "live without topic_map: while nothing arrives on rigsplat's layout, look "
+                                 "this long on the ROS graph for realsense2_camera's layout of every camera, and "
+                                 "listen there once it shows (s)", (0.0, None)),
     "extrinsics_timeout_s": Param(10.0, "live without calibration: stop with an error when /tf_static has not "
                                   "given every camera's extrinsics after this long (s)", (0.0, None)),
     "topic_prefix": Param(NODE_PREFIX, "prefix of the output topics (<prefix>/frame, <prefix>/calibration; "

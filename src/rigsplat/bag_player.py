@@ -16,8 +16,8 @@ from gs_conversions import names, rosmsg
 from gs_conversions.bagio import BagError, RigBag
 from gs_conversions.image_transport import COMPRESSED_IMAGE_TYPE
 from gs_core.pacing import Pacer
-from rigsplat.node_base import CountingNode
-from rigsplat.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type
+from gs_node.node_base import CountingNode
+from gs_node.rosutil import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, message_type
 
 LATCHED_TOPICS_SUFFIXES = ("/calibration",)
 

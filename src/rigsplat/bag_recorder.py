@@ -13,8 +13,8 @@ from pathlib import Path
 
 from gs_conversions import rosmsg
 from gs_conversions.bagio import new_writer
-from rigsplat.node_base import CountingNode
-from rigsplat.rosutil import LATCHED_QOS, SENSOR_QOS, message_type
+from gs_node.node_base import CountingNode
+from gs_node.rosutil import LATCHED_QOS, SENSOR_QOS, message_type
 
 
 class BagRecorder(CountingNode):

@@ -284,7 +284,7 @@ def cmd_bag_info(args) -> int:
 
 
 def _spin(node_factory) -> int:
-    from rigsplat.rosutil import run_node
+    from gs_node.rosutil import run_node
     return run_node(node_factory, on_ready=lambda node: getattr(node, "start", lambda: None)())
 
 
@@ -375,6 +375,30 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def _launch_source(args):
+    """(the sequence to score against or None, rig_driver's parameters) of a launch."""
+    source = None
+    if args.sim:
+        width, height = args.size
+        source = _simulated(args, args.scene, args.deg, args.noise, args.frames or None, width, height)
+        return source, {"source": "sim", "sim_scene": args.scene, "sim_deg": args.deg, "sim_noise": args.noise or "",
+                        "sim_frames": args.frames, "sim_width": width, "sim_height": height}
+    if args.bag is not None:
+        source = _open_sequence(args, args.bag)
+        parameters = {"source": "bag", "path": str(args.bag)}
+    else:
+        parameters = {"source": "live"}
+        print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C" +
+              ("" if args.calibration is not None else "; no --calibration: the extrinsics come from the "
+               "camera drivers' /tf_static (rig_driver's extrinsics_timeout_s), the motor axis vertical "
+               "through the head frame"))
+    if args.calibration is not None:
+        parameters["calibration"] = str(Path(args.calibration).resolve())
+    if args.topics is not None:
+        parameters["topic_map"] = str(Path(args.topics).resolve())
+    return source, parameters
+
+
 def cmd_launch(args) -> int:
     import json
     from gs_core.dataset import DatasetWriter
@@ -382,13 +406,11 @@ def cmd_launch(args) -> int:
     from gs_core.rig import MIDDLE_CAMERA
     from gs_core.runner import camera_ate_cm, evaluation_indices
     from rigsplat.launch import LaunchError, launch
-    from rigsplat.ros_env import DomainLockError
+    from gs_node.ros_env import DomainLockError
     chosen = [flag for flag, given in (("--bag", args.bag is not None), ("--sim", args.sim), ("--live", args.live))
               if given]
     if len(chosen) != 1:
         args.command_parser.error("give exactly one source: --bag B, --sim or --live")
-    if args.live and args.calibration is None:
-        args.command_parser.error("--live needs --calibration rig.yaml (extrinsics and motor axis)")
     if args.sim and (args.calibration is not None or args.topics is not None):
         args.command_parser.error("--calibration and --topics are for --bag and --live")
     if args.live and args.transport == "udp":
@@ -397,24 +419,7 @@ def cmd_launch(args) -> int:
     domain_id = args.domain_id          # given, or $ROS_DOMAIN_ID
     if domain_id is None and args.live:          # ROS's default, where a robot's camera drivers are
         domain_id = 0
-    source = None
-    if args.bag is not None:
-        source = _open_sequence(args, args.bag)
-        parameters = {"source": "bag", "path": str(args.bag)}
-        if args.calibration is not None:
-            parameters["calibration"] = str(Path(args.calibration).resolve())
-        if args.topics is not None:
-            parameters["topic_map"] = str(Path(args.topics).resolve())
-    elif args.sim:
-        width, height = args.size
-        source = _simulated(args, args.scene, args.deg, args.noise, args.frames or None, width, height)
-        parameters = {"source": "sim", "sim_scene": args.scene, "sim_deg": args.deg, "sim_noise": args.noise or "",
-                      "sim_frames": args.frames, "sim_width": width, "sim_height": height}
-    else:
-        parameters = {"source": "live", "calibration": str(args.calibration)}
-        if args.topics is not None:
-            parameters["topic_map"] = str(Path(args.topics).resolve())
-        print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C")
+    source, parameters = _launch_source(args)
     _clear_output(args, args.out, args.bag)
     try:
         result = launch(parameters, args.out, lockstep=args.lockstep and not args.live,
@@ -614,14 +619,14 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--sim", action="store_true", help="rig_driver renders a simulated sequence "
                         "(--scene, --deg, --noise, --frames, --size)")
     launch.add_argument("--live", action="store_true", help="rig_driver synchronises the rig's camera topics "
-                        "(needs --calibration); runs until Ctrl-C")
+                        "(extrinsics from --calibration, else the drivers' /tf_static); runs until Ctrl-C")
     launch.add_argument("--scene", choices=SCENE_NAMES, default="room")
     launch.add_argument("--deg", type=float, default=3.0, help="--sim: motor turn per frame (degrees)")
     launch.add_argument("--noise", choices=NOISE_NAMES, default=None, help="--sim: noise model (default: none)")
     launch.add_argument("--frames", type=_count, default=0, help="--sim: frame count (0: a little over a turn)")
     launch.add_argument("--size", type=_size, default=(320, 240), help="--sim: WIDTHxHEIGHT (default 320x240)")
     launch.add_argument("--calibration", type=_existing_file, help="--live, --bag: rig.yaml (extrinsics and motor "
-                        "axis; for a bag whose /tf_static lacks them)")
+                        "axis; for a rig or bag whose /tf_static lacks them)")
     launch.add_argument("--topics", type=_existing_file, help="--live, --bag: a topic map (rig_driver parameters "
                         "file: camera_names, camera_namespaces, ...)")
     # A string default goes through `type`: a bad $ROS_DOMAIN_ID is refused as the flag would be.

@@ -51,7 +51,7 @@ from typing import Any, Callable
 from gs_core.state import STATE_FILE
 from gs_conversions import names
 from gs_conversions.authentication import KEY_ENV, Authenticator, AuthKeyError, new_key
-from rigsplat.ros_env import (LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
+from gs_node.ros_env import (LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
                               ros_environment, write_peer_profile)
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
@@ -401,7 +401,7 @@ class _Watcher:
         self._saved = {k: os.environ.get(k) for k in dds}
         os.environ.update(dds)
         import rclpy
-        from rigsplat.rosutil import MAP_QOS, RELIABLE_QOS, message_type
+        from gs_node.rosutil import MAP_QOS, RELIABLE_QOS, message_type
         self.rclpy = rclpy
         rclpy.init()
         # In the nodes' namespace: the relative topics below are theirs.
@@ -607,7 +607,7 @@ class _Watcher:
         can still look ready) is lost, so one unanswered is asked again, unless the node has
         got where it was sent meanwhile (ChangeState is not idempotent)."""
         from lifecycle_msgs.msg import Transition
-        from rigsplat.rosutil import message_type
+        from gs_node.rosutil import message_type
         ChangeState, GetState = message_type(names.CHANGE_STATE_TYPE), message_type(names.GET_STATE_TYPE)
         ids = {"configure": (Transition.TRANSITION_CONFIGURE, "inactive"),
                "activate": (Transition.TRANSITION_ACTIVATE, "active")}

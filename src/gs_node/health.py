@@ -40,6 +40,12 @@ class HealthMonitor:
         self.expected.add(topic)
         self._arrivals.setdefault(topic, deque())
 
+    def forget(self, topic: str) -> None:
+        """A topic no longer subscribed (a live source that moved to other topics)."""
+        self.expected.discard(topic)
+        self._arrivals.pop(topic, None)
+        self._last.pop(topic, None)
+
     def arrived(self, topic: str, now: float) -> None:
         self._arrivals.setdefault(topic, deque()).append(now)
         self._last[topic] = now

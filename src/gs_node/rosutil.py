@@ -33,7 +33,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
 
 def stream_qos(reliability: str, depth: int, force_reliable: bool = False) -> QoSProfile:
     """A camera stream's profile from the input_/output_reliability and _depth parameters
-    (rigsplat.parameters): keep last `depth`, volatile; reliable where force_reliable (lockstep)."""
+    (gs_node.parameters): keep last `depth`, volatile; reliable where force_reliable (lockstep)."""
     reliable = force_reliable or reliability == "reliable"
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), durability=DurabilityPolicy.VOLATILE,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
@@ -127,7 +127,7 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     parameters (name -> node_base.Param): what `--help` lists; it is answered before rclpy
     starts, so asking a node what it takes joins no DDS domain. A parameter the node refuses
     is one line on stderr and exit code 2."""
-    from rigsplat.parameters import ParameterError, parameter_help
+    from gs_node.parameters import ParameterError, parameter_help
     argv = list(sys.argv if args is None else args)
     own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     module = make_node.__module__

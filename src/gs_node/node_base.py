@@ -32,9 +32,9 @@ from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import MapGap, MapReplica
 from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
 from gs_core.threads import CoreShare, apply_threads
-from rigsplat.health import HealthMonitor
-from rigsplat.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
-from rigsplat.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, class_typename, message_type
+from gs_node.health import HealthMonitor
+from gs_node.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
+from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, class_typename, message_type
 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
@@ -45,7 +45,7 @@ class CountingNode(LifecycleNodeMixin, Node):
     on shutdown writes them to the file counts_out, if set).
 
     Every diagnostics_period_s (a steady timer: it runs while no /clock does) /diagnostics
-    gets the node's status (rigsplat.health: OK, WARN for an expected input silent for
+    gets the node's status (gs_node.health: OK, WARN for an expected input silent for
     input_timeout_s or drops in the last window, or while paused or inactive, ERROR for a
     failed callback in it), its counts and the input rates, stamped with the node's clock. A
     subscription made with expected=True is an input whose silence is warned of (and logged,
@@ -335,6 +335,13 @@ class CountingNode(LifecycleNodeMixin, Node):
         if expected:
             self.health.expect(resolved[0])
         return self._own(subscription)
+
+    def destroy_input(self, subscription) -> None:
+        """Unsubscribe (made by create_subscription): its health expectation goes with it."""
+        self.health.forget(subscription.topic_name)
+        if self._entities is not None and subscription in self._entities:
+            self._entities.remove(subscription)
+        self.destroy_subscription(subscription)
 
     def create_publisher(self, *args, managed: bool = True, **kwargs):
         """A lifecycle node's publishers are lifecycle publishers (silent unless active), but
