@@ -86,8 +86,6 @@ class LiveInputs:
         self._undistorters: dict[str, tuple] = {}         # camera -> (camera_info key, Undistorter | None)
         self._static: dict[str, tuple[str, np.ndarray]] = {}
         self._extrinsics: dict[str, np.ndarray] = {}
-        self._topic_map: TopicMap | None = None
-        self._assembler: FrameAssembler | None = None
         self._discovery_timer = None
         self.create_timer(ASSEMBLY_CHECK_S, self._check_assembly)
         self._live_index = 0
@@ -221,7 +219,7 @@ class LiveInputs:
     def _resolve_extrinsics(self) -> None:
         """Extrinsics of every camera whose camera_info frame hangs below head_frame in /tf_static;
         once all have them, the rig (published like a calibration's)."""
-        if self._live_rig is not None or self._topic_map is None:
+        if self._live_rig is not None:
             return
         head = self.params["head_frame"]
         for name, info in self._infos.items():
@@ -311,8 +309,7 @@ class LiveInputs:
     def _check_assembly(self) -> None:
         """Once a check period: say why frames do not assemble, while fewer than half do."""
         with self._live_lock:
-            assembler = self._assembler
-            problem = assembler.diagnosis() if assembler is not None and assembler.references_seen else None
+            problem = self._assembler.diagnosis() if self._assembler.references_seen else None
         if problem:
             self.get_logger().warning(f"live: {problem}")
 
