@@ -1,7 +1,8 @@
 """Stands for another robot stack: plain rclpy, standard message types only. Listens to the
 SLAM's outputs until SIGINT/SIGTERM, then writes what it saw as JSON (argv[1]): message
 counts, the last map -> cam_mid transform composed from /tf and /tf_static, the last
-/slam/pose (the mount's), and the map cloud's field names."""
+/slam/pose (the mount's), the map cloud's field names, the occupancy grid's size and the
+render's encoding. Each subscription has the QoS RViz's display for that type starts with."""
 import json
 import signal
 import sys
@@ -9,9 +10,9 @@ import sys
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Odometry, Path
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import Image, PointCloud2
 from tf2_msgs.msg import TFMessage
 
 
@@ -29,7 +30,7 @@ def main() -> int:
     out = sys.argv[1]
     rclpy.init()
     node = rclpy.create_node("other_stack")
-    seen = {"tf": 0, "tf_static": 0, "odometry": 0, "path": 0, "pose": 0, "cloud": 0}
+    seen = {"tf": 0, "tf_static": 0, "odometry": 0, "path": 0, "pose": 0, "cloud": 0, "grid": 0, "render": 0}
     edges: dict[tuple[str, str], np.ndarray] = {}
     state: dict = {}
     reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -49,6 +50,18 @@ def main() -> int:
         state["cloud_fields"] = [f.name for f in msg.fields]
         state["cloud_points"] = msg.width * msg.height
 
+    def on_grid(msg):
+        seen["grid"] += 1
+        state["grid"] = {"width": msg.info.width, "height": msg.info.height, "frame": msg.header.frame_id,
+                         "occupied": sum(1 for v in msg.data if v == 100), "free": sum(1 for v in msg.data if v == 0)}
+
+    def on_render(msg):
+        seen["render"] += 1
+        state["render"] = {"encoding": msg.encoding, "width": msg.width, "height": msg.height,
+                           "frame": msg.header.frame_id}
+
+    node.create_subscription(OccupancyGrid, "/map/grid", on_grid, latched)          # RViz Map: transient local
+    node.create_subscription(Image, "/map/render/image", on_render, QoSProfile(depth=5))   # RViz Image: reliable
     node.create_subscription(TFMessage, "/tf", lambda m: on_tf(m, "tf"), reliable)
     node.create_subscription(TFMessage, "/tf_static", lambda m: on_tf(m, "tf_static"), latched)
     node.create_subscription(Odometry, "/slam/odometry", lambda m: seen.__setitem__("odometry", seen["odometry"] + 1),

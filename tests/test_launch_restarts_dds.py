@@ -19,8 +19,11 @@ from tests.test_cli_run import BAG
 
 # A child that ignores SIGINT and needs `seconds` to stop, writing a line to its log every
 # `every` seconds meanwhile (every 0: silent): a mapper saving a large map, or a hung one.
+# It dumps its stacks on the launcher's request, as a node does.
 SLOW_STOPPER = """
 import signal, sys, time
+from gs_node.teardown import dump_stacks_on_signal
+dump_stacks_on_signal()
 signal.signal(signal.SIGINT, lambda *_: None)
 print("ready", flush=True)
 seconds, every = float(sys.argv[1]), float(sys.argv[2])
@@ -60,7 +63,11 @@ def test_a_silent_node_is_killed_after_the_grace_period_and_one_past_the_limit(t
                             poll_s=0.2)
     assert silent.returncode == chatty.returncode == -signal.SIGKILL
     assert "no progress" in killed["silent"] and "still running 4 s" in killed["chatty"], killed
-    assert time.monotonic() - started < 10
+    assert time.monotonic() - started < 14
+    # Before the SIGKILL, each was asked for its stacks: where it hung is in its log.
+    for name in ("silent", "chatty"):
+        log = (tmp_path / f"{name}.log").read_text()
+        assert "Current thread" in log and 'File "<string>"' in log, log[-2000:]
 
 
 def test_live_closes_the_services_that_change_the_run_unless_allowed(tmp_path, monkeypatch, capsys):

@@ -48,3 +48,6 @@ def test_the_viewer_line_names_the_variable_the_wheels_fast_dds_reads_and_what_t
                            "FASTDDS_DEFAULT_PROFILES_FILE": "/p.xml", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
     assert "ROS_DOMAIN_ID=37 FASTRTPS_DEFAULT_PROFILES_FILE=/p.xml ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET" in notice
     assert "FASTDDS_" not in notice and "fixed frame 'map'" in notice and "/map/cloud" in notice
+    assert "/map/grid" in notice and "/map/render/image" in notice
+    from rigsplat.launch import RVIZ_CONFIG
+    assert f"rviz2 -d {RVIZ_CONFIG}" in notice and RVIZ_CONFIG.is_file()

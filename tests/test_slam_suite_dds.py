@@ -91,12 +91,16 @@ def test_the_trackers_replica_equals_the_mappers_map(suite_run):
     assert_same_map(root / "dds" / "tracker_replica.ply", root / "dds" / "tracking_map.ply")
 
 
-def test_another_stack_gets_tf_odometry_path_and_the_map_cloud_with_standard_types(suite_run):
+def test_another_stack_gets_tf_odometry_path_the_map_cloud_grid_and_render_with_standard_types(suite_run):
     root, _, _ = suite_run
     seen = json.loads((root / "other_stack.json").read_text())
-    assert all(seen["seen"][key] > 0 for key in ("tf", "tf_static", "odometry", "path", "pose", "cloud")), seen["seen"]
+    assert all(seen["seen"][key] > 0 for key in ("tf", "tf_static", "odometry", "path", "pose", "cloud", "grid",
+                                                 "render")), seen["seen"]
     assert seen["path_poses"] == 40
     assert seen["cloud_fields"][:4] == ["x", "y", "z", "rgb"] and seen["cloud_points"] > 1000
+    grid = seen["grid"]
+    assert grid["frame"] == "map" and grid["occupied"] > 10 and grid["free"] > grid["occupied"], grid
+    assert seen["render"] == {"encoding": "rgb8", "width": 160, "height": 120, "frame": "cam_mid"}, seen["render"]
     # map -> odom -> rig_mount -> rig_base -> cam_mid from /tf and /tf_static is the last pose (the
     # mount's) times the motor turn and the extrinsic.
     expected = np.array(seen["pose"]) @ np.array(seen["mount_to_cam_mid"])

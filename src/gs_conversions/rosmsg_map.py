@@ -7,10 +7,11 @@ import numpy as np
 from gs_core.loop.closure import LoopClosureResult
 from gs_core.loop.pose_graph import Edge
 from gs_core.map_sync import MAX_GAUSSIANS, MAX_ID, GaussianBlock, MapDelta
+from gs_core.occupancy import OccupancyGrid
 
-from .names import (GAUSSIAN_BLOCK_TYPE, LOOP_CLOSURE_TYPE, MAP_UPDATE_TYPE, POINT_CLOUD2_TYPE, POINT_FIELD_TYPE,
-                    TRACKED_FRAME_TYPE, WORLD_FRAME)
-from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg, unsigned_tag
+from .names import (GAUSSIAN_BLOCK_TYPE, LOOP_CLOSURE_TYPE, MAP_METADATA_TYPE, MAP_UPDATE_TYPE, OCCUPANCY_GRID_TYPE,
+                    POINT_CLOUD2_TYPE, POINT_FIELD_TYPE, TRACKED_FRAME_TYPE, WORLD_FRAME)
+from .rosmsg import MessageError, header, msg_class, pose_from_msg, pose_msg, time_msg, unsigned_tag
 FLOAT32 = 7                            # sensor_msgs/PointField datatypes
 # x y z, rgb packed as a float (RViz's convention), then what a splat viewer needs.
 CLOUD_FIELDS = ("x", "y", "z", "rgb", "opacity", "scale", "anchor_time")
@@ -124,3 +125,14 @@ def cloud_points(msg) -> dict[str, np.ndarray]:
     table = np.frombuffer(bytes(msg.data), dtype=np.float32).reshape(int(msg.width) * int(msg.height),
                                                                      int(msg.point_step) // 4)
     return {name: table[:, k] for k, name in enumerate(names)}
+
+
+def occupancy_grid(grid: OccupancyGrid, stamp_ns: int, frame_id: str = WORLD_FRAME):
+    """nav_msgs/OccupancyGrid: row-major from the origin cell, rows along +y (what map_server writes)."""
+    height, width = grid.cells.shape
+    origin = np.eye(4)
+    origin[:2, 3] = grid.origin_xy
+    info = msg_class(MAP_METADATA_TYPE)(map_load_time=time_msg(stamp_ns), resolution=float(grid.resolution_m),
+                                        width=width, height=height, origin=pose_msg(origin))
+    return msg_class(OCCUPANCY_GRID_TYPE)(header=header(stamp_ns, frame_id), info=info,
+                                          data=np.ascontiguousarray(grid.cells, dtype=np.int8).reshape(-1))

@@ -88,3 +88,17 @@ def look_at_rotation(forward: np.ndarray, up_hint: np.ndarray) -> np.ndarray:
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
+
+
+def rotation_to_rpy(rot: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) with rot = Rz(yaw) Ry(pitch) Rx(roll): URDF's and REP-103's order."""
+    R = np.asarray(rot, dtype=np.float64)
+    pitch = float(np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0])))
+    if np.hypot(R[0, 0], R[1, 0]) < 1e-9:          # pitch +-90 degrees: roll and yaw share an axis
+        return float(np.arctan2(-R[1, 2], R[1, 1])), pitch, 0.0
+    return float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def rpy_to_rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    return (rotation_about_axis(np.array([0.0, 0.0, 1.0]), yaw) @ rotation_about_axis(np.array([0.0, 1.0, 0.0]), pitch)
+            @ rotation_about_axis(np.array([1.0, 0.0, 0.0]), roll))

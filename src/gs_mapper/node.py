@@ -5,12 +5,17 @@ In:  slam/tracked_frame gs_interfaces/TrackedFrame (reliable); loop/closure
      gs_interfaces/LoopClosure proposals from gs_loop; map/resync std_msgs/String.
 Out: map/updates gs_interfaces/MapUpdate (reliable; after every frame and loop closure,
      a snapshot on a resync request), map/cloud sensor_msgs/PointCloud2 (transient local,
-     every cloud_period_s), loop/applied gs_interfaces/LoopClosure (the final poses after
+     every cloud_period_s), map/grid nav_msgs/OccupancyGrid (transient local, every grid_period_s
+     once the map changed: opaque Gaussians in a height band are obstacles, the space the cameras
+     saw through is free), map/render/image sensor_msgs/Image (the map seen by one rig camera at
+     the newest tracked pose, every render_period_s while something subscribes),
+     loop/applied gs_interfaces/LoopClosure (the final poses after
      Gaussian updating and bundle adjustment), rig/frame_ack gs_interfaces/FrameAck (a frame
      is acknowledged once mapped: lockstep replay waits for it). Frame updates carry the
      frame's stamp; loop and snapshot updates the node's clock (use_sim_time: /clock).
 Services: ~/save and ~/load gs_interfaces/MapFile (the state a restarted mapper resumes
-from, in a folder: empty for state_dir, else a relative name under `state_root`, default
+from; ~/save with format ply or pcd writes the map as a 3DGS PLY or a PCD point cloud
+instead; in a folder: empty for state_dir, else a relative name under `state_root`, default
 state_dir; absolute paths and '..' are refused), ~/reset std_srvs/Trigger (an empty map;
 replicas follow), ~/render gs_interfaces/RenderView (the map seen by one rig camera at a rig
 pose). `allow_reset`, `allow_load`, `allow_save` and `allow_refine` switch those four off
@@ -45,12 +50,15 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.durable import check_writable, remove_partials
 from gs_core.coverage import next_to_map
 from gs_core.loop.plausibility import CorrectionLimits
 from gs_core.frames import sequence_mismatch
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
+from gs_core.occupancy import GridSpec, map_grid
 from gs_core.outputs import write_map_outputs
 from gs_core.pipeline import MapBuilder, pick_device
 from gs_core.refinement import RefineBudget
@@ -64,6 +72,16 @@ from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type, ru
 PARAMETERS = {
     **MAP_FRAME_PARAMETER,
     "cloud_period_s": Param(2.0, "publish the map's PointCloud2 at most this often (s; 0: never)", (0.0, None)),
+    "grid_period_s": Param(5.0, f"publish {names.MAP_GRID_TOPIC} (OccupancyGrid) at most this often (s; 0: never)",
+                           (0.0, None)),
+    "grid_resolution_m": Param(0.05, "the occupancy grid's cell size (m)", (0.005, 10.0)),
+    "grid_min_z_m": Param(-0.5, "the grid's height band, lower end (m, along the map's z, up, from the rig's "
+                          "height at its first frame): opaque Gaussians in the band are obstacles; below "
+                          "the rig's height above the floor", (-100.0, 100.0)),
+    "grid_max_z_m": Param(0.5, "the grid's height band, upper end (m)", (-100.0, 100.0)),
+    "render_period_s": Param(1.0, f"render the map from the latest tracked pose to {names.MAP_RENDER_TOPIC} at "
+                             "most this often, while something subscribes (s; 0: never)", (0.0, None)),
+    "render_camera": Param("", "the rig camera of that render (empty: the middle one)"),
     "out_dir": Param("", "where to write the trajectory and the map on shutdown (empty: nowhere)"),
     "state_dir": Param("", "the saved state (empty: <out_dir>/state, or none without out_dir)"),
     "autosave_every": Param(1, "mapped frames between saves of the state (1: each frame is saved before "
@@ -106,12 +124,22 @@ class GsMapper(MapperServices, SlamNode):
         self.builder = None
         self.publisher = MapPublisher()
         self._last_cloud = 0.0
+        self._grid_version = -1                                       # the map version of the last grid
+        self._latest_pose: tuple[int, np.ndarray] | None = None      # (stamp, T) of the newest tracked frame
+        self._rendered: tuple | None = None                           # (stamp, map version) last rendered
         self._pubs = {
             "updates": self.create_publisher(message_type(names.MAP_UPDATE_TYPE), names.MAP_UPDATES_TOPIC, MAP_QOS),
             "cloud": self.create_publisher(message_type(names.POINT_CLOUD2_TYPE), names.MAP_CLOUD_TOPIC, LATCHED_QOS),
             "applied": self.create_publisher(message_type(names.LOOP_CLOSURE_TYPE), names.LOOP_APPLIED_TOPIC, MAP_QOS),
             "ack": self.create_publisher(message_type(names.FRAME_ACK_TYPE), names.FRAME_ACK_TOPIC, RELIABLE_QOS),
+            "grid": self.create_publisher(message_type(names.OCCUPANCY_GRID_TYPE), names.MAP_GRID_TOPIC, LATCHED_QOS),
+            # Reliable: RViz's Image display subscribes reliable, which a best-effort publisher cannot serve.
+            "render": self.create_publisher(message_type(names.IMAGE_TYPE), names.MAP_RENDER_TOPIC, RELIABLE_QOS),
         }
+        if self.params["render_period_s"] > 0:
+            self.create_timer(float(self.params["render_period_s"]), self._publish_render)
+        if self.params["grid_period_s"] > 0:
+            self.create_timer(float(self.params["grid_period_s"]), self._publish_grid)
         self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS,
                                 expected=True)
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_PROPOSAL_TOPIC, self._on_proposal, MAP_QOS)
@@ -179,6 +207,9 @@ class GsMapper(MapperServices, SlamNode):
             return
         self._waiting[frame.index] = parsed
         self._last_frame_at = time.monotonic()
+        stamp = rosmsg.header_ns(msg.header)
+        if self._latest_pose is None or stamp > self._latest_pose[0]:
+            self._latest_pose = (stamp, parsed[2])
 
     def _map_next(self) -> None:
         if not self._waiting or self.builder is None:
@@ -328,6 +359,42 @@ class GsMapper(MapperServices, SlamNode):
         self._last_cloud = time.monotonic()
         cloud = rosmsg_map.map_cloud(GaussianBlock.of(self.builder.map), stamp, self.frame_id(self.params["map_frame"]))
         self._pubs["cloud"].publish(rosmsg.serialize(cloud))
+
+    def _publish_grid(self) -> None:
+        """The occupancy grid, when the map changed since the last one."""
+        if self.builder is None or not self.builder.poses or self._grid_version == self.publisher.version:
+            return
+        self._grid_version = self.publisher.version
+        try:
+            spec = GridSpec(float(self.params["grid_resolution_m"]), float(self.params["grid_min_z_m"]),
+                            float(self.params["grid_max_z_m"]))
+        except ValueError as exc:
+            self.log_limited("grid_spec", 60.0, f"no occupancy grid: {exc}")
+            return
+        grid = map_grid(self.builder.map, self.builder.rig, self.builder.poses, spec)
+        self._pubs["grid"].publish(rosmsg.serialize(
+            rosmsg_map.occupancy_grid(grid, self.now_ns(), self.frame_id(self.params["map_frame"]))))
+        self.counts["grids_published"] += 1
+
+    def _publish_render(self) -> None:
+        """The map from the newest tracked pose, for a viewer: rendered only while one
+        subscribes, and only when the pose or the map changed."""
+        if self.builder is None or self._pubs["render"].get_subscription_count() == 0:
+            return
+        latest = self._latest_pose
+        if latest is None and self.builder.poses:           # a resumed map: its last frame
+            last = max(self.builder.poses)
+            latest = (rosmsg.stamp_to_ns(self.builder.timestamps[last]), self.builder.poses[last])
+        if latest is None:
+            return
+        stamp, T = latest
+        if self._rendered == (stamp, self.publisher.version):
+            return
+        self._rendered = (stamp, self.publisher.version)
+        name = self.params["render_camera"] or self.builder.keyframes.middle
+        color, _ = self.render_images(T, name, stamp)
+        self._pubs["render"].publish(rosmsg.serialize(color))
+        self.counts["renders_published"] += 1
 
     def close(self) -> None:
         """The outputs first, then the state: either may fail (a full disk) without costing the other."""

@@ -12,11 +12,16 @@ import torch
 from gs_conversions import names, rosmsg
 from gs_core.config import SlamConfig
 from gs_core.map_sync import MapPublisher
+from gs_core.outputs import write_map_outputs
+from gs_core.pcd import write_pcd
 from gs_core.pipeline import MapBuilder
 from gs_core.refinement import RefineBudget
 from gs_core.state import StateError, load_state
 from gs_core.view_eval import render_views
 from gs_node.rosutil import from_rclpy, message_type, to_rclpy
+
+SAVE_FORMATS = ("", "state", "ply", "pcd")
+PCD_MIN_OPACITY = 0.1
 
 
 @runtime_checkable
@@ -102,6 +107,10 @@ class MapperServices:
         if self.builder is None:
             response.success, response.message = False, "nothing to save yet"
             return response
+        if request.format not in SAVE_FORMATS:
+            return self._refuse(response, f"save refused: format {request.format!r}; one of {SAVE_FORMATS}")
+        if request.format in ("ply", "pcd"):
+            return self._export_map(folder, request.format, response)
         path = self._save(folder)
         self._acknowledge_saved()
         response.success = path is not None
@@ -110,9 +119,36 @@ class MapperServices:
                             else f"cannot save to {folder}: see the mapper's log")
         return response
 
+    def _export_map(self, folder: str, kind: str, response):
+        """The map as other tools read it, into folder: ply (3DGS layout, with the trajectory
+        files, as at shutdown) or pcd (the Gaussian centres)."""
+        try:
+            if kind == "ply":
+                write_map_outputs(self.builder, folder)
+                path = Path(folder) / "map.ply"
+            else:
+                Path(folder).mkdir(parents=True, exist_ok=True)
+                path = Path(folder) / "map.pcd"
+                m = self.builder.map
+                with torch.no_grad():
+                    points = write_pcd(path, m.means.cpu().numpy(), m.colors.cpu().numpy(),
+                                       torch.sigmoid(m.opacity_logits).cpu().numpy(), PCD_MIN_OPACITY)
+        except OSError as exc:
+            self.counts["exports_failed"] += 1
+            self.get_logger().error(f"exporting the map as {kind} to {folder} failed: {exc!r}")
+            response.success, response.message = False, f"cannot write {kind} to {folder}: {exc}"
+            return response
+        self.counts["maps_exported"] += 1
+        response.success, response.path = True, str(path)
+        response.message = (f"{len(self.builder.map)} Gaussians and {len(self.builder.poses)} poses written"
+                            if kind == "ply" else f"{points} points written (opacity >= {PCD_MIN_OPACITY})")
+        return response
+
     def _load_service(self, request, response):
         if not self.params["allow_load"]:
             return self._refuse(response, "load is switched off (parameter allow_load)")
+        if request.format not in ("", "state"):
+            return self._refuse(response, f"load refused: only a state loads, not {request.format!r}")
         try:
             folder = self._service_folder(request.path)
             self._load(folder)
@@ -165,6 +201,17 @@ class MapperServices:
         logger.info(f"map refinement done: {response.message}")
         return response
 
+    def render_images(self, T: np.ndarray, name: str, stamp: int) -> tuple:
+        """(rgb8 colour, 32FC1 depth in metres; 0 where the map is empty) Images of the map seen
+        by camera `name` at rig pose T."""
+        out = render_views(self.builder.map, self.builder.rig, T, [name], self.config.backend)[name]
+        silhouette = out.silhouette.cpu().numpy()
+        depth = np.where(silhouette >= 0.5, out.depth.cpu().numpy() / np.maximum(silhouette, 1e-6), 0.0)
+        rgb = (out.color.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+        frame_id = self.frame_id(names.camera_frame(name))
+        return (rosmsg.color_image(rgb, stamp, frame_id),
+                rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id, "32FC1"))
+
     def _render_service(self, request, response):
         if self.builder is None:
             response.success, response.message = False, "no map yet"
@@ -178,12 +225,7 @@ class MapperServices:
         except rosmsg.MessageError as exc:
             response.success, response.message = False, f"pose: {exc}"
             return response
-        out = render_views(self.builder.map, self.rig, T, [name], self.config.backend)[name]
-        silhouette = out.silhouette.cpu().numpy()
-        depth = np.where(silhouette >= 0.5, out.depth.cpu().numpy() / np.maximum(silhouette, 1e-6), 0.0)
-        rgb = (out.color.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
-        stamp, frame_id = self.now_ns(), self.frame_id(names.camera_frame(name))
-        response.color = to_rclpy(rosmsg.color_image(rgb, stamp, frame_id))
-        response.depth = to_rclpy(rosmsg.depth_image(depth.astype(np.float32), stamp, frame_id, "32FC1"))
+        color, depth = self.render_images(T, name, self.now_ns())
+        response.color, response.depth = to_rclpy(color), to_rclpy(depth)
         response.success, response.message = True, f"{name}, {len(self.builder.map)} Gaussians"
         return response

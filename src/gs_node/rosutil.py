@@ -16,6 +16,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 
 from .ros_env import LAUNCHER_PID_ENV, MALLOC_MMAP_THRESHOLD, MALLOC_TRIM_THRESHOLD
+from .teardown import TEARDOWN_LIMIT_S, dump_stacks_on_signal, exit_if_stuck
 
 # Sensor streams: best effort, keep last (a late image is worth less than the next one).
 SENSOR_QOS = qos_profile_sensor_data
@@ -138,6 +139,7 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
         print(parameter_help(program, parameters), end="")
         return 0
     die_with_launcher()
+    dump_stacks_on_signal()
     rclpy.init(args=argv)
     try:
         node = make_node()
@@ -165,8 +167,10 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
         close = getattr(node, "close", None)
         if close is not None:
             close()
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return int(getattr(node, "exit_code", 0))
+        exit_code = int(getattr(node, "exit_code", 0))
+        with exit_if_stuck(TEARDOWN_LIMIT_S, exit_code, f"{program}: the DDS teardown"):
+            executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
+            if rclpy.ok():
+                rclpy.shutdown()
+    return exit_code

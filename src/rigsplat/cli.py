@@ -331,6 +331,19 @@ def cmd_import_tum(args) -> int:
     return 0
 
 
+def cmd_urdf(args) -> int:
+    from gs_conversions.urdf import rig_urdf
+    from gs_core.durable import atomic_write_text
+    from gs_core.rig import Rig
+    text = rig_urdf(Rig.load(args.calibration), frame_prefix=args.frame_prefix)
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        atomic_write_text(args.out, text)
+        print(f"URDF of {args.calibration} written to {args.out}", file=sys.stderr)
+    return 0
+
+
 def cmd_run(args) -> int:
     import logging
     from gs_core.config import SlamConfig, baseline_splatam_like
@@ -683,6 +696,13 @@ def build_parser() -> argparse.ArgumentParser:
     tum.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None)
     tum.add_argument("--depth-scale", type=_positive, default=5000.0, help="depth PNG units per metre")
     tum.set_defaults(func=cmd_import_tum)
+
+    urdf = sub.add_parser("urdf", help="the rig as a URDF (for robot_state_publisher and RViz's RobotModel), "
+                                       "from its calibration")
+    urdf.add_argument("calibration", type=Path, help="rig.yaml")
+    urdf.add_argument("--out", type=Path, default=None, help="write it here (default: stdout)")
+    urdf.add_argument("--frame-prefix", default="", help="prefix of every link name (as launch --namespace)")
+    urdf.set_defaults(func=cmd_urdf)
     return parser
 
 

@@ -38,6 +38,7 @@ unless allow_remote_services; the mapper then refines on idle time only, not at 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -51,10 +52,13 @@ from typing import Any, Callable
 from gs_core.state import STATE_FILE
 from gs_conversions import names
 from gs_conversions.authentication import KEY_ENV, Authenticator, AuthKeyError, new_key
-from gs_node.ros_env import (LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
+from gs_node.ros_env import (CONFIG, LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
                               ros_environment, write_peer_profile)
+from gs_node.teardown import STACK_DUMP_SIGNAL
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
+STACK_DUMP_WAIT_S = 2.0
+RVIZ_CONFIG = CONFIG / "rigsplat.rviz"
 READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC: 2, names.MAP_UPDATES_TOPIC: 2,
          names.LOOP_PROPOSAL_TOPIC: 1}
 
@@ -161,7 +165,7 @@ def watch_notice(env: dict[str, str]) -> str:
     settings = " ".join(f"{name}={env[name]}" for name in names if env.get(name))
     return (f"the nodes are on ROS_DOMAIN_ID {env.get('ROS_DOMAIN_ID', '0')}; to watch them (RViz, Foxglove "
             f"bridge, ros2 topic), start the viewer with: {settings} (fixed frame 'map'; /slam/path, "
-            f"/map/cloud, /tf)")
+            f"/map/cloud, /map/grid, /map/render/image, /tf; RViz: rviz2 -d {RVIZ_CONFIG})")
 
 
 def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, params_file: str | None = None,
@@ -385,6 +389,10 @@ def stop_processes(processes: dict[str, subprocess.Popen], progress: Callable[[s
             if current != seen[name]:
                 seen[name], changed[name] = current, now
             if now - changed[name] >= grace_s or now - asked >= limit_s:
+                # Its stacks to its log first (gs_node.teardown), so the hang can be read.
+                process.send_signal(STACK_DUMP_SIGNAL)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    process.wait(timeout=STACK_DUMP_WAIT_S)
                 process.kill()
                 process.wait()
                 killed[name] = (f"no progress (log or output) for {now - changed[name]:.0f} s after SIGINT"
