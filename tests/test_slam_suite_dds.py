@@ -257,3 +257,53 @@ def test_the_mappers_services_refuse_paths_outside_its_root_a_switched_off_reset
     assert "no camera" in answers["render_unknown_camera"][1]
     assert "bad_pose" in answers["render_nan_pose"][1] and "bad_pose" in answers["render_tiny_quaternion"][1]
     assert not Path("/tmp/rigsplat-fuzz-escaped").exists() and not (root / "dds" / "escaped").exists()
+
+
+def test_the_mapper_answers_parameter_requests_and_publishes_diagnostics_while_it_refines(suite_run, tmp_path):
+    """Refinement holds the mapper's work for refine_end_seconds; rclpy's parameter services
+    and the diagnostics run beside it (a multi-threaded executor, the work in one group)."""
+    import copy
+
+    import rclpy
+    from gs_node.rosutil import RELIABLE_QOS, message_type
+    from tests.ros_processes import start_node
+    root, _, _ = suite_run
+    long_refinement = copy.deepcopy(FAST)
+    long_refinement.setdefault("mapping", {}).update(refine_end_seconds=25.0, refine_end_iterations=0)
+    config = tmp_path / "long_refinement.yaml"
+    config.write_text(json.dumps(long_refinement))
+    mapper = start_node("gs_mapper.node", tmp_path, {"resume": True, "state_dir": str(root / "dds" / "state"),
+                                                     "state_root": str(tmp_path / "states"), "config": str(config),
+                                                     "idle_refine_s": 0.0, "autosave_every": 0,
+                                                     "diagnostics_period_s": 0.5})
+    assert mapper.wait_for_log("state loaded", 60), mapper.log()
+    rclpy.init()
+    node = rclpy.create_node("refine_probe")
+    diagnostics = []
+    node.create_subscription(message_type("diagnostic_msgs/msg/DiagnosticArray"), "/diagnostics",
+                             lambda msg: diagnostics.append(time.monotonic()), RELIABLE_QOS)
+    try:
+        refine = node.create_client(message_type("std_srvs/srv/Trigger"), "/gs_mapper/refine")
+        parameters = node.create_client(message_type("rcl_interfaces/srv/GetParameters"), "/gs_mapper/get_parameters")
+        assert refine.wait_for_service(timeout_sec=30.0) and parameters.wait_for_service(timeout_sec=30.0)
+        refined = refine.call_async(message_type("std_srvs/srv/Trigger").Request())
+        assert mapper.wait_for_log("map refinement: up to", 30), mapper.log()
+        asked = time.monotonic()
+        answered = parameters.call_async(message_type("rcl_interfaces/srv/GetParameters").Request(
+            names=["grid_period_s", "autosave_every"]))
+        rclpy.spin_until_future_complete(node, answered, timeout_sec=60.0)
+        answer_s = time.monotonic() - asked
+        assert answered.done() and not refined.done(), (answer_s, mapper.log())
+        assert [v.double_value for v in answered.result().values][:1] == [5.0]
+        during = len(diagnostics)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not refined.done():
+            rclpy.spin_once(node, timeout_sec=0.1)
+        assert not refined.done() and len(diagnostics) > during, (len(diagnostics), during)
+        rclpy.spin_until_future_complete(node, refined, timeout_sec=120.0)
+        assert refined.done() and refined.result().success, mapper.log()
+        print(f"get_parameters answered in {answer_s:.2f} s during a 25 s refinement")
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        assert mapper.stop() == 0, mapper.log()

@@ -224,6 +224,19 @@ class RigBag:
     def topic_summary(self) -> dict[str, tuple[str, int]]:
         return {topic: (info.msgtype, info.msgcount) for topic, info in self._reader.topics.items()}
 
+    def recorded_qos(self) -> dict[str, tuple[bool, bool]]:
+        """{topic: (reliable, latched)} from the connections' offered QoS profiles (what the
+        publishers offered when the topic was recorded; topics without profiles are left out):
+        a player publishes each as it was published."""
+        recorded = {}
+        for connection in self._reader.connections:
+            profiles = getattr(connection.ext, "offered_qos_profiles", None) or []
+            if profiles:
+                recorded[connection.topic] = (
+                    all(q.reliability == QosReliability.RELIABLE for q in profiles),
+                    all(q.durability == QosDurability.TRANSIENT_LOCAL for q in profiles))
+        return recorded
+
     def _connections(self, *topics: str):
         return [c for c in self._reader.connections if c.topic in topics]
 

@@ -7,11 +7,13 @@ from __future__ import annotations
 import contextlib
 
 import json
+import threading
 import time
 from collections import Counter, deque
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.client import Client
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -82,6 +84,15 @@ class CountingNode(LifecycleNodeMixin, Node):
 
     def __init__(self, name: str, parameters: dict[str, Param]):
         Node.__init__(self, name)
+        # The node's work (its subscriptions, services and timers, made after this) runs one
+        # callback at a time in this group. rclpy's parameter services, made above, and the
+        # diagnostics stay in the default group: a multi-threaded executor (rosutil.run_node)
+        # answers them while a frame is mapped or the map refined.
+        self.work_group = MutuallyExclusiveCallbackGroup()
+        # Held by every work callback, and by run_node while it writes the outputs: a callback
+        # still running when the node is asked to stop finishes first, none starts after.
+        self.work_lock = threading.Lock()
+        self.closing = False
         self._declared = declared = self.parameters(parameters)
         try:
             # rclpy would ignore an override nobody declares and raise a traceback on an
@@ -114,7 +125,8 @@ class CountingNode(LifecycleNodeMixin, Node):
             self._configure()
             self._activate()
             return
-        LifecycleNodeMixin.__init__(self)
+        # Transitions build and destroy what the work uses: they wait for the work's callback.
+        LifecycleNodeMixin.__init__(self, callback_group=self.work_group)
         self.add_on_set_parameters_callback(self._parameter_change)
         self.get_logger().info("lifecycle node, unconfigured: configure and activate it through ~/change_state")
 
@@ -145,9 +157,11 @@ class CountingNode(LifecycleNodeMixin, Node):
         self.health = self._new_health()
         self._diagnostics = self.create_publisher(message_type(names.DIAGNOSTIC_ARRAY_TYPE), names.DIAGNOSTICS_TOPIC,
                                                   RELIABLE_QOS, managed=False)
-        self.create_timer(float(self.params["stats_period_s"]), self.log_counts)
+        self.create_timer(float(self.params["stats_period_s"]), self.log_counts,
+                          callback_group=self.default_callback_group)
         self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME), any_state=True)
+                          clock=Clock(clock_type=ClockType.STEADY_TIME), any_state=True,
+                          callback_group=self.default_callback_group)
         self.configure_node()
         self.configured = True
 
@@ -279,11 +293,12 @@ class CountingNode(LifecycleNodeMixin, Node):
         return self.get_clock().now().nanoseconds
 
     # --- the boundary -------------------------------------------------------------------------
-    def guarded(self, callback, where: str):
-        """callback, with every exception it raises counted as a drop instead of ending the node."""
+    def guarded(self, callback, where: str, work: bool = True):
+        """callback, with every exception it raises counted as a drop instead of ending the node;
+        work: it runs in the work window (not the diagnostics, which run beside the work)."""
         def call(*args):
             try:
-                with self.work_window():
+                with self.work_window() if work else contextlib.nullcontext():
                     return callback(*args)
             except (KeyboardInterrupt, SystemExit):
                 raise
@@ -297,6 +312,19 @@ class CountingNode(LifecycleNodeMixin, Node):
         """What a callback's work runs inside (SlamNode: its CoreShare window)."""
         return contextlib.nullcontext()
 
+    def _as_work(self, callback, group):
+        """callback under work_lock when it is in the work group (and skipped once closing)."""
+        if group is None or group is not getattr(self, "work_group", None):
+            return callback
+
+        def work(*args):
+            with self.work_lock:
+                if self.closing:
+                    self.counts["ignored_closing"] += 1
+                    return args[-1] if len(args) == 2 else None        # a service: its response
+                return callback(*args)
+        return work
+
     def create_subscription(self, msg_type, topic, callback, qos_profile, expected: bool = False,
                             any_state: bool = False, **kwargs):
         """expected: an input whose silence for input_timeout_s is a warning (see the class).
@@ -304,6 +332,7 @@ class CountingNode(LifecycleNodeMixin, Node):
         lifecycle node takes it while inactive too."""
         if isinstance(getattr(callback, "__self__", None), TimeSource):      # /clock, rclpy's own
             return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        kwargs.setdefault("callback_group", self.work_group)
         guarded = self.guarded(callback, f"message on {topic}")
         resolved = [topic]
 
@@ -328,9 +357,11 @@ class CountingNode(LifecycleNodeMixin, Node):
                                                  f"({KEY_ENV}); is its publisher one of the suite's?")
                     return None
                 return handle(data)
-            subscription = super().create_subscription(msg_type, topic, bounded, qos_profile, **kwargs)
+            receive = bounded
         else:
-            subscription = super().create_subscription(msg_type, topic, handle, qos_profile, **kwargs)
+            receive = handle
+        subscription = super().create_subscription(msg_type, topic, self._as_work(receive, kwargs["callback_group"]),
+                                                   qos_profile, **kwargs)
         resolved[0] = subscription.topic_name
         if expected:
             self.health.expect(resolved[0])
@@ -363,6 +394,9 @@ class CountingNode(LifecycleNodeMixin, Node):
         return self._own(publisher)
 
     def create_service(self, srv_type, srv_name, callback, **kwargs):
+        # rclpy's parameter services come before the work group: they keep the default one.
+        kwargs.setdefault("callback_group", getattr(self, "work_group", None))
+
         def answer(request, response):
             try:
                 return callback(request, response)
@@ -375,16 +409,20 @@ class CountingNode(LifecycleNodeMixin, Node):
                     if hasattr(response, field):
                         setattr(response, field, value)
                 return response
-        return self._own(super().create_service(srv_type, srv_name, answer, **kwargs))
+        callback_group = kwargs.pop("callback_group")
+        return self._own(super().create_service(srv_type, srv_name, self._as_work(answer, callback_group),
+                                                callback_group=callback_group, **kwargs))
 
     def create_timer(self, timer_period_sec, callback, *args, any_state: bool = False, **kwargs):
         """any_state: it runs while a lifecycle node is inactive too."""
-        guarded = self.guarded(callback, "timer")
+        kwargs.setdefault("callback_group", self.work_group)
+        guarded = self.guarded(callback, "timer", work=kwargs["callback_group"] is self.work_group)
 
         def tick():
             if self.active or any_state:
                 guarded()
-        return self._own(super().create_timer(timer_period_sec, tick, *args, **kwargs))
+        return self._own(super().create_timer(timer_period_sec, self._as_work(tick, kwargs["callback_group"]), *args,
+                                              **kwargs))
 
     # --- counts ---------------------------------------------------------------------------------
     def close(self) -> None:

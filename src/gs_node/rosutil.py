@@ -2,6 +2,7 @@
 that shuts down cleanly on SIGINT / SIGTERM."""
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
@@ -10,13 +11,15 @@ import threading
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
 from .ros_env import LAUNCHER_PID_ENV, MALLOC_MMAP_THRESHOLD, MALLOC_TRIM_THRESHOLD
 from .teardown import TEARDOWN_LIMIT_S, dump_stacks_on_signal, exit_if_stuck
+
+EXECUTOR_THREADS = 2
 
 # Sensor streams: best effort, keep last (a late image is worth less than the next one).
 SENSOR_QOS = qos_profile_sensor_data
@@ -154,7 +157,9 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
 
     signal.signal(signal.SIGTERM, request_stop)
     signal.signal(signal.SIGINT, request_stop)
-    executor = SingleThreadedExecutor()
+    # Two threads: the node's work group runs one callback at a time in one, and parameter
+    # services and diagnostics (the default group) are answered in the other meanwhile.
+    executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     executor.add_node(node)
     if on_ready is not None:
         on_ready(node)
@@ -164,12 +169,16 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        close = getattr(node, "close", None)
-        if close is not None:
-            close()
+        executor.shutdown(timeout_sec=0)
+        # A work callback still running finishes before the outputs are written from its
+        # state, and none starts after (CountingNode.work_lock).
+        with getattr(node, "work_lock", contextlib.nullcontext()):
+            node.closing = True
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
         exit_code = int(getattr(node, "exit_code", 0))
         with exit_if_stuck(TEARDOWN_LIMIT_S, exit_code, f"{program}: the DDS teardown"):
-            executor.shutdown(timeout_sec=1.0)
             node.destroy_node()
             if rclpy.ok():
                 rclpy.shutdown()

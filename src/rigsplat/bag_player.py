@@ -42,10 +42,17 @@ class BagPlayer(CountingNode):
                               if typename in (names.IMAGE_TYPE, COMPRESSED_IMAGE_TYPE)]
         self._calibration_topics = {topic for topic, (typename, _) in self.bag.topic_summary().items()
                                     if topic.endswith(LATCHED_TOPICS_SUFFIXES) and typename == names.STRING_TYPE}
+        # As recorded where the bag says how the topic was published (rigsplat bag record and
+        # ros2 bag record store the offered QoS), else by name; `reliable` overrides streams.
+        recorded = self.bag.recorded_qos()
         for topic, (typename, _) in self.bag.topic_summary().items():
-            latched = topic == names.TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES)
-            self._topic_publishers[topic] = self.create_publisher(message_type(typename), topic,
-                                                            LATCHED_QOS if latched else stream_qos)
+            was_reliable, was_latched = recorded.get(topic, (None, False))
+            latched = topic == names.TF_STATIC_TOPIC or topic.endswith(LATCHED_TOPICS_SUFFIXES) or was_latched
+            if not latched and reliable is None and was_reliable is not None:
+                qos = RELIABLE_QOS if was_reliable or lockstep else SENSOR_QOS
+            else:
+                qos = LATCHED_QOS if latched else stream_qos
+            self._topic_publishers[topic] = self.create_publisher(message_type(typename), topic, qos)
         # not `_clock`: rclpy's Node keeps its own clock there, which the diagnostics timer reads
         self._clock_publisher = self.create_publisher(message_type(names.CLOCK_TYPE), names.CLOCK_TOPIC,
                                                       RELIABLE_QOS) if clock else None

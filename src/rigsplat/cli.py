@@ -305,8 +305,11 @@ def cmd_bag_play(args) -> int:
 
 def cmd_bag_record(args) -> int:
     from rigsplat.bag_recorder import BagRecorder
+    if not args.topics and not args.all_topics:
+        args.command_parser.error("name the topics to record, or -a for all")
     return _spin(lambda: BagRecorder(args.topics, args.output, storage=args.storage,
-                                     max_messages=args.max_messages, duration_s=args.duration))
+                                     max_messages=args.max_messages, duration_s=args.duration,
+                                     all_topics=args.all_topics))
 
 
 def cmd_bag_reindex(args) -> int:
@@ -606,7 +609,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="start once every image topic has N subscribers (at most 30 s)")
     play.set_defaults(func=cmd_bag_play)
     record = bag_sub.add_parser("record", help="record live DDS topics")
-    record.add_argument("topics", nargs="+")
+    record.add_argument("topics", nargs="*", help="the topics (or -a)")
+    record.add_argument("-a", "--all", action="store_true", dest="all_topics",
+                        help="every topic that appears while recording")
     record.add_argument("-o", "--output", required=True, type=Path)
     record.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     record.add_argument("--max-messages", type=_count, default=0, help="stop after this many (0: never)")
