@@ -28,3 +28,48 @@ def test_values_in_range_still_load():
                                    "tracking": {"iterations": [5, 5, 5]}, "loop": {"tau_r": 0.5}})
     assert (config.threads, config.mapping.iterations, config.tracking.iterations) == (2, 30, [5, 5, 5])
     assert SlamConfig.from_dict(SlamConfig().to_dict()) == SlamConfig()     # every default is within range
+
+
+def test_a_config_changed_in_code_is_checked_as_one_from_a_file():
+    import torch
+    from gs_core.config import check
+    from gs_core.pipeline import MapBuilder
+    from gs_core.rig import default_rig
+    config = SlamConfig()
+    assert check(config) is config
+    config.mapping.revisit = "sometimes"
+    with pytest.raises(ConfigError, match="'mapping.revisit' must be one of random, stalest"):
+        MapBuilder(default_rig(64, 48), config, torch.device("cpu"))
+    config = SlamConfig()
+    config.loop.tau_r = -1.0
+    with pytest.raises(ConfigError, match="loop.tau_r"):
+        check(config)
+
+
+def test_lists_given_per_pyramid_level_must_pair_up():
+    with pytest.raises(ConfigError, match="'tracking.iterations' and 'tracking.scales'.*got 2 and 3"):
+        SlamConfig.from_dict({"tracking": {"iterations": [5, 5]}}, "cfg.yaml")
+    with pytest.raises(ConfigError, match="loop.bundle_iterations"):
+        SlamConfig.from_dict({"loop": {"bundle_iterations": [], "bundle_scales": []}}, "cfg.yaml")
+    paired = SlamConfig.from_dict({"tracking": {"iterations": [5, 5], "scales": [0.5, 1.0]}})
+    assert paired.tracking.scales == [0.5, 1.0]
+
+
+def test_every_setting_is_declared_once_with_a_description_and_its_default_allowed():
+    import dataclasses
+
+    from gs_core.config import declarations, setting
+    found = declarations()
+    assert len({d.key for d in found}) == len(found) > 100
+    for d in found:
+        assert len(d.description) > 10, d.key
+        if d.choices:
+            assert d.default in d.choices, d.key
+    assert {d.key: d.choices for d in found}["tracking.method"] == ("geometric", "render")
+
+    @dataclasses.dataclass
+    class Section:
+        declared: int = setting(1, "a setting as it should be declared")
+        bare: int = 2
+    with pytest.raises(TypeError, match="Section.bare: declare it with setting"):
+        declarations(Section)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .config import SlamConfig
+from .config import SlamConfig, check
 from .encoder_model import EncoderAgreement
 from .exposure import ExposureEstimator
 from .frames import RigFrameData
@@ -52,10 +52,7 @@ def pick_device(name: str) -> torch.device:
 
 def reference_age_limit(config: SlamConfig) -> int:
     """How many frames back tracking may align (0: any): tau_t for `icp_references: novel`."""
-    choice = config.tracking.icp_references
-    if choice not in ("all", "novel"):
-        raise ValueError(f"tracking.icp_references must be all or novel, got {choice!r}")
-    return config.loop.tau_t if choice == "novel" else 0
+    return config.loop.tau_t if config.tracking.icp_references == "novel" else 0
 
 
 def mapping_cameras(rig: Rig, config: SlamConfig) -> list[str]:
@@ -111,14 +108,10 @@ class FrameTracker:
 
     def __init__(self, rig: Rig, config: SlamConfig, device: torch.device):
         self.rig = rig
-        self.config = config
+        self.config = check(config)
         self.device = device
         self.mapped = mapping_cameras(rig, config)
         c = config.tracking
-        if c.method not in ("geometric", "render"):
-            raise ValueError(f"tracking.method must be geometric or render, got {c.method!r}")
-        if c.encoder_prior not in ("absolute", "increment", "none"):
-            raise ValueError(f"tracking.encoder_prior must be absolute, increment or none, got {c.encoder_prior!r}")
         self.tracker = RigTracker(rig, c, config.backend)
         self.geometric = GeometricTracker(rig, c) if c.method == "geometric" else None
         # the geometric method's local reference
@@ -282,11 +275,8 @@ class MapBuilder:
     every frame's pose; maps each tracked frame and applies loop closures."""
 
     def __init__(self, rig: Rig, config: SlamConfig, device: torch.device):
-        if config.mapping.forgetting_render not in ("novel", "all"):
-            raise ValueError(f"mapping.forgetting_render must be novel or all, got "
-                             f"{config.mapping.forgetting_render!r}")
         self.rig = rig
-        self.config = config
+        self.config = check(config)
         self.device = device
         self.map = GaussianMap(device)
         self.tracking_map = GaussianMap(device)      # see TrackingConfig.map

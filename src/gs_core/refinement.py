@@ -29,9 +29,6 @@ from .mapping import Mapper, MappingTarget, camera_weight, frame_target
 from .rig import Rig
 from .views import frame_views
 
-REVISIT_MODES = ("random", "stalest")
-REVISIT_UPDATES = ("novel", "all")
-
 
 @dataclass
 class RefineBudget:
@@ -89,11 +86,6 @@ class Revisits:
 
     def __init__(self, rig: Rig, config: SlamConfig, keyframes: KeyframeDatabase, device: torch.device,
                  mapped: list[str]):
-        c = config.mapping
-        if c.revisit not in REVISIT_MODES:
-            raise ValueError(f"mapping.revisit must be one of {REVISIT_MODES}, got {c.revisit!r}")
-        if c.revisit_updates not in REVISIT_UPDATES:
-            raise ValueError(f"mapping.revisit_updates must be one of {REVISIT_UPDATES}, got {c.revisit_updates!r}")
         self.rig = rig
         self.config = config
         self.keyframes = keyframes

@@ -133,8 +133,6 @@ class PosePredictor:
         if prior is None:
             return self.constant_velocity(stamp)
         mode = self.config.prior
-        if mode not in ("none", "last", "velocity"):
-            raise ValueError(f"tracking.prior must be none, last or velocity, got {mode!r}")
         if mode == "none" or not self._corrections:
             return prior
         last = self._corrections[-1]
@@ -246,16 +244,12 @@ class RigTracker:
         self.config = config
         self.backend = backend
         self.camera_names = tracked_cameras(rig, config)
-        if len(config.iterations) != len(config.scales):
-            raise ValueError("tracking.iterations and tracking.scales need one entry per pyramid level")
 
     def track(self, gaussians, views: dict[str, View], T_init: np.ndarray,
               mask: torch.Tensor | None = None, observation_splats: Gaussians | None = None,
               T_prior: np.ndarray | None = None) -> TrackingResult:
         """observation_splats: the current frame's observation as Gaussians in the rig frame
         (made like the map's); with config.target == "splatted" their renders are the target."""
-        if self.config.target not in ("splatted", "raw"):
-            raise ValueError(f"tracking.target must be splatted or raw, got {self.config.target!r}")
         map_splats = _frozen(gaussians)
         T = np.asarray(T_init, dtype=np.float64).copy()
         result = TrackingResult(T)

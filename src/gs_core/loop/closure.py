@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..config import SlamConfig
+from ..config import SlamConfig, check
 from ..gaussian_map import GaussianMap
 from ..geometry import invert
 from ..geometric_tracking import GeometricTracker, ReferenceSet, RigDepthFrame
@@ -73,7 +73,7 @@ class LoopCloser:
     def __init__(self, rig: Rig, config: SlamConfig, middle: str, prior: Callable[[int], np.ndarray | None]):
         """prior(frame index) gives that frame's encoder pose (tracking's prior term)."""
         self.rig = rig
-        self.config = config
+        self.config = check(config)
         self.middle = middle
         self.prior = prior
         c = config.loop
@@ -82,15 +82,9 @@ class LoopCloser:
         edge_config = copy.deepcopy(config.tracking)
         edge_config.prior_weight = 0.0          # the loop edge measures the map, not the encoder
         self.edge_tracker = RigTracker(rig, edge_config, config.backend)
-        if c.edge_method not in ("geometric", "render"):
-            raise ValueError(f"loop.edge_method must be geometric or render, got {c.edge_method!r}")
         self.edge_aligner = GeometricTracker(rig, config.tracking)
         ba_config = copy.deepcopy(config.tracking)
         ba_config.cameras = [middle]
-        if len(c.bundle_iterations) != len(c.bundle_scales):
-            raise ValueError("loop.bundle_iterations and loop.bundle_scales need one entry per pyramid level")
-        if c.bundle_prior not in ("encoder", "pose_graph", "none"):
-            raise ValueError(f"loop.bundle_prior must be encoder, pose_graph or none, got {c.bundle_prior!r}")
         ba_config.iterations = list(c.bundle_iterations)
         ba_config.scales = list(c.bundle_scales)
         self.ba_tracker = RigTracker(rig, ba_config, config.backend)
