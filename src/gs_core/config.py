@@ -511,14 +511,14 @@ def _build(cls, data: dict, source: str, prefix: str, defaults=None):
         if dataclasses.is_dataclass(default):
             values[name] = _build(type(default), value, source, prefix + name + ".", default)
         else:
-            values[name] = _value(declaration(prefix + name), value, source)
+            values[name] = checked_value(declaration(prefix + name), value, source)
     built = dataclasses.replace(defaults, **values)
     if not prefix:
         _check_levels(built, source)
     return built
 
 
-def _value(d: Declaration, value, source: str):
+def checked_value(d: Declaration, value, source: str):
     """`value` for the setting `d`, or a ConfigError naming its key."""
     key = d.key
     if d.kind is bool:
@@ -550,24 +550,32 @@ LEVEL_PAIRS = (("tracking.iterations", "tracking.scales"), ("tracking.icp_factor
                ("loop.bundle_iterations", "loop.bundle_scales"))
 
 
-def _get(config, key: str):
+def setting_value(config, key: str):
+    """The value of the dotted `key` in `config`."""
     for part in key.split("."):
         config = getattr(config, part)
     return config
 
 
+def set_setting(config, key: str, value) -> None:
+    """Set the dotted `key` of `config` (unchecked: check() the config after)."""
+    *sections, name = key.split(".")
+    setattr(setting_value(config, ".".join(sections)) if sections else config, name, value)
+
+
 def _check_levels(config: "SlamConfig", source: str) -> None:
     for first, second in LEVEL_PAIRS:
-        if len(_get(config, first)) != len(_get(config, second)) or not _get(config, first):
+        a, b = setting_value(config, first), setting_value(config, second)
+        if len(a) != len(b) or not a:
             raise ConfigError(f"{source}: '{first}' and '{second}' need one entry per pyramid level (and at least "
-                              f"one), got {len(_get(config, first))} and {len(_get(config, second))}")
+                              f"one), got {len(a)} and {len(b)}")
 
 
 def check(config: "SlamConfig", source: str = "the configuration") -> "SlamConfig":
     """`config` if every setting is what its declaration allows (a config changed in code is
     checked as one loaded from a file), else a ConfigError naming the key."""
     for d in declarations():
-        _value(d, _get(config, d.key), source)
+        checked_value(d, setting_value(config, d.key), source)
     _check_levels(config, source)
     return config
 

@@ -34,6 +34,7 @@ from gs_core.loop.plausibility import CorrectionLimits, implausible_correction
 from gs_core.map_sync import MapGap, MapReplica
 from gs_core.rig import MAX_CALIBRATION_BYTES, CalibrationError, Rig
 from gs_core.threads import CoreShare, apply_threads
+from gs_node import slam_settings
 from gs_node.health import HealthMonitor
 from gs_node.parameters import COUNTING_PARAMETERS, SLAM_PARAMETERS, Param, ParameterError, resolve_parameters
 from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, class_typename, message_type
@@ -73,6 +74,7 @@ class CountingNode(LifecycleNodeMixin, Node):
     be written) is logged and answered success=false, and the node stays where it was."""
 
     BASE_PARAMETERS = COUNTING_PARAMETERS
+    PARAMETER_NAMESPACES: tuple[str, ...] = ()       # names under these a subclass declares itself
 
     @classmethod
     def parameters(cls, own: dict[str, Param]) -> dict[str, Param]:
@@ -98,7 +100,8 @@ class CountingNode(LifecycleNodeMixin, Node):
             # rclpy would ignore an override nobody declares and raise a traceback on an
             # integer for a double: both are checked here first, in the user's words. What
             # rclpy declares itself (use_sim_time, by its TimeSource) is known too.
-            values = resolve_parameters(declared, self._parameter_overrides, also_known=set(self._parameters))
+            values = resolve_parameters(declared, self._parameter_overrides, also_known=set(self._parameters) | {
+                name for name in self._parameter_overrides if name.startswith(self.PARAMETER_NAMESPACES)})
         except ParameterError:
             self.destroy_node()
             raise
@@ -501,15 +504,21 @@ class SlamNode(CountingNode):
     rig_driver, and a lockstep replay would wait for ever on a frame dropped for that."""
 
     BASE_PARAMETERS = {**CountingNode.BASE_PARAMETERS, **SLAM_PARAMETERS}
+    PARAMETER_NAMESPACES = (slam_settings.PREFIX,)
     rig: Rig | None = None
+    _settings: slam_settings.SlamSettingsParameters | None = None
     replica: MapReplica | None = None
 
     def configure_node(self) -> None:
         super().configure_node()
         try:
-            self.config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
+            config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
         except ConfigError as exc:
             raise SystemExit(str(exc)) from exc
+        self.config = slam_settings.with_overrides(config, self._parameter_overrides)
+        if self._settings is None:
+            self._settings = slam_settings.SlamSettingsParameters(self, self.lifecycle)
+        self._settings.publish(self.config)
         # Free-running, the tracker and the mapper compute at once (gs_loop mostly waits for
         # them): each starts on half the cores, and with `threads: 0` follows what is free
         # (in lockstep they take turns, and each then gets every core).

@@ -153,7 +153,8 @@ FRAME_PARAMETERS = {
                         "child through the motor joint"),
 }
 SLAM_PARAMETERS = {
-    "config": Param("", "SLAM configuration file (YAML; empty: the defaults)"),
+    "config": Param("", "SLAM configuration file (YAML; empty: the defaults); each setting is also the "
+                    "parameter slam.<key> (docs/settings.md), and -p slam.<key>:=VALUE overrides the file"),
     "calibration_topic": Param(RigTopics(NODE_PREFIX).calibration, "where rig_driver latches the rig's calibration"),
     "max_held_before_calibration": Param(200, "inputs held until the calibration arrives; more are dropped",
                                          (0, None)),
