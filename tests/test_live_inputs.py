@@ -20,12 +20,14 @@ from tests.helpers import small_rig, synthetic_frames
 class StandIn(LiveInputs):
     """What LiveInputs needs of RigDriver, recorded."""
 
-    def __init__(self, graph: dict[str, str] | None = None, **params):
+    def __init__(self, graph: dict[str, str] | None = None, own: dict[str, str] | None = None, **params):
         self.params = {name: param.default for name, param in PARAMETERS.items()}
         self.params.update(params)
         self.topics = RigTopics("rig")
         # The ROS graph: topic -> type (default: rigsplat's layout of the cameras, published)
         self.graph = graph if graph is not None else rigsplat_graph(self.topics, self.params["camera_names"])
+        self.own = own or {}          # what the driver itself publishes (also in the graph)
+        self.graph.update(self.own)
         self.timers = []
         self.subscriptions, self.frames, self.descriptions, self.links = {}, [], [], []
         self.drops, self.errors, self.warnings = [], [], []
@@ -63,6 +65,16 @@ class StandIn(LiveInputs):
 
     def get_namespace(self):
         return "/"
+
+    def get_name(self):
+        return "rig_driver"
+
+    def get_publishers_info_by_topic(self, topic):
+        """Who publishes it: this driver for its own topics, a camera driver for the rest; the
+        topics it only subscribes to (rigsplat's layout, unless given in the graph) have none."""
+        node = ("rig_driver", "/") if topic in self.own else ("camera_driver", "/")
+        info = type("Info", (), {"node_name": node[0], "node_namespace": node[1]})
+        return [info] if topic in self.graph else []
 
     def frame_id(self, name):
         return name
@@ -209,8 +221,11 @@ def test_live_without_calibration_or_tf_static_is_refused_with_a_clear_error(rig
     rig, frames, _ = rig_and_frames
     node = StandIn(source="live", camera_names=list(rig.camera_names), extrinsics_timeout_s=0.0)
     node._start_live()
+    check = node._check_extrinsics
+    check()
+    assert not node.finished                           # no camera up yet: drivers may come later
     feed(node, rig, frames[0])
-    node.timer()
+    check()
     assert node.finished and node.exit_code == 1
     (error,) = node.errors
     assert "no calibration file" in error and "has no transform rig_base -> cam_up" in error, error
@@ -289,6 +304,21 @@ def test_without_a_topic_map_the_realsense_layout_is_found_on_the_graph(rig_and_
     assert "/cam_up/aligned_depth_to_color/image_raw" in node.subscriptions
     assert "rig/up/color/image_raw" not in node.subscriptions            # rigsplat's, given up
     assert node._topic_map.motor == "/motor/joint_states"
+
+
+def test_the_drivers_own_joint_states_are_not_taken_for_the_motor_controllers(rig_and_frames):
+    """rig_driver publishes the motor joint on joint_states itself: beside a motor controller's
+    JointState topic that would be two candidates, and no layout found."""
+    rig, frames, path = rig_and_frames
+    node = StandIn(graph=realsense_graph(rig.camera_names, motor="/motor_controller/joint_states"),
+                   own={"/joint_states": JOINT_STATE_TYPE, "/tf": "tf2_msgs/msg/TFMessage"},
+                   source="live", calibration=str(path))
+    # rigsplat's layout is in the graph as well, through the driver's own subscriptions to it.
+    node.get_topic_names_and_types = lambda: [(t, [k]) for t, k in {
+        **node.graph, **rigsplat_graph(node.topics, rig.camera_names)}.items()]
+    node._start_live()
+    assert node._topic_map.layout == "realsense", node.errors
+    assert node._topic_map.motor == "/motor_controller/joint_states"
 
 
 def test_drivers_that_come_up_later_are_followed_until_an_image_arrives(rig_and_frames):

@@ -100,6 +100,13 @@ def test_another_stack_gets_tf_odometry_path_the_map_cloud_grid_and_render_with_
     assert seen["cloud_fields"][:4] == ["x", "y", "z", "rgb"] and seen["cloud_points"] > 1000
     grid = seen["grid"]
     assert grid["frame"] == "map" and grid["occupied"] > 10 and grid["free"] > grid["occupied"], grid
+    # A replay is in the bag's time (use_sim_time, rig_driver's /clock): no stamp from the wall
+    # clock on any topic, the static transforms and the diagnostics included (a zero stamp is
+    # a node's before the first /clock).
+    first, last = (f.timestamp for f in _first_and_last(from_path(BAG)))
+    for topic, (low, high, _) in seen["stamps"].items():
+        assert first - 1e-6 <= low and high <= last + 1e-6, (topic, low, high, first, last)
+    assert {"/tf", "/tf_static", "/diagnostics", "/map/grid", "/map/render/image"} <= set(seen["stamps"])
     assert seen["render"] == {"encoding": "rgb8", "width": 160, "height": 120, "frame": "cam_mid"}, seen["render"]
     # map -> odom -> rig_mount -> rig_base -> cam_mid from /tf and /tf_static is the last pose (the
     # mount's) times the motor turn and the extrinsic.
@@ -133,6 +140,11 @@ def test_the_suite_refines_the_map_at_the_end_as_the_offline_run_does(suite_run)
                                [poses[f.index] for f in keyframes])
         psnr[run] = views.summary()["all"]["psnr_db"]
     assert abs(psnr["dds"] - psnr["offline"]) < 0.3, psnr
+
+
+def _first_and_last(source):
+    frames = list(source.frames())
+    return frames[0], frames[-1]
 
 
 def _pose_matrices(path: Path) -> list[np.ndarray]:
@@ -307,3 +319,12 @@ def test_the_mapper_answers_parameter_requests_and_publishes_diagnostics_while_i
         node.destroy_node()
         rclpy.shutdown()
         assert mapper.stop() == 0, mapper.log()
+
+
+def test_no_node_log_holds_a_traceback_or_an_unretrieved_exception(suite_run):
+    """Every node stopped cleanly: no callback raised past its boundary, and none finished on
+    an entity destroyed under it (rclpy logs that as 'exception was never retrieved')."""
+    root, _, _ = suite_run
+    for name in ("rig_driver", "gs_tracker", "gs_mapper", "gs_loop"):
+        log = (root / "dds" / f"{name}.log").read_text()
+        assert "Traceback" not in log and "never retrieved" not in log, (name, log[-3000:])

@@ -118,6 +118,32 @@ def test_use_sim_time_makes_the_node_stamps_follow_clock(ros):
     assert np.all(np.diff(stamps) > 0)
 
 
+def test_under_use_sim_time_the_work_runs_on_steady_timers_so_a_stopped_clock_stops_nothing(ros, tmp_path):
+    """A replay's /clock stops when the bag ends, with frames still waiting in the mapper: its
+    timers (mapping the next frame, idle refinement, the grid, the render) must not stop with it."""
+    import rclpy
+    from rclpy.clock import ClockType
+    from gs_mapper.node import GsMapper
+    ros(["-p", "use_sim_time:=true", "-p", f"out_dir:={tmp_path}"])
+    mapper = GsMapper()
+    try:
+        assert mapper.get_clock().clock_type == ClockType.ROS_TIME           # stamps follow /clock
+        timers = list(mapper.timers)
+        assert len(timers) >= 5
+        assert all(timer.clock.clock_type == ClockType.STEADY_TIME for timer in timers)
+        ticks = []
+        mapper.create_timer(0.05, lambda: ticks.append(1))          # made as the mapper makes its own
+        executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(mapper)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and len(ticks) < 5:      # no /clock at all
+            executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+        assert len(ticks) >= 5
+    finally:
+        mapper.destroy_node()
+
+
 def _time(ns: int):
     from builtin_interfaces.msg import Time
     return Time(sec=ns // 10 ** 9, nanosec=ns % 10 ** 9)

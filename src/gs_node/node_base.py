@@ -162,8 +162,7 @@ class CountingNode(LifecycleNodeMixin, Node):
                                                   RELIABLE_QOS, managed=False)
         self.create_timer(float(self.params["stats_period_s"]), self.log_counts,
                           callback_group=self.default_callback_group)
-        self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME), any_state=True,
+        self.create_timer(float(self.params["diagnostics_period_s"]), self.publish_diagnostics, any_state=True,
                           callback_group=self.default_callback_group)
         self.configure_node()
         self.configured = True
@@ -417,8 +416,11 @@ class CountingNode(LifecycleNodeMixin, Node):
                                                 callback_group=callback_group, **kwargs))
 
     def create_timer(self, timer_period_sec, callback, *args, any_state: bool = False, **kwargs):
-        """any_state: it runs while a lifecycle node is inactive too."""
+        """any_state: it runs while a lifecycle node is inactive too. On the steady clock unless
+        told otherwise: under use_sim_time a ROS-time timer stops with /clock, and a replay's
+        /clock stops when the bag ends, with frames still waiting to be mapped."""
         kwargs.setdefault("callback_group", self.work_group)
+        kwargs.setdefault("clock", Clock(clock_type=ClockType.STEADY_TIME))
         guarded = self.guarded(callback, "timer", work=kwargs["callback_group"] is self.work_group)
 
         def tick():

@@ -124,6 +124,17 @@ def die_with_launcher() -> bool:
     return True
 
 
+def _drain(executor) -> None:
+    """Let the callbacks a multi-threaded executor handed to its threads finish before the
+    node's entities are destroyed under them (a callback finishing on a destroyed service or
+    timer raises; one dropped unstarted leaves a coroutine never awaited). Work callbacks
+    still queued return at once (the node is closing). rclpy 7.1's Executor.shutdown does not
+    wait for them, so the pool is shut down here."""
+    pool = getattr(executor, "_executor", None)
+    if pool is not None:
+        pool.shutdown(wait=True)
+
+
 def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None = None,
              on_ready: Callable[[Node], None] | None = None) -> int:
     """Spin a node until it asks to stop, the context shuts down, or SIGINT/SIGTERM arrive.
@@ -169,16 +180,18 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown(timeout_sec=0)
         # A work callback still running finishes before the outputs are written from its
-        # state, and none starts after (CountingNode.work_lock).
+        # state, and none starts after (CountingNode.work_lock); then what the executor's
+        # threads still hold is finished or dropped, so close() has the node to itself.
         with getattr(node, "work_lock", contextlib.nullcontext()):
             node.closing = True
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
+        _drain(executor)
+        close = getattr(node, "close", None)
+        if close is not None:
+            close()
         exit_code = int(getattr(node, "exit_code", 0))
         with exit_if_stuck(TEARDOWN_LIMIT_S, exit_code, f"{program}: the DDS teardown"):
+            executor.shutdown(timeout_sec=0)
             node.destroy_node()
             if rclpy.ok():
                 rclpy.shutdown()

@@ -44,6 +44,8 @@ class LiveInputsHost(Protocol):
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs): ...
     def create_timer(self, period_s: float, callback): ...
     def get_topic_names_and_types(self) -> list[tuple[str, list[str]]]: ...
+    def get_publishers_info_by_topic(self, topic_name: str) -> list: ...
+    def get_name(self) -> str: ...
     def destroy_input(self, subscription) -> None: ...
     def get_namespace(self) -> str: ...
     def drop(self, reason: str, detail: str) -> None: ...
@@ -62,7 +64,8 @@ class LiveInputs:
     Extrinsics and motor axis come from `calibration` (rig.yaml), else from /tf_static
     (head_frame -> each camera_info's frame, through the drivers' static frames) with a
     vertical motor axis through the head frame's origin; with neither within
-    `extrinsics_timeout_s` the node stops with an error. Cameras whose camera_info has a
+    `extrinsics_timeout_s` of the first camera_info the node stops with an error (before any
+    camera is up it waits: drivers come up in any order). Cameras whose camera_info has a
     non-zero distortion are undistorted (gs_conversions.undistort) before anything else.
     While `paused` (CountingNode's ~/pause) completed frames are dropped, counted."""
 
@@ -91,6 +94,7 @@ class LiveInputs:
         self._live_index = 0
         self._live_lock = threading.Lock()
         self._live_started = time.monotonic()
+        self._first_info_at: float | None = None          # the first camera_info: a camera is up
         self._described = False
         self._held: list = []
         self._driver_links: dict[str, np.ndarray] | None = None     # None: not joined yet
@@ -100,7 +104,7 @@ class LiveInputs:
         else:
             self.get_logger().info(f"live: no calibration file (parameter 'calibration'): taking the extrinsics "
                                    f"from {names.TF_STATIC_TOPIC} ({p['head_frame']} -> each camera_info's frame), "
-                                   f"for at most {p['extrinsics_timeout_s']} s")
+                                   f"for at most {p['extrinsics_timeout_s']} s after the first camera_info")
             self.create_timer(0.5, self._check_extrinsics)
         # Without a calibration: the extrinsics; with one: the drivers' trees, to join them.
         self.create_subscription(message_type(names.TF_MESSAGE_TYPE), names.TF_STATIC_TOPIC, self._on_tf_static,
@@ -128,7 +132,12 @@ class LiveInputs:
         settled = bool(self._images_seen) or \
             time.monotonic() - self._live_started >= float(self.params["discovery_timeout_s"])
         if not settled:
-            graph = {topic: types[0] for topic, types in self.get_topic_names_and_types() if types}
+            # Only what another node publishes: the topics this node subscribes to itself
+            # (rigsplat's layout) are in the graph too, and its own joint_states is no motor
+            # controller's.
+            me = (self.get_name(), self.get_namespace())
+            graph = {topic: types[0] for topic, types in self.get_topic_names_and_types() if types and any(
+                (info.node_name, info.node_namespace) != me for info in self.get_publishers_info_by_topic(topic))}
             namespace, prefix = self.get_namespace().rstrip("/") + "/", self.topics.prefix
             if not prefix.startswith("/"):          # rigsplat's layout is in this node's namespace
                 ours = namespace + prefix.strip("/") + "/"
@@ -242,7 +251,8 @@ class LiveInputs:
         """Live mode without a calibration and without the rig's transforms is refused."""
         if self._live_rig is not None or self.finished:
             return
-        if time.monotonic() - self._live_started < float(self.params["extrinsics_timeout_s"]):
+        first = self._first_info_at
+        if first is None or time.monotonic() - first < float(self.params["extrinsics_timeout_s"]):
             return
         with self._live_lock:
             missing = [f"{self.params['head_frame']} -> " + (str(self._infos[n].header.frame_id) if n in self._infos
@@ -281,6 +291,8 @@ class LiveInputs:
         key = (int(info.width), int(info.height), str(info.distortion_model), tuple(info.k), tuple(info.d))
         with self._live_lock:
             self._infos[name] = info
+            if self._first_info_at is None:
+                self._first_info_at = time.monotonic()
             self._assembler.set_camera_size(name, int(info.height), int(info.width))
             if self._undistorters.get(name, (None,))[0] != key:
                 try:

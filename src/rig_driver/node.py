@@ -19,6 +19,7 @@ inactive, as paused; cleanup stops it.
 """
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -89,15 +90,18 @@ class RigDriver(LiveInputs, CountingNode):
         return Pacer(rate=float(p["rate"]), lockstep=bool(p["lockstep"]), ack_timeout_s=float(p["ack_timeout_s"]))
 
     # --- shared output -------------------------------------------------------------------
-    def _publish_rig_description(self, rig: Rig, driver_links: dict[str, np.ndarray] | None = None) -> None:
+    def _publish_rig_description(self, rig: Rig, driver_links: dict[str, np.ndarray] | None = None,
+                                 stamp_ns: int | None = None) -> None:
         """/tf_static (the extrinsics, and the links to the camera drivers' trees) and the
         calibration text, latched (once active: an inactive lifecycle publisher drops what it
-        is given). Again with new links: the one latched message holds them all."""
+        is given). Again with new links: the one latched message holds them all. stamp_ns: a
+        replay's first frame time (default: now)."""
         if not self.active:
             self._pending_description = (rig, driver_links)
             return
         p = self.params
-        for topic, message in rosmsg.rig_description(rig, self.now_ns(), self.topics, p["head_frame"],
+        stamp = self.now_ns() if stamp_ns is None else stamp_ns
+        for topic, message in rosmsg.rig_description(rig, stamp, self.topics, p["head_frame"],
                                                      p["frame_prefix"], driver_links):
             if topic == self.topics.calibration:          # the SLAM nodes take only a signed one
                 message = rosmsg.string_msg(self.auth.sign_text(message.data))
@@ -168,12 +172,25 @@ class RigDriver(LiveInputs, CountingNode):
                                f"{p['rate']}{', lockstep' if p['lockstep'] else ''}")
         rig = source.rig
         camera_pubs = self._camera_publishers(rig) if p["publish_camera_topics"] else None
-        self._publish_rig_description(rig)
+        # A replay is in the bag's time from the start: /clock and the description's stamp are
+        # its first frame's (nodes with use_sim_time stamp with /clock).
+        frames = source.frames()
+        try:
+            first = next(frames, None)
+        except Exception as exc:   # a damaged dataset or bag: as below, for its first frame
+            self.get_logger().error(f"replay stopped: {exc}")
+            self.exit_code, self.finished = 1, True
+            return
+        start_ns = None if first is None else rosmsg.stamp_to_ns(first.timestamp)
+        if self._clock_pub is not None and start_ns is not None:
+            self._clock_pub.publish(rosmsg.serialize(rosmsg.clock_msg(start_ns)))
+        self._publish_rig_description(rig, stamp_ns=start_ns)
         self._wait_for_subscribers(stop)
         index = 0
+        passes = itertools.chain([] if first is None else [first], frames)
         try:
             while not stop.is_set():
-                for frame in source.frames():
+                for frame in passes:
                     if self._held_back(stop):
                         self._pacer = self._new_pacer()        # the hold is no lateness to catch up on
                     if stop.is_set():
@@ -197,6 +214,7 @@ class RigDriver(LiveInputs, CountingNode):
                 if not p["loop"]:
                     break
                 self._pacer.next_pass()          # the next pass at `rate` too, not all at once
+                passes = source.frames()
             self.get_logger().info(f"{'replay stopped' if stop.is_set() else 'source finished'} after {index} frames")
         except Exception as exc:   # a damaged dataset or bag ends the replay, not the process silently
             self.get_logger().error(f"replay stopped: {exc}")

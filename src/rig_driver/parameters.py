@@ -22,7 +22,8 @@ PARAMETERS = {
                                  "this long on the ROS graph for realsense2_camera's layout of every camera, and "
                                  "listen there once it shows (s)", (0.0, None)),
     "extrinsics_timeout_s": Param(10.0, "live without calibration: stop with an error when /tf_static has not "
-                                  "given every camera's extrinsics after this long (s)", (0.0, None)),
+                                  "given every camera's extrinsics this long after the first camera_info (s)",
+                                  (0.0, None)),
     "topic_prefix": Param(NODE_PREFIX, "prefix of the output topics (<prefix>/frame, <prefix>/calibration; "
                           "relative: in the node's namespace)"),
     "rate": Param(1.0, "replay speed (1: real time; 0: as fast as possible)", (0.0, None)),

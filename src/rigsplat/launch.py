@@ -221,6 +221,10 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     common = {"config": config} if config else {}
     if namespace:
         common["frame_prefix"] = frame_prefix(namespace)
+    # A replay runs on the recording's time: rig_driver publishes it on /clock, and every node
+    # stamps what is not data (diagnostics, renders, loop updates) with it (timers stay steady).
+    replay_clock = {"use_sim_time": True} if source_parameters.get("source") != "live" else {}
+    common.update(replay_clock)
     overrides = {**(node_parameters or {})}
     for name, switches in live_service_parameters(localhost_only, allow_remote_services).items():
         overrides[name] = {**switches, **overrides.get(name, {})}
@@ -302,7 +306,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         # volatile frame sent before that is lost, and lockstep would wait out its timeout) and
         # every SLAM node has matched its latched calibration (a short replay can be over
         # before a slow discovery completes, and the calibration leaves with the driver).
-        start("rig_driver", {**source_parameters, **({"frame_prefix": common["frame_prefix"]} if namespace else {}),
+        start("rig_driver", {**source_parameters, **replay_clock,
+                             **({"frame_prefix": common["frame_prefix"]} if namespace else {}),
                              "lockstep": lockstep, "output_reliability": "reliable", "output_depth": 100,
                              "publish_camera_topics": False, "ack_timeout_s": 120.0, "wait_for_subscribers": 1,
                              "wait_for_calibration_subscribers": len(SLAM_NODES), "wait_timeout_s": 60.0})
