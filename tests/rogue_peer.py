@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 import time
 
 import numpy as np
@@ -58,15 +59,18 @@ def main() -> int:
         acked.append(stamp)
 
     node.create_subscription(message_type(names.RIG_FRAME_TYPE), "/rig/frame", on_frame, RELIABLE_QOS, raw=True)
+    # SIGINT/SIGTERM end the loop, not a write half done: the count is written once, whole.
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     print("rogue ready", flush=True)
     deadline = time.monotonic() + args.duration
-    try:
-        while time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
-            with open(args.out, "w") as handle:
-                json.dump({"frames_acknowledged": len(acked)}, handle)
-    except KeyboardInterrupt:
-        pass
+    while time.monotonic() < deadline and not stop:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    partial = args.out + ".partial"
+    with open(partial, "w") as handle:
+        json.dump({"frames_acknowledged": len(acked)}, handle)
+    os.replace(partial, args.out)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

@@ -78,6 +78,8 @@ def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path):
     assert int(counts["dropped_bad_encoding"]) == 3
     assert int(counts["dropped_size_mismatch"]) == 3
     assert int(counts["dropped_incomplete_frame"]) >= 3
-    assert int(counts["dropped_stale_stamp"]) >= 2 * 6 - 1
+    # The stale images: behind the last frame sent (stale_stamp), or, when that frame is still
+    # being assembled under load, on a stamp the driver holds already (duplicate).
+    assert int(counts["dropped_stale_stamp"]) + int(counts.get("dropped_duplicate", 0)) >= 2 * 6 - 1, counts
     # the good frames still come through: 3 before the stale ones and 5 after
     assert result["counts"]["/rig/frame"] == 8, (result, live.log())

@@ -31,6 +31,7 @@ PARAMETERS = {
 
 class GsLoop(SlamNode):
     server: LoopServer | None = None          # none before configure: ~/optimise then has no rig
+    EXECUTOR_THREADS = 2              # loop detection and ~/optimise hold the work; parameters answer beside
 
     def __init__(self):
         super().__init__("gs_loop", PARAMETERS)

@@ -75,6 +75,7 @@ class CountingNode(LifecycleNodeMixin, Node):
 
     BASE_PARAMETERS = COUNTING_PARAMETERS
     PARAMETER_NAMESPACES: tuple[str, ...] = ()       # names under these a subclass declares itself
+    EXECUTOR_THREADS = 1                              # 2: the work beside parameters and diagnostics
 
     @classmethod
     def parameters(cls, own: dict[str, Param]) -> dict[str, Param]:
@@ -88,7 +89,7 @@ class CountingNode(LifecycleNodeMixin, Node):
         Node.__init__(self, name)
         # The node's work (its subscriptions, services and timers, made after this) runs one
         # callback at a time in this group. rclpy's parameter services, made above, and the
-        # diagnostics stay in the default group: a multi-threaded executor (rosutil.run_node)
+        # diagnostics stay in the default group: a node with EXECUTOR_THREADS 2 (rosutil.run_node)
         # answers them while a frame is mapped or the map refined.
         self.work_group = MutuallyExclusiveCallbackGroup()
         # Held by every work callback, and by run_node while it writes the outputs: a callback

@@ -11,15 +11,13 @@ import threading
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
 from .ros_env import LAUNCHER_PID_ENV, MALLOC_MMAP_THRESHOLD, MALLOC_TRIM_THRESHOLD
 from .teardown import TEARDOWN_LIMIT_S, dump_stacks_on_signal, exit_if_stuck
-
-EXECUTOR_THREADS = 2
 
 # Sensor streams: best effort, keep last (a late image is worth less than the next one).
 SENSOR_QOS = qos_profile_sensor_data
@@ -168,9 +166,13 @@ def run_node(make_node: Callable[[], Node], args=None, parameters: dict | None =
 
     signal.signal(signal.SIGTERM, request_stop)
     signal.signal(signal.SIGINT, request_stop)
-    # Two threads: the node's work group runs one callback at a time in one, and parameter
-    # services and diagnostics (the default group) are answered in the other meanwhile.
-    executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
+    # A node whose callbacks hold it for long (the mapper refining, the loop server detecting)
+    # gets two threads: its work group runs one callback at a time in one, and parameter
+    # services and diagnostics (the default group) are answered in the other meanwhile. The
+    # others keep one: rclpy's multi-threaded executor takes messages more slowly, and a
+    # driver's camera streams then overflow their queues (tests/test_rig_driver_dds.py).
+    threads = int(getattr(node, "EXECUTOR_THREADS", 1))
+    executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     executor.add_node(node)
     if on_ready is not None:
         on_ready(node)

@@ -172,8 +172,8 @@ class RigDriver(LiveInputs, CountingNode):
                                f"{p['rate']}{', lockstep' if p['lockstep'] else ''}")
         rig = source.rig
         camera_pubs = self._camera_publishers(rig) if p["publish_camera_topics"] else None
-        # A replay is in the bag's time from the start: /clock and the description's stamp are
-        # its first frame's (nodes with use_sim_time stamp with /clock).
+        # A replay is in the bag's time from the start: the description is stamped with its
+        # first frame's time (/clock follows each frame, once the consumers are there).
         frames = source.frames()
         try:
             first = next(frames, None)
@@ -182,8 +182,6 @@ class RigDriver(LiveInputs, CountingNode):
             self.exit_code, self.finished = 1, True
             return
         start_ns = None if first is None else rosmsg.stamp_to_ns(first.timestamp)
-        if self._clock_pub is not None and start_ns is not None:
-            self._clock_pub.publish(rosmsg.serialize(rosmsg.clock_msg(start_ns)))
         self._publish_rig_description(rig, stamp_ns=start_ns)
         self._wait_for_subscribers(stop)
         index = 0
