@@ -109,6 +109,17 @@ def build_package(package: Path, venv: Path, build_root: Path, force: bool) -> s
     return "built"
 
 
+def build_type(package_xml: Path) -> str:
+    import xml.etree.ElementTree as ET
+    return ET.parse(package_xml).getroot().findtext("export/build_type") or "ament_cmake"
+
+
+def cmake_packages(src: Path) -> list[Path]:
+    """The CMake (interface) packages under src. The ament_python one (the nodes,
+    ros_ws/src/rigsplat) is for colcon in a sourced ROS 2: the venv has them (pip install -e .)."""
+    return sorted(p.parent for p in src.glob("*/package.xml") if build_type(p) == "ament_cmake")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("venv", type=Path)
@@ -124,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     packages = []
     if not is_provided_elsewhere("tf2_msgs", venv):
         packages.append(HERE / "fallback" / "tf2_msgs")
-    packages += sorted(p.parent for p in (HERE / "src").glob("*/package.xml"))
+    packages += cmake_packages(HERE / "src")
     for package in packages:
         status = build_package(package, venv, args.build_dir, args.force)
         if package.parent.name == "fallback":

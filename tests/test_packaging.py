@@ -91,3 +91,11 @@ def test_ros2_launch_builds_the_four_nodes():
                                              "wheels here have neither")
     description = _launch_file().generate_launch_description()
     assert len(description.entities) == len(_launch_file().ARGUMENTS) + 1
+
+
+def test_the_venv_build_takes_the_interface_packages_and_leaves_the_python_one_to_colcon():
+    spec = importlib.util.spec_from_file_location("build_into_venv", REPO / "ros_ws" / "build_into_venv.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert [p.name for p in module.cmake_packages(REPO / "ros_ws" / "src")] == ["gs_interfaces"]
+    assert module.build_type(PACKAGE / "package.xml") == "ament_python"
