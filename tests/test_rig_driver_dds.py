@@ -1,5 +1,6 @@
 """rig_driver over DDS, between separate processes."""
 import sys
+import time
 
 from tests.ros_processes import Process, REPO, drive_into_probe, read_probe, start_node, start_probe
 
@@ -54,7 +55,23 @@ def test_live_source_synchronises_camera_topics_into_rig_frames(tmp_path):
     assert result["last"]["/rig/frame"]["cameras"] == list(CAMERAS)
 
 
-def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path):
+def _wait_for_the_graph(ros, topic: str, timeout: float = 30.0) -> None:
+    """Until the graph shows a publisher and a subscriber of topic, then a second for the pair
+    to match: a reliable volatile frame sent before that is lost (a loaded machine is slow)."""
+    import rclpy
+    ros()
+    node = rclpy.create_node("graph_watch")
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not (node.count_publishers(topic) and node.count_subscribers(topic)):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        assert node.count_publishers(topic) and node.count_subscribers(topic), topic
+    finally:
+        node.destroy_node()
+    time.sleep(1.0)
+
+
+def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path, ros):
     from gs_core.rig import default_rig
     calibration = tmp_path / "rig.yaml"      # live mode needs the extrinsics (no /tf_static here)
     default_rig().save(calibration)
@@ -65,6 +82,7 @@ def test_bad_input_to_live_synchroniser_is_counted_not_fatal(tmp_path):
     probe, out = start_probe(tmp_path, {"/rig/frame": RIG_FRAME, "/diagnostics": DIAGNOSTICS}, duration=25,
                              reliable=True)
     assert probe.wait_for_log("probe ready", 20), probe.log()
+    _wait_for_the_graph(ros, "/rig/frame")
     bad = Process("bad_publisher", [sys.executable, str(REPO / "tests" / "bad_rig_publisher.py"), "1"], tmp_path)
     try:
         assert bad.wait(60) == 0, bad.log()
