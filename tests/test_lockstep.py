@@ -5,7 +5,7 @@ import pytest
 
 from gs_core.geometry import invert, make_transform, rotation_about_axis
 from gs_core.lockstep import LockstepGate
-from gs_core.odometry import MapOdometry
+from gs_core.odometry import MapOdometry, carried_along
 
 TIMEOUT = 30.0
 
@@ -123,13 +123,27 @@ def test_a_loop_closure_moves_map_to_odom_and_keeps_odom_to_rig_and_gives_map_to
     np.testing.assert_allclose(correction, loop[3] @ invert(_pose(0.3, 15.0)), atol=1e-12)
     for i in (0, 2, 3):
         np.testing.assert_allclose(odometry.path[i][1], loop[i], atol=1e-12)          # as the loop says
-    for i in (1, 4, 5):
+    for i in (4, 5):                     # tracked since: as the newest frame the loop names
         np.testing.assert_allclose(odometry.path[i][1], correction @ _pose(0.1 * i, 5.0 * i), atol=1e-12)
+    # between two named frames, one apart each: as the newer of them
+    np.testing.assert_allclose(odometry.path[1][1], loop[2] @ invert(_pose(0.2, 10.0)) @ _pose(0.1, 5.0), atol=1e-12)
     assert [odometry.path[i][0] for i in range(6)] == [1000 + i for i in range(6)]    # stamps kept
     T_map_rig = odometry.last[1]
     np.testing.assert_allclose(odometry.odom_rig(T_map_rig), odom_rig_before, atol=1e-12)    # no jump
     np.testing.assert_allclose(odometry.T_map_odom @ odom_rig_before, T_map_rig, atol=1e-12)  # map -> rig
     assert not np.allclose(odometry.T_map_odom, np.eye(4))
+
+
+def test_frames_a_correction_does_not_name_move_as_their_nearest_named_frame():
+    before = {i: _pose(0.1 * i, 5.0 * i) for i in (0, 10, 20)}
+    after = {0: before[0], 10: _pose(0.01, 1.0) @ before[10], 20: _pose(0.03, 2.0) @ before[20],
+             30: np.eye(4)}                  # 30 had no pose before: it moves nothing along
+    others = {4: _pose(0.4, 20.0), 16: _pose(1.6, 80.0), 25: _pose(2.5, 125.0), 35: _pose(3.5, 175.0)}
+    moved = carried_along(before, after, others)
+    np.testing.assert_allclose(moved[4], others[4], atol=1e-12)                    # near 0, which stayed
+    for i in (16, 25, 35):                                                          # near 20
+        np.testing.assert_allclose(moved[i], _pose(0.03, 2.0) @ others[i], atol=1e-12)
+    assert carried_along({}, after, others) == {}
 
 
 def test_a_loop_closure_of_frames_not_on_the_path_changes_nothing():

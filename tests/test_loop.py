@@ -216,7 +216,7 @@ def _drifted(at_the_loop, deg_per_frame: float = 0.05, **loop):
         return make_transform(R, p0 - R @ p0)
 
     new = {k: drift(k) @ T for k, T in old.items()}
-    builder.closer.update_gaussians([builder.map, builder.tracking_map], old, new)
+    builder.loop_applier.update_gaussians([builder.map, builder.tracking_map], old, new)
     builder.poses.update(new)
     builder.keyframes.update_poses(new)
     server.poses.update(new)
@@ -227,7 +227,7 @@ def _drifted(at_the_loop, deg_per_frame: float = 0.05, **loop):
 def _close(run, candidate):
     builder, server = run.slam.builder, run.slam.loop_server
     before = dict(builder.poses)
-    proposal = server.closer.propose(candidate, server.poses, builder.tracking_map, server.edge_references)
+    proposal = server.proposer.propose(candidate, server.poses, builder.tracking_map, server.edge_references)
     assert proposal.accepted, proposal.reason
     return before, builder.apply_loop(proposal)
 
@@ -260,7 +260,7 @@ def test_the_bin_size_changes_the_bundle_adjustment(at_the_loop):
     for size in (1, 5):
         run, candidate = _drifted(at_the_loop, bin_size=size)
         builder = run.slam.builder
-        adjusted.append(builder.closer.bundle_adjust(builder.tracking_map, builder.keyframes, builder.poses,
+        adjusted.append(builder.loop_applier.bundle_adjust(builder.tracking_map, builder.keyframes, builder.poses,
                                                      builder.device))
     assert adjusted[0].keys() == adjusted[1].keys()
     moved = max(np.linalg.norm(adjusted[0][k][:3, 3] - adjusted[1][k][:3, 3]) for k in adjusted[0])
@@ -271,7 +271,7 @@ def test_the_geometric_loop_edge_measures_the_true_relative_pose_under_an_inject
     def error_deg(method):
         run, candidate = _drifted(at_the_loop, edge_method=method)
         builder, server = run.slam.builder, run.slam.loop_server
-        edge = server.closer.loop_edge(candidate, server.poses, builder.tracking_map, server.edge_references)
+        edge = server.proposer.loop_edge(candidate, server.poses, builder.tracking_map, server.edge_references)
         true_edge = invert(run.truth[edge.i]) @ run.truth[edge.j]
         odometry_edge = invert(server.poses[edge.i]) @ server.poses[edge.j]
         assert _yaw_deg(true_edge, odometry_edge) > 1.0          # the injected drift
@@ -291,7 +291,30 @@ def test_a_loop_that_agrees_with_the_odometry_is_not_closed(at_the_loop):
     builder, server = run.slam.builder, run.slam.loop_server
     first = min(server.poses)
     exact = {k: server.poses[first] @ invert(run.truth[first]) @ run.truth[k] for k in server.poses}
-    proposal = server.closer.propose(candidate, exact, builder.tracking_map, server.edge_references)
+    proposal = server.proposer.propose(candidate, exact, builder.tracking_map, server.edge_references)
     assert not proposal.accepted and proposal.reason == NOTHING_TO_CORRECT, proposal.reason
     run.config.loop.min_correction_sigmas = 0.0
-    assert server.closer.propose(candidate, exact, builder.tracking_map, server.edge_references).accepted
+    assert server.proposer.propose(candidate, exact, builder.tracking_map, server.edge_references).accepted
+
+
+def test_the_loop_server_takes_a_closure_from_another_process_and_moves_the_frames_it_left_out():
+    """gs_loop's poses after the mapper's /loop/applied: the mapper names the frames it has
+    mapped; the others (tracked, not mapped yet) move as their nearest named frame did, so the
+    next pose graph's odometry edges hold no step. The edge joins the server's own list."""
+    from gs_core.config import SlamConfig
+    from gs_core.loop import LoopClosureResult
+    from gs_core.pipeline import LoopServer
+    server = LoopServer(default_rig(64, 48), SlamConfig())
+    step = make_transform(rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.radians(3.0)), np.zeros(3))
+    for i in range(6):
+        server.poses[i] = np.linalg.matrix_power(step, i)
+    before = {i: T.copy() for i, T in server.poses.items()}
+    shift = make_transform(np.eye(3), np.array([0.003, 0.0, 0.0]))
+    edge = Edge(0, 4, invert(before[0]) @ shift @ before[4], "loop")
+    named = {0: before[0], 2: shift @ before[2], 4: shift @ before[4]}
+    server.applied(LoopClosureResult(4, 0, True, loop_edge=edge, poses=named))
+    for i in (0, 2, 4):
+        np.testing.assert_allclose(server.poses[i], named[i], atol=1e-12)
+    for i in (1, 3, 5):                  # 1 ties between 0 and 2: the newer moves it
+        np.testing.assert_allclose(server.poses[i], shift @ before[i], atol=1e-12)
+    assert server.proposer.edges == [edge]

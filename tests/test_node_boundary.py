@@ -363,3 +363,43 @@ def test_the_rig_driver_provides_what_its_live_inputs_mixin_takes(ros, tmp_path)
         assert isinstance(driver, LiveInputsHost)
     finally:
         driver.destroy_node()
+
+
+def test_a_loop_closure_naming_frames_not_yet_mapped_waits_for_its_ends_and_moves_the_waiting(mapper):
+    """A live mapper is behind the loop server: the closure is not refused, it is applied once
+    both ends of its edge are mapped (they are mapped first), and the frames still waiting
+    move with it."""
+    import types
+
+    import numpy as np
+
+    from gs_conversions import rosmsg_map
+    from gs_core.geometry import invert, make_transform, rotation_about_axis
+    from gs_core.loop import LoopClosureResult
+    from gs_core.loop.pose_graph import Edge
+    from gs_core.sources import simulated
+    frames = list(simulated("room", 3.0, None, 9, 64, 48).frames())
+    for frame in frames[:5]:
+        mapper.builder.add(frame, frame.T_world_rig_gt)
+    for frame in frames[5:]:                   # tracked, sent, not mapped yet
+        msg = types.SimpleNamespace(header=rosmsg.header(rosmsg.stamp_to_ns(frame.timestamp), "map"))
+        mapper._waiting[frame.index] = (msg, frame, frame.T_world_rig_gt)
+    truth = {frame.index: frame.T_world_rig_gt for frame in frames}
+    nudge = make_transform(rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.radians(0.05)),
+                           np.array([0.002, 0.0, 0.0]))
+    corrected = {i: T if i == 0 else nudge @ T for i, T in truth.items()}
+    edge = Edge(0, 7, invert(corrected[0]) @ corrected[7], "loop")
+    proposal = LoopClosureResult(7, 0, True, loop_edge=edge, poses=corrected)
+    mapper._on_proposal(rosmsg.serialize(rosmsg_map.loop_closure(proposal, 0)))
+    assert mapper.counts["loops_deferred"] == 1 and mapper.counts["loops_applied"] == 0
+    assert mapper.counts.get("dropped_implausible_loop", 0) == 0
+    mapper._map_next()                          # the edge's end first, not the coverage order
+    assert 7 in mapper.builder.poses and mapper.counts["frames_mapped"] == 1
+    mapper._map_next()                          # both ends mapped: applied before the next frame
+    assert mapper.counts["loops_applied"] == 1 and mapper.counts["frames_mapped"] == 1
+    assert sorted(mapper._waiting) == [5, 6, 8] and mapper.counts["waiting_frames_corrected"] == 3
+    for index in (5, 6, 8):                     # moved as their nearest mapped frame moved
+        near = min(mapper.builder.poses, key=lambda i: (abs(i - index), -i))
+        expected = mapper.builder.poses[near] @ invert(truth[near]) @ truth[index]
+        np.testing.assert_allclose(mapper._waiting[index][2], expected, atol=1e-9)
+        assert not np.allclose(mapper._waiting[index][2], truth[index], atol=1e-6)

@@ -156,7 +156,7 @@ def test_after_a_loop_closure_the_map_is_refined_over_the_frames_the_correction_
         if i >= 5:                                    # the correction moved frames 5.. by 2 cm
             shifted[i][0, 3] += 0.02
     assert moved_frames(builder.poses, shifted, 0.0005) == set(range(5, 12))
-    builder.closer.apply = lambda proposal, *args: proposal        # the correction as given
+    builder.loop_applier.apply = lambda proposal, *args: proposal        # the correction as given
     visited = []
     refine = builder.revisits.refine
 

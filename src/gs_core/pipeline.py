@@ -25,9 +25,10 @@ from .frames import RigFrameData
 from .gaussian_map import GaussianMap
 from .geometric_tracking import GeometricTracker, Prior, ReferenceSet, RigDepthFrame
 from .keyframes import KeyframeDatabase
-from .loop import LoopCandidate, LoopCloser, LoopClosureResult, LoopDetector
+from .loop import LoopApplier, LoopCandidate, LoopClosureResult, LoopDetector, LoopProposer
 from .loop.closure import NO_PARTNER, NOTHING_TO_CORRECT
 from .mapping import Mapper, frame_target, observation_splats
+from .odometry import carried_along
 from .refinement import RefineBudget, RefineReport, Revisits
 from .rig import Rig
 from .tracking import PosePredictor, RigTracker, TrackingResult, rotation_vector, scaled_motion
@@ -287,7 +288,7 @@ class MapBuilder:
         self.exposure = ExposureEstimator(rig, config.exposure, config.backend, device, config.densify.max_depth)
         self.revisits = Revisits(rig, config, self.keyframes, device, self.mapped)
         self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
-        self.closer = LoopCloser(rig, config, self.keyframes.middle, self.encoder_pose)
+        self.loop_applier = LoopApplier(rig, config, self.keyframes.middle, self.encoder_pose)
         self.poses: dict[int, np.ndarray] = {}
         self.timestamps: dict[int, float] = {}
         self.motor_angles: dict[int, float] = {}
@@ -335,7 +336,7 @@ class MapBuilder:
     def apply_loop(self, proposal: LoopClosureResult) -> LoopClosureResult:
         """Gaussian updating, bundle adjustment, last pose graph; then every pose follows."""
         before = dict(self.poses)
-        result = self.closer.apply(proposal, before, self.tracking_map, self.map, self.keyframes)
+        result = self.loop_applier.apply(proposal, before, self.tracking_map, self.map, self.keyframes)
         self.poses.update(result.poses)
         self.keyframes.update_poses(result.poses)
         c = self.config.loop
@@ -375,10 +376,10 @@ class MapBuilder:
 class LoopServer:
     """Watches tracked frames for loops against a map (a replica) and proposes closures."""
 
-    def __init__(self, rig: Rig, config: SlamConfig, closer: LoopCloser):
+    def __init__(self, rig: Rig, config: SlamConfig):
         self.config = config
         self.detector = LoopDetector(config.loop, config.backend)
-        self.closer = closer
+        self.proposer = LoopProposer(rig, config)
         self.poses: dict[int, np.ndarray] = {}
         self.proposals: list[LoopClosureResult] = []
         self.refused: Counter[str] = Counter()
@@ -404,19 +405,23 @@ class LoopServer:
         return self._propose(chosen, gmap) if chosen is not None else None
 
     def applied(self, result: LoopClosureResult) -> None:
-        """The mapper closed the loop: take its poses (and its edge, if another process's)."""
+        """The mapper closed the loop: take its poses (and its edge, if another process's).
+        Frames it has not mapped yet move as their mapped neighbours did, so that the next
+        pose graph's odometry edges hold no step between corrected and uncorrected poses."""
+        self.poses.update(carried_along(self.poses, result.poses,
+                                        {i: T for i, T in self.poses.items() if i not in result.poses}))
         self.poses.update(result.poses)
-        if result.loop_edge is not None and all(e is not result.loop_edge for e in self.closer.edges):
-            self.closer.edges.append(result.loop_edge)
+        if result.loop_edge is not None:
+            self.proposer.edges.append(result.loop_edge)
 
     def _propose(self, candidate: LoopCandidate, gmap: GaussianMap) -> LoopClosureResult:
-        result = self.closer.propose(candidate, self.poses, gmap, self.edge_references)
+        result = self.proposer.propose(candidate, self.poses, gmap, self.edge_references)
         for runner_up in self.detector.ranked[1:]:
             if result.reason != NO_PARTNER:
                 break
             # The best by SSIM may be too far from every old frame to align to; a later
             # candidate of the same run may not be.
-            result = self.closer.propose(runner_up, self.poses, gmap, self.edge_references)
+            result = self.proposer.propose(runner_up, self.poses, gmap, self.edge_references)
         if result.reason == NO_PARTNER:
             # Detected before the rig is back within reach of an old frame: keep looking.
             self.detector.last_closed = None

@@ -51,7 +51,7 @@ class RigSlam:
         self.device = pick_device(self.config.device)
         self.builder = MapBuilder(rig, self.config, self.device)
         self.frontend = FrameTracker(rig, self.config, self.device)
-        self.loop_server = LoopServer(rig, self.config, self.builder.closer)
+        self.loop_server = LoopServer(rig, self.config)
         self.loops: list[LoopClosureResult] = []
         self.skipped: Counter[str] = Counter()
 

@@ -125,7 +125,8 @@ def _builder_data(builder: MapBuilder) -> dict[str, Any]:
         "poses": {i: _array(T) for i, T in builder.poses.items()},
         "timestamps": {i: float(t) for i, t in builder.timestamps.items()},
         "motor_angles": {i: float(a) for i, a in builder.motor_angles.items()},
-        "loop_edges": [{"i": e.i, "j": e.j, "T_ij": _array(e.T_ij), "kind": e.kind} for e in builder.closer.edges],
+        "loop_edges": [{"i": e.i, "j": e.j, "T_ij": _array(e.T_ij), "kind": e.kind}
+                       for e in builder.loop_applier.edges],
     }
 
 
@@ -223,7 +224,7 @@ def _builder_from(data: dict[str, Any], device: torch.device, frames_dir: Path) 
     builder.motor_angles = {_frame_index(i): float(a) for i, a in data["motor_angles"].items()}
     if set(builder.timestamps) != set(builder.poses) or set(builder.motor_angles) != set(builder.poses):
         raise ValueError("poses, timestamps and motor angles name different frames")
-    builder.closer.edges = [Edge(int(e["i"]), int(e["j"]), _matrix(e["T_ij"]), str(e["kind"]))
+    builder.loop_applier.edges = [Edge(int(e["i"]), int(e["j"]), _matrix(e["T_ij"]), str(e["kind"]))
                             for e in data["loop_edges"]]
     if builder.poses:
         # The encoder poses are anchored at the first frame, as MapBuilder.add did.

@@ -16,7 +16,6 @@ from __future__ import annotations
 from rclpy.action import ActionServer
 
 from gs_conversions import names, rosmsg, rosmsg_map
-from gs_core.loop import LoopCloser
 from gs_core.pipeline import LoopServer, frame_views, pick_device
 from gs_core.rig import Rig
 from gs_node.node_base import SlamNode
@@ -58,8 +57,7 @@ class GsLoop(SlamNode):
 
     def on_rig(self, rig: Rig) -> None:
         if self.server is None:
-            closer = LoopCloser(rig, self.config, rig.middle_camera, lambda index: None)
-            self.server = LoopServer(rig, self.config, closer)
+            self.server = LoopServer(rig, self.config)
 
     def _on_frame(self, data: bytes) -> None:
         parsed = self.parse_tracked_frame(data, self.server.poses, in_order=False)

@@ -37,7 +37,10 @@ On shutdown, with `out_dir` set: trajectory.txt (TUM, map <- rig base), trajecto
 keyframes.txt, map.ply and tracking_map.ply (the map replicas follow), then the state; each
 written atomically, and each independently of the others' success.
 Loop closures (from gs_loop, or anyone on the domain) are applied only if every frame moves
-less than max_loop_correction_m / max_loop_correction_deg and the first frame stays put.
+less than max_loop_correction_m / max_loop_correction_deg and the first frame stays put. A
+live loop server is ahead of the mapper: a closure that names frames still waiting is held
+until both ends of its edge are mapped (they are mapped next), and the frames still waiting
+then move as their nearest mapped frame did.
 Frames are taken in as they come and mapped one at a time, in any index order (a live
 tracker sends the frames it skipped afterwards): of those waiting, the one whose rig pose is
 turned furthest from every mapped frame's goes first while that is more than
@@ -56,6 +59,7 @@ from gs_conversions import names, rosmsg, rosmsg_map
 from gs_core.durable import check_writable, remove_partials
 from gs_core.coverage import next_to_map
 from gs_core.loop.plausibility import CorrectionLimits
+from gs_core.odometry import carried_along
 from gs_core.frames import sequence_mismatch
 from gs_core.map_sync import GaussianBlock, MapDelta, MapPublisher
 from gs_core.occupancy import GridSpec, map_grid
@@ -141,8 +145,8 @@ class GsMapper(MapperServices, SlamNode):
             self.create_timer(float(self.params["render_period_s"]), self._publish_render)
         if self.params["grid_period_s"] > 0:
             self.create_timer(float(self.params["grid_period_s"]), self._publish_grid)
-        self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC, self._on_frame, MAP_QOS,
-                                expected=True)
+        self._frame_input = self.subscribe_with_rig(names.TRACKED_FRAME_TYPE, names.TRACKED_FRAME_TOPIC,
+                                                    self._on_frame, MAP_QOS, expected=True)
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_PROPOSAL_TOPIC, self._on_proposal, MAP_QOS)
         self.subscribe_with_rig(names.STRING_TYPE, names.MAP_RESYNC_TOPIC, self._on_resync, RELIABLE_QOS)
         self.create_services()
@@ -156,6 +160,7 @@ class GsMapper(MapperServices, SlamNode):
         self.create_timer(2.0, self._reacknowledge)
         self._last_frame_at, self._idle_steps = time.monotonic(), 0
         self._waiting: dict[int, tuple] = {}           # index -> parsed TrackedFrame, not mapped yet
+        self._pending_loop = None                      # an accepted loop closure waiting for its frames
         self.create_timer(0.02, self._map_next)
         if self.params["idle_refine_s"] > 0:
             self.create_timer(0.1, self._refine_when_idle)
@@ -213,10 +218,16 @@ class GsMapper(MapperServices, SlamNode):
             self._latest_pose = (stamp, parsed[2])
 
     def _map_next(self) -> None:
-        if not self._waiting or self.builder is None:
+        if self.builder is None:
             return
-        index = next_to_map(self._waiting, self.builder.poses, self.params["order"],
-                            float(self.params["coverage_gap_deg"]))
+        # Every frame sent so far, before choosing: the coverage order and a pending loop
+        # closure's ends are chosen among them, and a closure moves them along.
+        self.take_waiting(self._frame_input)
+        if self._apply_pending_loop() or not self._waiting:
+            return
+        ends = [i for i in self._pending_loop_ends() if i in self._waiting]
+        index = min(ends) if ends else next_to_map(self._waiting, self.builder.poses, self.params["order"],
+                                                   float(self.params["coverage_gap_deg"]))
         self._map_frame(*self._waiting.pop(index))
 
     def _map_frame(self, msg, frame, T) -> None:
@@ -286,11 +297,46 @@ class GsMapper(MapperServices, SlamNode):
     def _on_proposal(self, data: bytes) -> None:
         limits = CorrectionLimits(float(self.params["max_loop_correction_m"]),
                                   float(self.params["max_loop_correction_deg"]))
-        proposal = self.vetted_loop_closure(data, self.builder.poses, limits, strict=True)
+        # Held to every frame this node has a pose for, mapped or waiting: a live loop server
+        # sees frames the mapper has not mapped yet, and names them.
+        self.take_waiting(self._frame_input)
+        known = {**self.builder.poses, **{i: waiting[2] for i, waiting in self._waiting.items()}}
+        proposal = self.vetted_loop_closure(data, known, limits, strict=True)
         if proposal is None:
             return
+        if self._pending_loop is not None:
+            self.counts["loops_superseded"] += 1
+        self._pending_loop = proposal
+        if not self._apply_pending_loop():
+            self.counts["loops_deferred"] += 1
+            self.get_logger().info(f"loop {proposal.partner}-{proposal.frame}: applied once frame(s) "
+                                   f"{sorted(set(self._pending_loop_ends()) - set(self.builder.poses))} "
+                                   "are mapped (mapped first)")
+
+    def _pending_loop_ends(self) -> list[int]:
+        """The frames the pending loop closure's edge joins (the pose graph needs both)."""
+        proposal = self._pending_loop
+        if proposal is None:
+            return []
+        edge = proposal.loop_edge
+        return sorted({edge.i, edge.j} if edge is not None else {proposal.partner, proposal.frame})
+
+    def _apply_pending_loop(self) -> bool:
+        """The pending loop closure, applied once both ends of its edge are mapped."""
+        proposal = self._pending_loop
+        if proposal is None or any(i not in self.builder.poses for i in self._pending_loop_ends()):
+            return False
+        self._pending_loop = None
+        before = dict(self.builder.poses)
         result = self.builder.apply_loop(proposal)
         self.counts["loops_applied"] += 1
+        # Frames tracked before the closure and not mapped yet (a live mapper can be minutes
+        # behind the tracker) carry pre-closure poses: they move as their mapped neighbours did.
+        moved = carried_along(before, result.poses, {i: waiting[2] for i, waiting in self._waiting.items()})
+        for index, T in moved.items():
+            msg, frame, _ = self._waiting[index]
+            self._waiting[index] = (msg, frame, T)
+        self.counts["waiting_frames_corrected"] += len(moved)
         self.counts["gaussians_moved"] += result.gaussians_moved
         stamp = self.now_ns()
         self._publish_update(stamp)
@@ -299,6 +345,7 @@ class GsMapper(MapperServices, SlamNode):
         self.get_logger().info(f"loop {result.partner}-{result.frame} applied: "
                                f"{result.gaussians_moved} Gaussians moved, frame {result.frame} moved "
                                f"{1000 * result.correction_m:.1f} mm")
+        return True
 
     def _on_resync(self, data: bytes) -> None:
         try:

@@ -15,6 +15,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.client import Client
+from rclpy.exceptions import InvalidHandle
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
 from rclpy.lifecycle.publisher import LifecyclePublisher
@@ -96,6 +97,7 @@ class CountingNode(LifecycleNodeMixin, Node):
         # still running when the node is asked to stop finishes first, none starts after.
         self.work_lock = threading.Lock()
         self.closing = False
+        self._receivers: dict = {}          # subscription -> its handler without the lock (take_waiting)
         self._declared = declared = self.parameters(parameters)
         try:
             # rclpy would ignore an override nobody declares and raise a traceback on an
@@ -365,10 +367,28 @@ class CountingNode(LifecycleNodeMixin, Node):
             receive = handle
         subscription = super().create_subscription(msg_type, topic, self._as_work(receive, kwargs["callback_group"]),
                                                    qos_profile, **kwargs)
+        self._receivers[subscription] = receive
         resolved[0] = subscription.topic_name
         if expected:
             self.health.expect(resolved[0])
         return self._own(subscription)
+
+    def take_waiting(self, subscription) -> int:
+        """Handle every message already waiting in the subscription's reader, now, from inside
+        a work callback (the executor would take them one per turn, and a work timer due again
+        takes the turn first: a mapper busy mapping took in a few frames per frame mapped, and
+        the rest waited unseen in DDS). Returns how many it took."""
+        receive, taken = self._receivers[subscription], 0
+        while True:
+            try:
+                with subscription.handle:
+                    got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            except InvalidHandle:          # destroyed meanwhile (the node is closing)
+                return taken
+            if got is None:
+                return taken
+            receive(got[0])
+            taken += 1
 
     def destroy_input(self, subscription) -> None:
         """Unsubscribe (made by create_subscription): its health expectation goes with it."""
@@ -422,13 +442,26 @@ class CountingNode(LifecycleNodeMixin, Node):
         /clock stops when the bag ends, with frames still waiting to be mapped."""
         kwargs.setdefault("callback_group", self.work_group)
         kwargs.setdefault("clock", Clock(clock_type=ClockType.STEADY_TIME))
-        guarded = self.guarded(callback, "timer", work=kwargs["callback_group"] is self.work_group)
+        work = kwargs["callback_group"] is self.work_group
+        guarded = self.guarded(callback, "timer", work=work)
+        made = []
 
         def tick():
             if self.active or any_state:
                 guarded()
-        return self._own(super().create_timer(timer_period_sec, self._as_work(tick, kwargs["callback_group"]), *args,
-                                              **kwargs))
+            if work and made:
+                # A work timer's period counts from the end of its run (fixed delay, not
+                # fixed rate). rclpy's executor offers ready timers before subscriptions,
+                # and with two threads a subscription whose group is busy is passed over:
+                # a work timer that is due again as soon as it ends (the mapper's 20 ms
+                # poll, a 0.25 s idle refinement every 0.1 s) then starved the mapper's
+                # frame subscription for minutes (measured: 1 of 125 frames mapped while
+                # the bag played). Reset here, the timer is not due for a period, and a
+                # waiting message is taken first.
+                made[0].reset()
+        made.append(super().create_timer(timer_period_sec, self._as_work(tick, kwargs["callback_group"]), *args,
+                                         **kwargs))
+        return self._own(made[0])
 
     # --- counts ---------------------------------------------------------------------------------
     def close(self) -> None:
@@ -598,7 +631,7 @@ class SlamNode(CountingNode):
         return problems + ([f"no calibration on {topic} for {waited:.0f} s"] if 0 < timeout <= waited else [])
 
     def subscribe_with_rig(self, msg_type: str, topic: str, callback, qos, hold: bool = True,
-                           expected: bool = False) -> None:
+                           expected: bool = False):
         """A raw subscription whose callback runs only once the rig is known (see the class);
         hold=False drops what comes before (live sensor data is stale by then). expected: see
         CountingNode.create_subscription."""
@@ -611,7 +644,8 @@ class SlamNode(CountingNode):
             else:
                 self.drop("no_calibration", f"{topic}: no rig calibration yet"
                           + (f" and {len(self._held)} inputs already held" if hold else ""))
-        self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True, expected=expected)
+        return self.create_subscription(message_type(msg_type), topic, hold_or_handle, qos, raw=True,
+                                        expected=expected)
 
     def parse_tracked_frame(self, data: bytes, handled: dict, in_order: bool = True):
         """(message, RigFrameData, T_world_rig) of a TrackedFrame, or None (counted) if unusable

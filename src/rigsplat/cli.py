@@ -421,7 +421,7 @@ def cmd_launch(args) -> int:
     from gs_core.report import evaluate_run, write_metrics_json
     from gs_core.rig import MIDDLE_CAMERA
     from gs_core.runner import camera_ate_cm, evaluation_indices
-    from rigsplat.launch import LaunchError, launch
+    from rigsplat.launch import LaunchError, exit_causes, launch
     from gs_node.ros_env import DomainLockError
     chosen = [flag for flag, given in (("--bag", args.bag is not None), ("--sim", args.sim), ("--live", args.live))
               if given]
@@ -452,6 +452,8 @@ def cmd_launch(args) -> int:
         return 2
     print(f"launch: {result['frames_acknowledged']} frames mapped in {result['wall_s']:.1f} s; "
           f"exit codes {result['exit_codes']}; restarts {result['restarts']}")
+    for line in exit_causes(result["exit_codes"], args.out):
+        print(f"launch: {line}")
     if result["unauthenticated"]:
         print(f"launch: {result['unauthenticated']} acknowledgements or loop closures on the domain were not "
               f"signed by this run's nodes and were not counted (see RIGSPLAT_AUTH_KEY in docs/setup.md)")

@@ -139,6 +139,12 @@ def log_hint(log: Path, lines: int = 3) -> str:
     return f"see {log}" + (f" (it ends: {tail[-400:]})" if tail else "")
 
 
+def exit_causes(exit_codes: dict[str, int | None], log_dir: Path) -> list[str]:
+    """A line per node that exited with an error, with the end of its log (where the cause is)."""
+    return [f"{name} exited with code {code}; {log_hint(log_dir / f'{name}.log')}"
+            for name, code in exit_codes.items() if code not in (0, None)]
+
+
 # Per node, the switches of the services that change the run.
 LIVE_CLOSED_SERVICES = {
     "gs_mapper": ("allow_reset", "allow_load", "allow_save", "allow_refine"),

@@ -18,7 +18,8 @@ Bundle Adjusting), as one sequence of steps over explicit inputs:
 5. a last pose graph, started from the adjusted poses and holding them with priors of
    `bundle_sigma_*`, moves every other frame.
 
-The core owns no ROS: the loop server calls propose(), the map's owner apply() (RigSlam both).
+The core owns no ROS: the loop server's LoopProposer proposes (steps 1-2), the map owner's
+LoopApplier applies (steps 3-5); RigSlam holds both.
 """
 from __future__ import annotations
 
@@ -69,26 +70,34 @@ class LoopClosureResult:
                 "seconds": {k: round(v, 3) for k, v in self.seconds.items()}}
 
 
-class LoopCloser:
-    def __init__(self, rig: Rig, config: SlamConfig, middle: str, prior: Callable[[int], np.ndarray | None]):
-        """prior(frame index) gives that frame's encoder pose (tracking's prior term)."""
+class _LoopStage:
+    """What both halves of a closure hold: the rig, the settings, the pose graph and the loop
+    edges accepted so far (each process keeps its own list: the applier adds an edge as it
+    applies it, the proposer as it hears it was applied)."""
+
+    def __init__(self, rig: Rig, config: SlamConfig):
         self.rig = rig
         self.config = check(config)
-        self.middle = middle
-        self.prior = prior
         c = config.loop
         self.graph = PoseGraph((c.odometry_sigma_rotation, c.odometry_sigma_translation),
                                (c.loop_sigma_rotation, c.loop_sigma_translation), c.huber_scale, c.reject_sigma)
+        self.edges: list[Edge] = []
+
+    def _splats(self, views: dict[str, View], device: torch.device) -> Gaussians | None:
+        if self.config.tracking.target != "splatted":
+            return None
+        return observation_splats(views, self.config.densify, device)
+
+
+class LoopProposer(_LoopStage):
+    """The loop server's half: the loop edge and the first pose graph; it changes nothing."""
+
+    def __init__(self, rig: Rig, config: SlamConfig):
+        super().__init__(rig, config)
         edge_config = copy.deepcopy(config.tracking)
         edge_config.prior_weight = 0.0          # the loop edge measures the map, not the encoder
         self.edge_tracker = RigTracker(rig, edge_config, config.backend)
         self.edge_aligner = GeometricTracker(rig, config.tracking)
-        ba_config = copy.deepcopy(config.tracking)
-        ba_config.cameras = [middle]
-        ba_config.iterations = list(c.bundle_iterations)
-        ba_config.scales = list(c.bundle_scales)
-        self.ba_tracker = RigTracker(rig, ba_config, config.backend)
-        self.edges: list[Edge] = []             # loop edges accepted so far
 
     def propose(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
                 references: ReferenceSet | None = None) -> LoopClosureResult:
@@ -127,6 +136,40 @@ class LoopCloser:
         result.correction_m = _moved(poses, first.poses, candidate.frame_index)
         return result
 
+    def loop_edge(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
+                  references: ReferenceSet | None = None) -> Edge | None:
+        """The measured relative pose F_i -> F_j, or None without an F_i to measure against."""
+        c, j = self.config.loop, candidate.frame_index
+        if c.edge_method == "geometric":
+            partner = references.nearest_older(poses, j, c.tau_t) if references is not None else None
+            if partner is None or not set(partner.views) >= set(self.edge_aligner.camera_names):
+                return None
+            current = RigDepthFrame(j, poses[j], candidate.views, self.config.tracking)
+            T_j = self.edge_aligner.track(current, [partner], poses[j]).T_world_rig
+            return Edge(partner.index, j, invert(poses[partner.index]) @ T_j, "loop")
+        if candidate.partner not in poses:
+            return None
+        history = tracking_map.history_mask(j, c.tau_t)
+        splats = self._splats(candidate.views, tracking_map.device)
+        tracked = self.edge_tracker.track(tracking_map, candidate.views, poses[j], history, splats)
+        return Edge(candidate.partner, j, invert(poses[candidate.partner]) @ tracked.T_world_rig, "loop")
+
+
+class LoopApplier(_LoopStage):
+    """The map owner's half: Gaussian updating, bundle adjustment and the last pose graph."""
+
+    def __init__(self, rig: Rig, config: SlamConfig, middle: str, prior: Callable[[int], np.ndarray | None]):
+        """prior(frame index) gives that frame's encoder pose (the bundle adjustment's prior,
+        with `loop.bundle_prior: encoder`)."""
+        super().__init__(rig, config)
+        self.middle = middle
+        self.prior = prior
+        ba_config = copy.deepcopy(config.tracking)
+        ba_config.cameras = [middle]
+        ba_config.iterations = list(config.loop.bundle_iterations)
+        ba_config.scales = list(config.loop.bundle_scales)
+        self.ba_tracker = RigTracker(rig, ba_config, config.backend)
+
     def apply(self, proposal: LoopClosureResult, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
               gmap: GaussianMap, keyframes: KeyframeDatabase) -> LoopClosureResult:
         """The mapper's half, on an accepted proposal: Gaussian updating, bundle adjustment and
@@ -162,25 +205,6 @@ class LoopCloser:
                  1000 * result.correction_m, result.gaussians_moved,
                  ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
         return result
-
-    # --- the steps ---------------------------------------------------------------------------
-    def loop_edge(self, candidate: LoopCandidate, poses: dict[int, np.ndarray], tracking_map: GaussianMap,
-                  references: ReferenceSet | None = None) -> Edge | None:
-        """The measured relative pose F_i -> F_j, or None without an F_i to measure against."""
-        c, j = self.config.loop, candidate.frame_index
-        if c.edge_method == "geometric":
-            partner = references.nearest_older(poses, j, c.tau_t) if references is not None else None
-            if partner is None or not set(partner.views) >= set(self.edge_aligner.camera_names):
-                return None
-            current = RigDepthFrame(j, poses[j], candidate.views, self.config.tracking)
-            T_j = self.edge_aligner.track(current, [partner], poses[j]).T_world_rig
-            return Edge(partner.index, j, invert(poses[partner.index]) @ T_j, "loop")
-        if candidate.partner not in poses:
-            return None
-        history = tracking_map.history_mask(j, c.tau_t)
-        splats = self._splats(candidate.views, tracking_map.device)
-        tracked = self.edge_tracker.track(tracking_map, candidate.views, poses[j], history, splats)
-        return Edge(candidate.partner, j, invert(poses[candidate.partner]) @ tracked.T_world_rig, "loop")
 
     @staticmethod
     def update_gaussians(maps: list[GaussianMap], old: dict[int, np.ndarray], new: dict[int, np.ndarray]) -> int:
@@ -285,12 +309,6 @@ class LoopCloser:
                 break
         with torch.no_grad():
             return [T[k] @ se3_exp(best[k]).numpy() for k in range(n)]
-
-    # --- helpers -----------------------------------------------------------------------------
-    def _splats(self, views: dict[str, View], device: torch.device) -> Gaussians | None:
-        if self.config.tracking.target != "splatted":
-            return None
-        return observation_splats(views, self.config.densify, device)
 
     def _views(self, stored: StoredFrame, device: torch.device, names: list[str] | None = None) -> dict[str, View]:
         return frame_views(self.rig, stored.frame, device, self.config.densify.max_depth, names)
