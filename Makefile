@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test test-fast readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bags clean
+.PHONY: setup demo test test-fast readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bench-tracking bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -28,7 +28,7 @@ readme: setup
 	$(PY) scripts/parameter_tables.py
 	$(PY) scripts/readme_figures.py
 
-bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras
+bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bench-tracking
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -76,6 +76,13 @@ bench-live: setup
 	$(PY) -m rigsplat.cli sim --scene office --deg 3 --noise n1 --fps 3 --rig-arm 0.1 --out $(OUT)/live/office3n1_fps3 --overwrite
 	$(PY) -m rigsplat.cli sim --scene room --deg 3 --noise n1 --fps 15 --rig-pitch 30 --out $(OUT)/live/room3n1_fps15 --overwrite
 	$(PY) -m bench.bench_live $(OUT)/live/office3n1_fps3 $(OUT)/live/room3n1_fps15 --save
+
+# Tracking alone (no map) over whole turns, against the truth and the bare encoder
+# (bench/results/tracking.json): a few minutes.
+bench-tracking: setup
+	$(PY) -m rigsplat.cli sim --scene room --deg 3 --noise n1 --out $(OUT)/tracking/room3n1 --overwrite
+	$(PY) -m rigsplat.cli sim --scene office --deg 3 --noise n1 --rig-arm 0.1 --out $(OUT)/tracking/office3n1 --overwrite
+	$(PY) -m bench.bench_tracking $(OUT)/tracking/room3n1 $(OUT)/tracking/office3n1 --save
 
 # Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
 bags: setup

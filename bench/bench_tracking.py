@@ -1,12 +1,13 @@
 """Tracking alone: FrameTracker over whole sequences against ground truth, beside the encoder.
 
-    python bench/bench_tracking.py SEQ [SEQ ...] [--set '{"encoder_prior": "absolute"}']
-                                   [--encoder-scale 1.005] [--frames N] [--save]
+    python -m bench.bench_tracking SEQ [SEQ ...] [--set '{"encoder_prior": "absolute"}']
+                                   [--encoder-scale 1.005] [--frames N] [--save | --check]
 
 Per sequence: ATE of the middle camera (cm, the first pose known: no alignment, as
 runner.trajectory_metrics), RMSE of the rotation error (deg, angle of T_gt^-1 T_est), the same
 for the bare encoder pose, the fraction of frames tracking ends nearer the truth than the
 encoder pose, the estimated encoder scale, and the median seconds per frame of tracking.
+A row is named by the sequence folder's name, the overrides (`variant`) and the frames.
 The map is not built (the geometric method needs none); `tracking.method: render` needs the
 map and is measured with `rigsplat run` instead. `--encoder-scale K` multiplies every reported
 motor angle by K (an encoder that reads K x the true turn).
@@ -25,7 +26,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import write_results  # noqa: E402
+from bench.common import add_check_option, finish, write_results  # noqa: E402
 from gs_core.config import SlamConfig  # noqa: E402
 from gs_core.geometry import invert  # noqa: E402
 from gs_core.pipeline import FrameTracker  # noqa: E402
@@ -60,7 +61,8 @@ def track_sequence(path: str, overrides: dict, encoder_scale: float = 1.0, frame
     nearer = [np.linalg.norm((invert(g) @ e)[:3, 3]) < np.linalg.norm((invert(g) @ b)[:3, 3])
               for g, e, b in zip(gt[1:], est[1:], enc[1:])]
     return {
-        "sequence": path, "frames": len(gt), "overrides": overrides, "encoder_scale_injected": encoder_scale,
+        "sequence": Path(path).name, "variant": json.dumps(overrides, sort_keys=True), "frames": len(gt),
+        "encoder_scale_injected": encoder_scale,
         "ate_cm_mid": round(100 * ate(gt @ mid, est @ mid, align=False).summary()["rmse_m"], 4),
         "rotation_deg": round(float(np.sqrt(np.mean([angle_deg(g, e) ** 2 for g, e in zip(gt, est)]))), 4),
         "encoder_ate_cm_mid": round(100 * ate(gt @ mid, enc @ mid, align=False).summary()["rmse_m"], 4),
@@ -79,15 +81,20 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--save", action="store_true", help="write bench/results/tracking.json")
+    add_check_option(parser)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     runs = []
     for path in args.sequences:
         runs.append(track_sequence(path, json.loads(args.set), args.encoder_scale, args.frames))
         print(json.dumps(runs[-1]), flush=True)
-    if args.save:
-        write_results("tracking", {"runs": runs})
-    return 0
+    if args.save or args.check:
+        write_results("tracking", {"runs": runs}, check=args.check)
+    for run in runs:
+        print(f"{run['sequence']} {run['variant']}: ATE mid {run['ate_cm_mid']:.3f} cm, rotation "
+              f"{run['rotation_deg']:.3f} deg (encoder alone {run['encoder_ate_cm_mid']:.3f} cm), "
+              f"{run['median_s_per_frame']:.3f} s a frame")
+    return finish({"runs": runs}, args.check, "tracking")
 
 
 if __name__ == "__main__":

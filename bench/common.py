@@ -180,6 +180,13 @@ CLAIMS: dict[str, Claims] = {
         Figure("rot_err_deg", "rotation RMSE (deg)", 3, at_most=EXACT, at_least=EXACT),
         Figure("rot_err_deg_last_frame", "last frame (deg)", 3, at_most=EXACT, at_least=EXACT),
     ), same=("size",), command="python -m bench.bench_slam --encoder-only --sequences SEQ... --check"),
+    "tracking": Claims("runs", ("sequence", "variant", "frames"), (
+        Figure("ate_cm_mid", "ATE mid (cm)", 3, at_most=(1.25, 0.01)),
+        Figure("rotation_deg", "rotation RMSE (deg)", 3, at_most=(1.25, 0.01)),
+        Figure("encoder_ate_cm_mid", "encoder alone ATE mid (cm)", 3),
+        Figure("nearer_than_encoder", "frames nearer than the encoder's", 2, at_least=(1.0, 0.1)),
+        Figure("median_s_per_frame", "s / frame", 3, at_most=(2.0, 0.0)),
+    ), command="python -m bench.bench_tracking SEQUENCE_DIR... --check"),
     "ablation": Claims("rows", ("sequence", "variant"), (
         ATE, PSNR, DEPTH_L1,
         Figure("loops", "loops closed (F_j-F_i)", value=_accepted_loop_frames),

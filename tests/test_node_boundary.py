@@ -403,3 +403,48 @@ def test_a_loop_closure_naming_frames_not_yet_mapped_waits_for_its_ends_and_move
         expected = mapper.builder.poses[near] @ invert(truth[near]) @ truth[index]
         np.testing.assert_allclose(mapper._waiting[index][2], expected, atol=1e-9)
         assert not np.allclose(mapper._waiting[index][2], truth[index], atol=1e-6)
+
+
+def test_a_between_steps_service_is_answered_by_long_work_between_two_of_its_steps(ros):
+    """~/save and ~/render during a 60 s ~/refine: the call is handed to the work, which runs
+    it between two steps under its lock; with no work running the caller runs it itself."""
+    import threading
+    import time
+
+    from gs_node.node_base import CountingNode
+    ros()
+    node = CountingNode("handoff_test", {})
+    try:
+        trigger = message_type(TRIGGER)
+        ran_in = []
+
+        def answer(request, response):
+            assert node.work_lock.locked()            # as any work: under the lock
+            ran_in.append(threading.current_thread().name)
+            response.success, response.message = True, "answered"
+            return response
+        service = node.create_service(trigger, "~/between", answer, between_steps=True)
+        assert service.callback(trigger.Request(), trigger.Response()).success
+        assert ran_in == [threading.current_thread().name]
+        stop, steps = threading.Event(), []
+
+        def long_work():
+            with node.work_lock:
+                while not stop.is_set():
+                    time.sleep(0.05)                  # one step
+                    steps.append(1)
+                    node.serve_between_steps()
+        worker = threading.Thread(target=long_work, name="long_work")
+        worker.start()
+        try:
+            while not steps:
+                time.sleep(0.01)
+            answered = service.callback(trigger.Request(), trigger.Response())
+            assert answered.success and ran_in[-1] == "long_work"
+            assert worker.is_alive() and not stop.is_set()      # answered while the work went on
+        finally:
+            stop.set()
+            worker.join()
+        assert node._handoffs == []
+    finally:
+        node.destroy_node()

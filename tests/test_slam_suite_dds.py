@@ -271,9 +271,11 @@ def test_the_mappers_services_refuse_paths_outside_its_root_a_switched_off_reset
     assert not Path("/tmp/rigsplat-fuzz-escaped").exists() and not (root / "dds" / "escaped").exists()
 
 
-def test_the_mapper_answers_parameter_requests_and_publishes_diagnostics_while_it_refines(suite_run, tmp_path):
+def test_the_mapper_answers_parameter_save_and_render_requests_and_publishes_diagnostics_while_it_refines(
+        suite_run, tmp_path):
     """Refinement holds the mapper's work for refine_end_seconds; rclpy's parameter services
-    and the diagnostics run beside it (a multi-threaded executor, the work in one group)."""
+    and the diagnostics run beside it (a multi-threaded executor, the work in one group), and
+    ~/save and ~/render are answered between two of its steps."""
     import copy
 
     import rclpy
@@ -307,6 +309,19 @@ def test_the_mapper_answers_parameter_requests_and_publishes_diagnostics_while_i
         answer_s = time.monotonic() - asked
         assert answered.done() and not refined.done(), (answer_s, mapper.log())
         assert [v.double_value for v in answered.result().values][:1] == [5.0]
+        timings = {}
+        map_file, render_view = message_type("gs_interfaces/srv/MapFile"), message_type("gs_interfaces/srv/RenderView")
+        for name, srv_type, request in (("save", map_file, map_file.Request(path="during_refine", format="ply")),
+                                        ("render", render_view, render_view.Request(camera="mid"))):
+            client = node.create_client(srv_type, f"/gs_mapper/{name}")
+            assert client.wait_for_service(timeout_sec=30.0)
+            asked = time.monotonic()
+            future = client.call_async(request)
+            rclpy.spin_until_future_complete(node, future, timeout_sec=60.0)
+            timings[name] = time.monotonic() - asked
+            assert future.done() and future.result().success, (name, mapper.log())
+            assert not refined.done(), (name, timings, mapper.log())      # answered during the refinement
+        assert (tmp_path / "states" / "during_refine" / "map.ply").stat().st_size > 0
         during = len(diagnostics)
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and not refined.done():
@@ -314,7 +329,8 @@ def test_the_mapper_answers_parameter_requests_and_publishes_diagnostics_while_i
         assert not refined.done() and len(diagnostics) > during, (len(diagnostics), during)
         rclpy.spin_until_future_complete(node, refined, timeout_sec=120.0)
         assert refined.done() and refined.result().success, mapper.log()
-        print(f"get_parameters answered in {answer_s:.2f} s during a 25 s refinement")
+        print(f"get_parameters answered in {answer_s:.2f} s, ~/save (ply) in {timings['save']:.2f} s, ~/render in "
+              f"{timings['render']:.2f} s during a 25 s refinement")
     finally:
         node.destroy_node()
         rclpy.shutdown()

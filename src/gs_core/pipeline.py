@@ -367,10 +367,12 @@ class MapBuilder:
                                                     novel_set(self.map, frame.index, self.config))
         return self.mapper.optimise(self.map, targets, iterations)
 
-    def refine(self, budget: RefineBudget, only: set[int] | None = None, progress=None) -> RefineReport:
-        """Map refinement over the stored frames (all, or `only`), stalest first, within `budget`."""
+    def refine(self, budget: RefineBudget, only: set[int] | None = None, progress=None,
+               between_steps=None) -> RefineReport:
+        """Map refinement over the stored frames (all, or `only`), stalest first, within
+        `budget` (Revisits.refine: progress, between_steps)."""
         at = max(self.poses) if self.poses else 0
-        return self.revisits.refine(self.mapper, self.map, budget, at, only, progress)
+        return self.revisits.refine(self.mapper, self.map, budget, at, only, progress, between_steps=between_steps)
 
 
 class LoopServer:

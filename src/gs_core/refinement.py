@@ -135,10 +135,12 @@ class Revisits:
     # --- refinement ------------------------------------------------------------------------
     def refine(self, mapper: Mapper, gmap: GaussianMap, budget: RefineBudget, at_index: int,
                only: set[int] | None = None, progress: Callable[[RefineReport], None] | None = None,
-               progress_every: float = 2.0) -> RefineReport:
+               progress_every: float = 2.0, between_steps: Callable[[], None] | None = None) -> RefineReport:
         """Optimise the map against stored frames, stalest first, one frame a step, within
         `budget`; `only` limits it to those stored frames. Every Gaussian may change: the
-        history / novel split protects loop detection, which reads the tracking map."""
+        history / novel split protects loop detection, which reads the tracking map.
+        between_steps() is called after every step, where the map is whole (a node answers
+        its services there)."""
         report = RefineReport()
         if budget.empty or not len(gmap):
             return report
@@ -168,6 +170,8 @@ class Revisits:
                     last_progress = time.perf_counter()
                     report.frames = len(visited)
                     progress(report)
+                if between_steps is not None:
+                    between_steps()
         report.frames = len(visited)
         report.seconds = time.perf_counter() - started
         return report

@@ -118,7 +118,7 @@ PARAMETERS = {
 
 class GsMapper(MapperServices, SlamNode):
     builder: MapBuilder | None = None
-    EXECUTOR_THREADS = 2              # ~/refine and mapping hold the work; parameters answer beside
+    EXECUTOR_THREADS = 3      # ~/refine and mapping hold the work; ~/save, ~/render and parameters answer beside
 
     def __init__(self):
         super().__init__("gs_mapper", PARAMETERS)

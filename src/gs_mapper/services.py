@@ -35,7 +35,8 @@ class MapperServicesHost(Protocol):
     publisher: MapPublisher
     state_dir: str
 
-    def create_service(self, srv_type, srv_name, callback, **kwargs): ...
+    def create_service(self, srv_type, srv_name, callback, between_steps: bool = False, **kwargs): ...
+    def serve_between_steps(self) -> None: ...
     def get_logger(self): ...
     def frame_id(self, name: str) -> str: ...
     def now_ns(self) -> int: ...
@@ -48,10 +49,12 @@ class MapperServices:
     """The services of GsMapper (a MapperServicesHost) and the loading of a saved state."""
 
     def create_services(self) -> None:
-        self.create_service(message_type(names.MAP_FILE_TYPE), "~/save", self._save_service)
+        # A save and a render answer during ~/refine, between two of its steps.
+        self.create_service(message_type(names.MAP_FILE_TYPE), "~/save", self._save_service, between_steps=True)
         self.create_service(message_type(names.MAP_FILE_TYPE), "~/load", self._load_service)
         self.create_service(message_type(names.TRIGGER_TYPE), "~/reset", self._reset_service)
-        self.create_service(message_type(names.RENDER_VIEW_TYPE), "~/render", self._render_service)
+        self.create_service(message_type(names.RENDER_VIEW_TYPE), "~/render", self._render_service,
+                            between_steps=True)
         self.create_service(message_type(names.TRIGGER_TYPE), "~/refine", self._refine_service)
 
     def _refuse(self, response, message: str):
@@ -190,7 +193,7 @@ class MapperServices:
                     + (f", {c.refine_end_iterations} steps" if c.refine_end_iterations else ""))
         report = self.builder.refine(budget, progress=lambda r: logger.info(
             f"map refinement: {r.steps} steps over {r.frames} stored frames, {r.seconds:.0f} s, "
-            f"loss {r.last_loss:.4f}"))
+            f"loss {r.last_loss:.4f}"), between_steps=self.serve_between_steps)
         self.counts["refinement_steps"] += report.steps
         if self.state_dir:
             self._save(self.state_dir)

@@ -43,6 +43,24 @@ from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, class_typename, 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
+class _Handoff:
+    """A service call that waits for the work: run once, by the first thread to take it (the
+    caller's, once work_lock is free, or the work's, between two of its steps)."""
+
+    def __init__(self, run):
+        self.run = run
+        self.claimed = threading.Lock()
+        self.done = threading.Event()
+        self.result = None
+
+    def take(self) -> None:
+        if self.claimed.acquire(blocking=False):
+            try:
+                self.result = self.run()
+            finally:
+                self.done.set()
+
+
 class CountingNode(LifecycleNodeMixin, Node):
     """Declares `parameters` (plus stats_period_s, counts_out, max_message_mb, ...) into
     self.params; counts dropped inputs by reason and logs the counts every stats_period_s (and
@@ -98,6 +116,11 @@ class CountingNode(LifecycleNodeMixin, Node):
         self.work_lock = threading.Lock()
         self.closing = False
         self._receivers: dict = {}          # subscription -> its handler without the lock (take_waiting)
+        # Services answered between the steps of long work (create_service(between_steps=True)):
+        # they wait in a group of their own, not behind the work.
+        self.between_steps_group = MutuallyExclusiveCallbackGroup()
+        self._handoffs: list[_Handoff] = []
+        self._handoff_lock = threading.Lock()
         self._declared = declared = self.parameters(parameters)
         try:
             # rclpy would ignore an override nobody declares and raise a traceback on an
@@ -416,9 +439,14 @@ class CountingNode(LifecycleNodeMixin, Node):
             publisher.publish = publish_signed
         return self._own(publisher)
 
-    def create_service(self, srv_type, srv_name, callback, **kwargs):
+    def create_service(self, srv_type, srv_name, callback, between_steps: bool = False, **kwargs):
+        """between_steps: a service that reads what the work changes but must not wait for a
+        long run of it (a save or a render during a 60 s ~/refine): it runs under work_lock
+        as the work does, at once when no work runs, else at the work's next
+        serve_between_steps() (long work calls it between two steps), else once it is done."""
         # rclpy's parameter services come before the work group: they keep the default one.
-        kwargs.setdefault("callback_group", getattr(self, "work_group", None))
+        kwargs.setdefault("callback_group", self.between_steps_group if between_steps
+                          else getattr(self, "work_group", None))
 
         def answer(request, response):
             try:
@@ -433,8 +461,44 @@ class CountingNode(LifecycleNodeMixin, Node):
                         setattr(response, field, value)
                 return response
         callback_group = kwargs.pop("callback_group")
-        return self._own(super().create_service(srv_type, srv_name, self._as_work(answer, callback_group),
-                                                callback_group=callback_group, **kwargs))
+        wrapped = self._handed_to_work(answer) if between_steps else self._as_work(answer, callback_group)
+        return self._own(super().create_service(srv_type, srv_name, wrapped, callback_group=callback_group,
+                                                **kwargs))
+
+    def _handed_to_work(self, callback):
+        """callback(request, response) under work_lock, run by this thread once the lock is
+        free or by the work holding it at its next serve_between_steps(), whichever is first."""
+        def call(request, response):
+            def run():
+                if self.closing:
+                    self.counts["ignored_closing"] += 1
+                    return response
+                return callback(request, response)
+            job = _Handoff(run)
+            with self._handoff_lock:
+                self._handoffs.append(job)
+            try:
+                while not job.done.is_set():
+                    if self.work_lock.acquire(timeout=0.05):
+                        try:
+                            job.take()
+                        finally:
+                            self.work_lock.release()
+            finally:
+                with self._handoff_lock:
+                    if job in self._handoffs:
+                        self._handoffs.remove(job)
+            return job.result
+        return call
+
+    def serve_between_steps(self) -> None:
+        """Run the service calls waiting for the work (create_service(between_steps=True)).
+        Long work that holds work_lock calls it between two of its steps, where what it
+        changes is whole (the map between two optimiser steps)."""
+        with self._handoff_lock:
+            jobs, self._handoffs = self._handoffs, []
+        for job in jobs:
+            job.take()
 
     def create_timer(self, timer_period_sec, callback, *args, any_state: bool = False, **kwargs):
         """any_state: it runs while a lifecycle node is inactive too. On the steady clock unless
