@@ -1,7 +1,8 @@
 """A node with two executor threads takes its messages while a work timer keeps it busy:
 rclpy offers due timers before subscriptions, so a work timer that is due again the moment
 it ends (the mapper's frame poll, its idle refinement) must not starve the frame input; and a
-work callback can take in at once every message waiting in a reader (take_waiting)."""
+work callback can take in at once every message waiting in a reader (take_waiting); a
+lifecycle node's state is answered while its work runs."""
 from __future__ import annotations
 
 import time
@@ -81,3 +82,45 @@ def test_a_work_callback_takes_in_every_message_waiting_in_the_reader(ros):
     finally:
         node.destroy_node()
         sender.destroy_node()
+
+
+def test_a_lifecycle_nodes_state_is_answered_while_its_work_runs(ros):
+    """get_state reads only the state machine: it answers beside long work (a transition, which
+    builds and destroys what the work uses, still waits for it)."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+
+    from gs_node.node_base import CountingNode
+    ros(["-p", "lifecycle:=true"])
+    node = CountingNode("lifecycle_state_test", {})
+    probe = rclpy.create_node("lifecycle_state_probe")
+    executor = MultiThreadedExecutor(num_threads=2)
+    try:
+        assert node._service_change_state.callback_group is node.work_group
+        working, runs_done = threading.Event(), []
+
+        def long_work():
+            working.set()
+            time.sleep(3.0)
+            runs_done.append(1)
+        node.create_timer(0.05, long_work, any_state=True)
+        get_state = message_type("lifecycle_msgs/srv/GetState")
+        client = probe.create_client(get_state, "/lifecycle_state_test/get_state")
+        executor.add_node(node)
+        executor.add_node(probe)
+        deadline = time.monotonic() + 10.0
+        while not (client.service_is_ready() and working.is_set()) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert working.is_set()
+        runs_before = len(runs_done)
+        future = client.call_async(get_state.Request())
+        while not future.done() and time.monotonic() < deadline + 10.0:
+            executor.spin_once(timeout_sec=0.05)
+        assert future.done() and future.result().current_state.label == "unconfigured"
+        assert len(runs_done) == runs_before          # answered while that run of the work went on
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+        node.destroy_node()
+        probe.destroy_node()

@@ -156,6 +156,12 @@ class CountingNode(LifecycleNodeMixin, Node):
             return
         # Transitions build and destroy what the work uses: they wait for the work's callback.
         LifecycleNodeMixin.__init__(self, callback_group=self.work_group)
+        # Reading the state machine touches nothing the work uses: those services answer beside
+        # it (a get_state waited out a whole ~/refine), in the default group.
+        for service in (self._service_get_state, self._service_get_available_states,
+                        self._service_get_available_transitions, self._service_get_transition_graph):
+            service.callback_group = self.default_callback_group
+            self.default_callback_group.add_entity(service)
         self.add_on_set_parameters_callback(self._parameter_change)
         self.get_logger().info("lifecycle node, unconfigured: configure and activate it through ~/change_state")
 
