@@ -17,7 +17,8 @@ test: setup
 	@$(VENV)/bin/ruff check .
 	@$(PY) -m pytest -q --durations=15
 
-# For development: no DDS tests (pytest -m "not dds and not slow"; about 9 min on 2 cores). CI runs `make test`.
+# For development: no DDS tests, no benchmark or whole-run tests (pytest -m "not dds and not slow";
+# 646 tests in 2.5 min on 2 cores, measured). CI runs `make test`.
 test-fast: setup
 	@$(VENV)/bin/ruff check .
 	@$(PY) -m pytest -q -m "not dds and not slow"

@@ -18,10 +18,17 @@ def pytest_configure(config):
     os.environ.update(ros_environment(domain_id=claim_domain_id(), localhost_only=True, ros_home=ros_home))
 
 
+# Benchmark runs and whole `rigsplat run`s: 150 s of the 310 s the tests without DDS took
+# (junit times of a full run on 2 cores), left out of `make test-fast`.
+SLOW_MODULES = {"test_bench_suite", "test_bench_checks", "test_bench_profile", "test_runner", "test_cli_run"}
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if item.path.stem.endswith("_dds"):
             item.add_marker(pytest.mark.dds)
+        if item.path.stem in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
