@@ -24,7 +24,6 @@ import threading
 import time
 
 import numpy as np
-from rclpy.duration import Duration
 
 from gs_conversions import names, rosmsg
 from gs_conversions.sources import from_path
@@ -36,12 +35,6 @@ from rig_driver.live import LiveInputs
 from rig_driver.parameters import PARAMETERS
 from gs_node.node_base import CountingNode
 from gs_node.rosutil import LATCHED_QOS, RELIABLE_QOS, message_type, run_node, stream_qos
-
-# At the end of a replay the driver stays until its subscribers have every frame: a reader
-# that matched the writer after the writer matched it (discovery on a loaded machine) asks
-# for the frames again once it has, and a driver gone by then took them with it (a probe
-# got 0 of 4 frames that were sent).
-END_ACK_WAIT_S = 5.0
 
 
 class RigDriver(LiveInputs, CountingNode):
@@ -220,9 +213,6 @@ class RigDriver(LiveInputs, CountingNode):
                     break
                 self._pacer.next_pass()          # the next pass at `rate` too, not all at once
                 passes = source.frames()
-            if not stop.is_set() and not self._frame_pub.wait_for_all_acked(Duration(seconds=END_ACK_WAIT_S)):
-                self.get_logger().warning(f"frames not acknowledged by every subscriber within {END_ACK_WAIT_S:g} s "
-                                          "of the end")
             self.get_logger().info(f"{'replay stopped' if stop.is_set() else 'source finished'} after {index} frames")
         except Exception as exc:   # a damaged dataset or bag ends the replay, not the process silently
             self.get_logger().error(f"replay stopped: {exc}")
