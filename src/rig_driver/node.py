@@ -24,6 +24,7 @@ import threading
 import time
 
 import numpy as np
+from rclpy.duration import Duration
 
 from gs_conversions import names, rosmsg
 from gs_conversions.sources import from_path
@@ -204,6 +205,8 @@ class RigDriver(LiveInputs, CountingNode):
                             camera_pubs[topic].publish(rosmsg.serialize(message))
                     self._pacer.sending(rosmsg.stamp_to_ns(frame.timestamp))
                     self._publish_frame(frame, rig)
+                    if index == 0:
+                        self._wait_until_delivered(camera_pubs, "the first frame")
                     if not self._pacer.wait_for_ack(rosmsg.stamp_to_ns(frame.timestamp), stop):
                         self.get_logger().warning(f"no acknowledgement of frame {index} within "
                                                   f"{p['ack_timeout_s']} s; going on")
@@ -213,6 +216,8 @@ class RigDriver(LiveInputs, CountingNode):
                     break
                 self._pacer.next_pass()          # the next pass at `rate` too, not all at once
                 passes = source.frames()
+            if not stop.is_set():
+                self._wait_until_delivered(camera_pubs, "the last frames")
             self.get_logger().info(f"{'replay stopped' if stop.is_set() else 'source finished'} after {index} frames")
         except Exception as exc:   # a damaged dataset or bag ends the replay, not the process silently
             self.get_logger().error(f"replay stopped: {exc}")
@@ -220,6 +225,19 @@ class RigDriver(LiveInputs, CountingNode):
         self.log_counts()
         if not stop.is_set():          # stopped: by cleanup (it may be configured again) or at exit
             self.finished = True
+
+    def _wait_until_delivered(self, camera_pubs: dict | None, what: str) -> None:
+        """Wait until every matched reader has acknowledged what was sent. A publisher's match
+        is seen from its side first: a reader that has not yet matched back (discovery on a
+        loaded machine) takes the frames only once it has, so a burst sent before then
+        overflows the history, and a driver that exits before then takes them with it."""
+        publishers = [self._frame_pub, self._clock_pub, *(camera_pubs or {}).values()]
+        deadline = time.monotonic() + float(self.params["wait_timeout_s"])
+        late = [pub.topic_name for pub in publishers if pub is not None and not pub.wait_for_all_acked(
+            Duration(seconds=max(0.0, deadline - time.monotonic())))]
+        if late:
+            self.get_logger().warning(f"{what} not acknowledged by every subscriber of {', '.join(late)} "
+                                      f"within {self.params['wait_timeout_s']} s; going on")
 
     def _held_back(self, stop: threading.Event) -> bool:
         """Wait while paused or inactive (lifecycle); True if it waited."""
