@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 
 import json
+import os
 import threading
 import time
 from collections import Counter, deque
@@ -612,11 +613,13 @@ class SlamNode(CountingNode):
     BASE_PARAMETERS = {**CountingNode.BASE_PARAMETERS, **SLAM_PARAMETERS}
     PARAMETER_NAMESPACES = (slam_settings.PREFIX,)
     rig: Rig | None = None
+    _nice_given = 0
     _settings: slam_settings.SlamSettingsParameters | None = None
     replica: MapReplica | None = None
 
     def configure_node(self) -> None:
         super().configure_node()
+        self._lower_priority(int(self.params["nice"]))
         try:
             config = SlamConfig.load(self.params["config"]) if self.params["config"] else SlamConfig()
         except ConfigError as exc:
@@ -638,6 +641,15 @@ class SlamNode(CountingNode):
         self._calibration_sub = self.create_subscription(message_type(names.STRING_TYPE),
                                                          self.params["calibration_topic"], self._on_calibration,
                                                          LATCHED_QOS, raw=True, any_state=True)
+
+    def _lower_priority(self, wanted: int) -> None:
+        """Niceness only rises for an unprivileged process, and os.nice adds: a node configured
+        again (lifecycle) moves by the difference to what it was given, never below its start."""
+        step = wanted - self._nice_given
+        if step > 0:
+            os.nice(step)
+            self._nice_given = wanted
+            self.get_logger().info(f"scheduling niceness +{wanted}: the CPU goes to other work first")
 
     def work_window(self):
         share = getattr(self, "core_share", None)

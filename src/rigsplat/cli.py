@@ -10,6 +10,7 @@ from pathlib import Path
 
 # The simulator's names alone: parsing a command does not import the renderer.
 from gs_core.sim.choices import DEPTH_NOISE_NAMES, NOISE_NAMES, SCENE_NAMES
+from rigsplat.launch import BACKGROUND_NICE
 
 
 class UsageError(SystemExit):
@@ -446,7 +447,7 @@ def cmd_launch(args) -> int:
                         allow_remote_services=args.allow_remote_services or not args.live,
                         stop_grace_s=args.stop_grace, namespace=args.namespace, transport=args.transport,
                         mapper_netns=args.mapper_netns, lifecycle=args.lifecycle,
-                        node_log_level=args.node_log_level)
+                        node_log_level=args.node_log_level, background_nice=args.background_nice)
     except (LaunchError, DomainLockError) as exc:
         print(f"rigsplat launch: error: {exc}", file=sys.stderr)
         return 2
@@ -675,6 +676,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--stop-grace", type=_seconds, default=60.0, metavar="S",
                         help="at the end, SIGKILL a node only after S seconds without progress in its log or "
                              "(the mapper) its outputs (default 60; a large map takes longer to save)")
+    launch.add_argument("--background-nice", type=int, choices=range(0, 20), default=BACKGROUND_NICE, metavar="N",
+                        help="without --lockstep, gs_mapper and gs_loop run N steps nicer than the tracker, so that "
+                             f"the live poses get the CPU first (0-19; default {BACKGROUND_NICE}; 0: equal)")
     launch.add_argument("--node-log-level", choices=("debug", "info", "warn", "error"), default=None,
                         help="each node's own logger at this level (debug: the tracker's and the mapper's seconds "
                              "per frame in their logs); default: the nodes' (info)")

@@ -49,7 +49,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from gs_core.state import STATE_FILE
 from gs_conversions import names
 from gs_conversions.authentication import KEY_ENV, Authenticator, AuthKeyError, new_key
 from gs_node.ros_env import (CONFIG, LAUNCHER_PID_ENV, claim_domain_id, exposure_notice, held_domain_lock_fds,
@@ -57,10 +56,33 @@ from gs_node.ros_env import (CONFIG, LAUNCHER_PID_ENV, claim_domain_id, exposure
 from gs_node.teardown import STACK_DUMP_SIGNAL
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
+BACKGROUND_NODES = ("gs_mapper", "gs_loop")
+BACKGROUND_NICE = 10
 STACK_DUMP_WAIT_S = 2.0
 RVIZ_CONFIG = CONFIG / "rigsplat.rviz"
 READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC: 2, names.MAP_UPDATES_TOPIC: 2,
          names.LOOP_PROPOSAL_TOPIC: 1}
+
+
+def slam_node_parameters(out: Path, lockstep: bool, background_nice: int = BACKGROUND_NICE) -> dict[str, dict]:
+    """What the launcher sets on each SLAM node, over the nodes' defaults (a parameter file
+    given to the launcher does not change these)."""
+    own = {
+        # Reliable and deep from rig_driver: the tracker takes every frame in at once, but a
+        # burst (frames held while the calibration was on its way) must not overflow DDS.
+        "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2,
+                       "out_dir": str(out), "input_reliability": "reliable", "input_depth": 100},
+        # Lockstep refines a fixed count per frame (mapping.refine_per_frame), never on idle
+        # time, so that a replay gives the offline run's map.
+        "gs_mapper": {"out_dir": str(out), **({"idle_refine_s": 0.0} if lockstep else {})},
+        "gs_loop": {"replica_out": str(out / "loop_replica.ply")},
+    }
+    if not lockstep and background_nice:
+        # Free-running, all three compute at once on the same cores: mapping and the loop
+        # search can wait, a live pose cannot.
+        for name in BACKGROUND_NODES:
+            own[name]["nice"] = background_nice
+    return own
 
 
 def node_command(module: str, parameters: dict[str, Any], params_file: str | None,
@@ -182,7 +204,8 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
            localhost_only: bool = True, allow_remote_services: bool | None = None, stop_grace_s: float = 60.0,
            stop_limit_s: float = 3600.0, restart_window_s: float = 20.0,
            namespace: str | None = None, transport: str = "shm", mapper_netns: str | None = None,
-           lifecycle: bool = False, node_log_level: str | None = None) -> dict[str, Any]:
+           lifecycle: bool = False, node_log_level: str | None = None,
+           background_nice: int = BACKGROUND_NICE) -> dict[str, Any]:
     """Run the suite once over a rig_driver source; returns what was collected. domain_id:
     default, one no other rigsplat run on this machine holds. node_parameters: per node
     name, parameters over the launcher's. on_progress(frames acknowledged, processes) runs
@@ -197,6 +220,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     addresses of the link between them (netns_addresses), written to OUT/fastdds_profile_netns.xml.
     lifecycle: lifecycle nodes, configured and activated by the launcher (see the module).
     node_log_level: every node's own logger at that level (node_command).
+    background_nice: without lockstep, the niceness of BACKGROUND_NODES (slam_node_parameters).
     A run that cannot go on raises LaunchError."""
     from rclpy.executors import ExternalShutdownException
     if namespace:
@@ -246,16 +270,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
     started_at: dict[str, float] = {}
     acked_at_start: dict[str, int] = {}
     started = time.monotonic()
-    own = {
-        # Reliable and deep from rig_driver: the tracker takes every frame in at once, but a
-        # burst (frames held while the calibration was on its way) must not overflow DDS.
-        "gs_tracker": {"lockstep": lockstep, "replica_out": str(out / "tracker_replica.ply"), "min_consumers": 2,
-                       "out_dir": str(out), "input_reliability": "reliable", "input_depth": 100},
-        # Lockstep refines a fixed count per frame (mapping.refine_per_frame), never on idle
-        # time, so that a replay gives the offline run's map.
-        "gs_mapper": {"out_dir": str(out), **({"idle_refine_s": 0.0} if lockstep else {})},
-        "gs_loop": {"replica_out": str(out / "loop_replica.ply")},
-    }
+    own = slam_node_parameters(out, lockstep, background_nice)
 
     def start(name: str, parameters: dict) -> None:
         parameters = {**parameters, **({"lifecycle": True} if lifecycle else {}), **overrides.get(name, {})}
@@ -289,6 +304,7 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         if restarts[name] >= max_restarts:
             raise LaunchError(f"{name} exited (code {code}) after {max_restarts} restarts; {hint}")
         restarts[name] += 1
+        from gs_core.state import STATE_FILE        # torch: not for the CLI's start, which reads this module
         resume = name == "gs_mapper" and (out / "state" / STATE_FILE).exists()
         logs[name].write(f"\n--- rigsplat launch: {name} exited (code {code}); restart {restarts[name]}"
                          f"{' from the saved state' if resume else ''} ---\n")
