@@ -13,8 +13,9 @@ from gs_core.dataset import read_trajectory
 from gs_core.gaussian_map import GaussianMap
 from gs_core.runner import camera_ate_cm, camera_errors_cm, run_sequence
 from gs_core.sources import simulated
+from gs_conversions.bag_repair import reindex
 from gs_conversions.sources import from_path
-from rigsplat.launch import launch
+from rigsplat.launch import LaunchError, launch
 from tests.helpers import FAST_SLAM, anchor_depth_errors_m, assert_same_map
 from tests.test_cli_run import BAG
 
@@ -177,3 +178,25 @@ def test_a_full_turn_closes_a_loop_over_dds_and_the_mappers_gaussians_move(loop_
     assert np.isfinite(errors).mean() > 0.95 and np.percentile(errors, 90) < 0.005, np.percentile(errors, 90)
     assert result["counts"]["gs_tracker"]["loops_applied"] >= 1        # re-based its pose
     assert_same_map(root / "dds" / "tracker_replica.ply", root / "dds" / "tracking_map.ply", min_gaussians=100)
+
+
+def test_a_killed_tracker_ends_the_run_and_every_frame_it_received_is_on_disk(tmp_path, ros_domain_id):
+    """The tracker is not restarted (its pose would start again from nothing); what it had
+    received is in its spool, which the launcher names, and `rigsplat run` takes once indexed."""
+    killed = []
+
+    def kill_tracker(acked: int, processes: dict) -> None:
+        if acked >= 5 and not killed:
+            os.kill(processes["gs_tracker"].pid, signal.SIGKILL)
+            killed.append(acked)
+
+    with pytest.raises(LaunchError, match="gs_tracker exited .*rigsplat bag reindex") as raised:
+        launch({"source": "bag", "path": str(BAG), "rate": 0.5}, tmp_path / "dds", lockstep=False,
+               config=_config(tmp_path, FAST_SLAM), progress=False, timeout_s=600, domain_id=ros_domain_id,
+               on_progress=kill_tracker)
+    assert killed, str(raised.value)
+    spool = tmp_path / "dds" / "received"
+    reindex(spool)
+    indices = [f.index for f in from_path(spool).frames()]
+    # every frame the mapper acknowledged passed through the tracker, so it was spooled first
+    assert indices == list(range(len(indices))) and len(indices) >= killed[0], (indices, killed)

@@ -22,6 +22,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 
 from gs_core.frames import RigFrameData
 from gs_core.rig import CalibrationError, Rig
@@ -61,6 +62,18 @@ class SealedWriter(Writer):
         if self.storage_plugin == StoragePlugin.MCAP:
             for mcap in sorted(self.path.glob("*.mcap")):
                 seal_chunk_crcs(mcap)
+
+
+def hand_to_os(writer: Writer) -> None:
+    """Everything `writer` was given, in the file: an mcap writer holds messages in memory
+    until a chunk of 1 MiB is full, so a process killed before then loses them. Each call
+    closes a chunk (what `rigsplat bag reindex` recovers whole); the OS's cache survives the
+    process, not the machine."""
+    storage = writer.storage
+    if isinstance(storage, McapWriter):
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
 
 
 def new_writer(path: str | Path, storage: str = "mcap", compress: bool = True) -> Writer:

@@ -5,8 +5,8 @@ track at once stays on disk, and the run can be done again offline from it
 The bag (rosbag2, mcap, uncompressed: the tracker writes it on its intake path) holds the rig's
 calibration once on `calibration` (std_msgs/String, rig.yaml text) and each frame on `frame`
 (gs_interfaces/RigFrame, the CDR as received). `max_bytes` bounds it: a frame that would pass
-the bound is not written, and counted. A spool killed mid-write is what `rigsplat bag reindex`
-repairs.
+the bound is not written, and counted. Each frame is in the file once `write` returns; a
+spool killed mid-run lacks only its index, which `rigsplat bag reindex` writes.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from gs_core.rig import Rig
 from gs_core.sources import FrameSource
 
 from . import rosmsg
-from .bagio import new_writer
+from .bagio import hand_to_os, new_writer
 from .names import RIG_FRAME_TYPE, STRING_TYPE
 
 FRAME_TOPIC, CALIBRATION_TOPIC = "frame", "calibration"
@@ -48,6 +48,7 @@ class FrameSpool:
             self.frames_refused += 1
             return False
         self._writer.write(self._frames, stamp_ns, cdr)
+        hand_to_os(self._writer)           # a tracker killed later keeps this frame
         self.bytes_written += len(cdr)
         self.frames_written += 1
         return True

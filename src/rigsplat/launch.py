@@ -293,7 +293,10 @@ def launch(source_parameters: dict[str, Any], out: Path, lockstep: bool = True, 
         logs[name].flush()
         hint = log_hint(out / f"{name}.log")
         if name not in RESTARTABLE:
-            raise LaunchError(f"{name} exited (code {code}) during the run; {hint}")
+            kept = out / "received"
+            rerun = (f"; the frames it received are in {kept}: `rigsplat bag reindex {kept}` (if it was killed), "
+                     f"then `rigsplat run {kept}`") if name == "gs_tracker" and kept.exists() else ""
+            raise LaunchError(f"{name} exited (code {code}) during the run; {hint}{rerun}")
         if restarts[name]:
             up_s = time.monotonic() - started_at[name]
             idle = name == "gs_mapper" and watcher.acked == acked_at_start[name]
