@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
+from gs_core.yaml_file import read_yaml
 
 from .image_transport import COMPRESSED_DEPTH_SUFFIX, COMPRESSED_SUFFIX, transport_of
 from .names import CAMERA_INFO_TYPE, JOINT_STATE_TYPE, MOTOR_JOINT, RigTopics
@@ -131,12 +131,7 @@ class TopicMap:
     def load(cls, path: str | Path, default: RigTopics = RigTopics()) -> "TopicMap":
         """A parameters file: `rig_driver: {ros__parameters: {...}}` (or `/**:`), or the keys alone."""
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise TopicMapError(f"{path}: cannot read a topic map: {exc}") from exc
-        except RecursionError as exc:
-            raise TopicMapError(f"{path}: nested too deeply to be a topic map") from exc
+        data = read_yaml(path, "a topic map", TopicMapError)
         if isinstance(data, dict):
             for node in ("rig_driver", "/rig_driver", "/**"):
                 if isinstance(data.get(node), dict) and isinstance(data[node].get("ros__parameters"), dict):

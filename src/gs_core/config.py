@@ -22,6 +22,8 @@ from typing import Any, Literal
 
 import yaml
 
+from .yaml_file import read_yaml
+
 
 class ConfigError(ValueError):
     """A configuration that cannot be used; the message names the key."""
@@ -427,12 +429,7 @@ class SlamConfig:
     def load(cls, path: str | Path, base: "SlamConfig | None" = None) -> "SlamConfig":
         """The YAML file's keys over `base` (default: the paper's defaults)."""
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: cannot read the configuration: {exc}") from exc
-        except RecursionError as exc:
-            raise ConfigError(f"{path}: nested too deeply to be the configuration") from exc
+        data = read_yaml(path, "the configuration", ConfigError)
         if data is not None and not isinstance(data, dict):
             raise ConfigError(f"{path}: must be a mapping at the top level")
         return _build(cls, data or {}, str(path), "", copy.deepcopy(base) if base is not None else None)
