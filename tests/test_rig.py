@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,14 @@ def test_yaml_round_trip_keeps_every_field():
         np.testing.assert_allclose(a.T_base_cam, b.T_base_cam, atol=1e-12)
     np.testing.assert_allclose(back.axis_direction, rig.axis_direction)
     assert back.rate_rad_per_s == pytest.approx(rig.rate_rad_per_s)
+
+
+def test_a_cameras_clock_offset_survives_the_yaml():
+    rig = default_rig()
+    up = dataclasses.replace(rig.camera("up"), time_offset_s=0.0121)
+    rig = dataclasses.replace(rig, cameras=(up, *rig.cameras[1:]))
+    back = Rig.from_yaml(rig.to_yaml())
+    assert [c.time_offset_s for c in back.cameras] == [0.0121, 0.0, 0.0]
 
 
 def test_camera_pose_is_base_times_motor_times_extrinsic():
@@ -79,6 +89,7 @@ def _yaml_with(path, mutate):
     (lambda d: d["rig"]["cameras"][1]["K"].__setitem__(slice(6, 8), [5.0, 5.0]), "rig.cameras[mid].K"),  # not pinhole
     (lambda d: d["rig"]["motor"].update(axis_point=[1e300, 0, 0]), "rig.motor.axis_point"),
     (lambda d: d["rig"]["motor"].update(rate_deg_per_s=-45.0), "rig.motor.rate_deg_per_s"),
+    (lambda d: d["rig"]["cameras"][0].update(time_offset_s=0.6), "rig.cameras[up].time_offset_s"),
 ])
 def test_malformed_calibration_names_file_and_field(tmp_path, mutate, field):
     path = _yaml_with(tmp_path / "rig.yaml", mutate)

@@ -123,6 +123,24 @@ def test_the_reader_finds_the_realsense_layout_and_reads_the_source_images(robot
     assert_same_images(read, frames)
 
 
+def test_what_only_the_calibration_file_holds_is_kept_beside_the_camera_info(robot_bag, simulated_sequence):
+    """camera_info carries the intrinsics; the file's vignetting, depth registration and clock
+    offset are the file's, and the clock offset moves that camera's stamps."""
+    bag, _ = robot_bag
+    rig, frames = simulated_sequence
+    up = replace(rig.camera("up"), vignetting=(-0.2, 0.0), depth_registration_px=(1.0, 0.0), time_offset_s=0.004)
+    calibration = replace(rig, cameras=(up, *rig.cameras[1:]))
+    with RigBag(bag, calibration=calibration) as reader:
+        read_up = reader.rig.camera("up")
+        assert (read_up.vignetting, read_up.depth_registration_px, read_up.time_offset_s) == \
+            ((-0.2, 0.0), (1.0, 0.0), 0.004)
+        read = list(reader.frames())
+    assert len(read) == len(frames)
+    for frame in read:        # its images, stamped at the trigger, were exposed 4 ms after it
+        assert frame.images["up"].color_time.stamp == pytest.approx(frame.timestamp + 0.004, abs=1e-6)
+        assert frame.images["mid"].color_time is None
+
+
 def test_run_and_convert_take_the_calibration_from_a_file(robot_bag, simulated_sequence, tmp_path, capsys):
     bag, calibration = robot_bag
     _, frames = simulated_sequence

@@ -100,3 +100,18 @@ def test_no_motor_reading_keeps_the_frame_with_nan_angle():
     assert a.warnings["no_motor_reading"] == 1
     a.add_motor(10 * 1000 * MS, float("nan"))
     assert a.drops["motor_not_finite"] == 1
+
+
+def test_a_calibrated_clock_offset_moves_a_cameras_stamps_before_they_are_matched():
+    """up's images are stamped 12 ms before they were exposed: with its time_offset_s they
+    take the encoder's angle of their exposure."""
+    a = assembler(time_offsets_s={"up": 0.012})
+    a.add_motor(0, 0.0)
+    a.add_motor(100 * MS, 1.0)
+    for kind in ("color", "depth"):
+        a.add_image("up", kind, 38 * MS, image(kind))
+    frames = feed(a, 50 * MS, cameras=("mid", "down"))
+    assert len(frames) == 1
+    up = frames[0].images["up"]
+    assert up.color_time is None and up.depth_time is None         # at the frame's own time (50 ms)
+    assert math.isclose(frames[0].motor_angle, 0.5)

@@ -360,9 +360,10 @@ class RigBag:
                     raise BagError(f"{self.path}: {TF_STATIC_TOPIC} has no transform {RIG_FRAME} -> {frame} "
                                    f"(camera {name}); give --calibration rig.yaml (extrinsics and motor axis)")
             try:
-                models.append(rosmsg.camera_model_from_info(info, name, extrinsic))
+                model = rosmsg.camera_model_from_info(info, name, extrinsic)
             except rosmsg.MessageError as exc:
                 raise BagError(f"{self.path}: {cam_topics.info}: {exc}") from exc
+            models.append(model if calibration is None else model.with_corrections_of(reference))
         if calibration is not None:
             return replace(calibration, cameras=tuple(models))
         return Rig(tuple(models), name=self.path.stem)
@@ -374,7 +375,8 @@ class RigBag:
             raise BagError(self.rig_error)
         names = self.rig.camera_names
         assembler = FrameAssembler(names, tolerance_s=self.tolerance_s, reference=self.rig.middle_camera,
-                                   nominal_period_s=1.0 / self.rig.frame_rate_hz)
+                                   nominal_period_s=1.0 / self.rig.frame_rate_hz,
+                                   time_offsets_s={cam.name: cam.time_offset_s for cam in self.rig.cameras})
         for cam in self.rig.cameras:
             assembler.set_camera_size(cam.name, cam.height, cam.width)
         image_topics = self.topic_map.image_topics()

@@ -274,26 +274,36 @@ class GeometricTracker:
         result.T_world_rig = T
         return result
 
+    def cross_camera_normal_equations(self, frame: RigDepthFrame, camera: str, reference_camera: str,
+                                      factor: int) -> _Normal:
+        """One camera's depth against another camera's of the same frame, at the frame's pose
+        (pyramid `factor`; the depth term alone, since the two sensors' exposures differ): where
+        their views overlap, what holds them apart. The step is the camera's own motion."""
+        now = frame.geometry(factor)
+        return self._normal_equations({camera: now[camera]}, {camera: now[camera].selected()},
+                                      [{camera: now[reference_camera]}], [frame], frame.T_world_rig, (camera,))
+
     def _normal_equations(self, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
                           refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
-                          T_world_rig: np.ndarray) -> _Normal:
+                          T_world_rig: np.ndarray, cameras: tuple[str, ...] | None = None) -> _Normal:
+        cameras = self.camera_names if cameras is None else cameras
         module = _icp_module() if self.config.icp_normal_equations == "auto" else None
         first = next(iter(selected.values()), None)
         if module is not None and first is not None and first.points.device.type == "cpu" \
                 and first.points.dtype == torch.float32:
-            return self._kernel_normal_equations(module, now, selected, refs, references, T_world_rig)
-        return self._torch_normal_equations(now, selected, refs, references, T_world_rig)
+            return self._kernel_normal_equations(module, now, selected, refs, references, T_world_rig, cameras)
+        return self._torch_normal_equations(now, selected, refs, references, T_world_rig, cameras)
 
     def _kernel_normal_equations(self, module, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
                                  refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
-                                 T_world_rig: np.ndarray) -> _Normal:
+                                 T_world_rig: np.ndarray, cameras: tuple[str, ...]) -> _Normal:
         c = self.config
         settings = [float(np.cos(np.deg2rad(c.icp_max_normal_angle_deg))), c.icp_max_distance,
                     c.icp_outlier_sigmas, c.icp_huber, c.icp_sigma_depth, c.icp_sigma_depth_quadratic,
                     float(c.icp_symmetric), c.icp_photometric_sigma, c.icp_photometric_min_gradient,
                     float(c.icp_association == "bilinear")]
         total = np.zeros(46)
-        for name in self.camera_names:
+        for name in cameras:
             current = selected[name]
             if current.points.shape[0] == 0:
                 continue
@@ -315,12 +325,12 @@ class GeometricTracker:
 
     def _torch_normal_equations(self, now: dict[str, CameraGeometry], selected: dict[str, ValidPixels],
                                 refs: list[dict[str, CameraGeometry]], references: list[RigDepthFrame],
-                                T_world_rig: np.ndarray) -> _Normal:
+                                T_world_rig: np.ndarray, cameras: tuple[str, ...]) -> _Normal:
         c = self.config
         H = np.zeros((6, 6))
         g = np.zeros(6)
         cost, pixels, chi2 = 0.0, 0, 0.0
-        for name in self.camera_names:
+        for name in cameras:
             geometry = now[name]
             T_base_cam = geometry.camera.T_base_cam
             current = selected[name]

@@ -11,6 +11,7 @@ logic; whoever composes them only passes data along.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import Counter
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .clock_offsets import ClockOffsetEstimator
 from .config import SlamConfig, check
 from .encoder_model import EncoderAgreement
 from .exposure import ExposureEstimator
@@ -115,6 +117,9 @@ class FrameTracker:
         c = config.tracking
         self.tracker = RigTracker(rig, c, config.backend)
         self.geometric = GeometricTracker(rig, c) if c.method == "geometric" else None
+        # Each camera's clock against the middle camera's, from the depth of their overlap.
+        self.clock_offsets = None if self.geometric is None else ClockOffsetEstimator(
+            rig, c, GeometricTracker(rig, dataclasses.replace(c, icp_photometric_sigma=0.0)))
         # the geometric method's local reference
         self.references = ReferenceSet(c, reference_age_limit(config))
         self.encoder_agreement = EncoderAgreement(c)
@@ -207,6 +212,7 @@ class FrameTracker:
             self.encoder_agreement.observe(prior.residual(result.T_world_rig))
         current.T_world_rig = result.T_world_rig
         self.references.add(current)
+        self.clock_offsets.observe(current, frame.timestamp, frame.motor_angle)
         return result, verdict, result.T_world_rig
 
     def _frozen_cameras(self, frame: RigFrameData) -> list[str]:

@@ -30,6 +30,7 @@ DEFAULT_CAMERA_NAMES = ("up", MIDDLE_CAMERA, "down")
 MAX_CALIBRATION_BYTES = 1 << 20
 MAX_IMAGE_SIDE = 8192
 MAX_REGISTRATION_PX = 8.0      # a depth image further off its colour image is a wrong calibration
+MAX_TIME_OFFSET_S = 0.5       # half a second off is a wrong clock, not a latency
 MAX_CAMERAS = 16
 MAX_TRANSLATION_M = 100.0
 
@@ -56,6 +57,10 @@ class CameraModel:
     # surface and costs ten times the ATE; a room without depth edges gives nothing to
     # estimate it from, so it is calibrated (against a target with depth edges).
     depth_registration_px: tuple[float, float] = (0.0, 0.0)
+    # How long after its stamps this camera's images were exposed (driver latency, a host
+    # clock's stamps): added to its stamps where frames assemble from image topics, so each
+    # image takes the encoder's angle of its exposure. gs_core.clock_offsets estimates it.
+    time_offset_s: float = 0.0
 
     @property
     def fx(self) -> float:
@@ -72,6 +77,13 @@ class CameraModel:
     @property
     def cy(self) -> float:
         return float(self.K[1, 2])
+
+    def with_corrections_of(self, calibrated: "CameraModel") -> "CameraModel":
+        """This camera (from a camera_info) with what only a calibration file gives: the
+        vignetting, the depth registration and the clock offset."""
+        return dataclasses.replace(self, vignetting=calibrated.vignetting,
+                                   depth_registration_px=calibrated.depth_registration_px,
+                                   time_offset_s=calibrated.time_offset_s)
 
     def scaled(self, width: int, height: int) -> "CameraModel":
         """The same camera at another resolution (pixel-centre-consistent scaling of K)."""
@@ -140,6 +152,7 @@ class Rig:
                 **({"vignetting": [float(v) for v in cam.vignetting]} if any(cam.vignetting) else {}),
                 **({"depth_registration_px": [float(v) for v in cam.depth_registration_px]}
                    if any(cam.depth_registration_px) else {}),
+                **({"time_offset_s": float(cam.time_offset_s)} if cam.time_offset_s else {}),
                 "T_base_cam": {"translation": [float(v) for v in translation],
                                "quaternion_xyzw": [float(v) for v in quat]},
             })
@@ -233,9 +246,13 @@ class Rig:
             if not all(abs(v) <= MAX_REGISTRATION_PX for v in registration):
                 raise CalibrationError(f"{source}: field '{where}.depth_registration_px' must be two numbers "
                                        f"within +-{MAX_REGISTRATION_PX:g} pixels")
+            time_offset = reader.number(cam.get("time_offset_s", 0.0), f"{where}.time_offset_s")
+            if abs(time_offset) > MAX_TIME_OFFSET_S:
+                raise CalibrationError(f"{source}: field '{where}.time_offset_s' must be within "
+                                       f"+-{MAX_TIME_OFFSET_S:g} s")
             cameras.append(CameraModel(name, width, height, K, T_base_cam,
                                        str(cam.get("distortion_model", "plumb_bob")), D, depth_scale, vignetting,
-                                       registration))
+                                       registration, time_offset))
         names = [c.name for c in cameras]
         if len(set(names)) != len(names):
             raise CalibrationError(f"{source}: field 'rig.cameras' has duplicate names: {names}")

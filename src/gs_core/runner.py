@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .clock_offsets import clock_offsets_report
 from .config import SlamConfig
 from .dataset import read_trajectory
 from .frames import RigFrameData
@@ -174,6 +175,7 @@ def write_outputs(slam: RigSlam, source: FrameSource, out_dir: Path, truth: dict
         "loops": [loop.summary() for loop in slam.loops],
         "refinement": refinement,
         "vignetting": {cam.name: list(cam.vignetting) for cam in source.rig.cameras},
+        "clock_offsets": clock_offsets_report(slam.frontend.clock_offsets, source.rig),
     }
     indices = sorted(slam.poses)
     if truth and all(i in truth for i in indices):

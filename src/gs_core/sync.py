@@ -41,8 +41,9 @@ class FrameAssembler:
 
     def __init__(self, camera_names, tolerance_s: float | None = None, max_pending: int = 8,
                  motor_tolerance_s: float = 0.1, motor_max_gap_s: float = 1.0, reference: str | None = None,
-                 nominal_period_s: float | None = None):
-        """motor_max_gap_s: readings up to this far apart are interpolated between (or, past
+                 nominal_period_s: float | None = None, time_offsets_s: dict[str, float] | None = None):
+        """time_offsets_s: per camera, added to its images' stamps (CameraModel.time_offset_s).
+        motor_max_gap_s: readings up to this far apart are interpolated between (or, past
         the newest, extrapolated from); motor_tolerance_s: otherwise the nearest reading is
         taken if it is this close. reference: the camera whose colour stamps are the frames'
         (default: the middle camera, else the first)."""
@@ -55,6 +56,7 @@ class FrameAssembler:
         self.motor_tolerance_ns = int(motor_tolerance_s * 1e9)
         self.motor_max_gap_ns = int(max(motor_max_gap_s, motor_tolerance_s) * 1e9)
         self.max_pending = max_pending
+        self.time_offsets_ns = {c: round(t * 1e9) for c, t in (time_offsets_s or {}).items() if t}
         self.drops: Counter[str] = Counter()            # reason -> images or frames lost
         self.warnings: Counter[str] = Counter()         # reason -> frames kept with a defect
         self.sizes: dict[str, tuple[int, int]] = {}        # camera -> (height, width) from camera_info
@@ -133,6 +135,7 @@ class FrameAssembler:
         if pixels.shape[:2] != self.sizes[camera]:
             self.drops["size_mismatch"] += 1
             return []
+        stamp_ns += self.time_offsets_ns.get(camera, 0)
         stream = (camera, kind)
         is_reference = stream == (self.reference, "color")
         if self._last_emitted_ns is not None and stamp_ns <= self._last_emitted_ns - \

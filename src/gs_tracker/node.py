@@ -43,6 +43,7 @@ import numpy as np
 
 from gs_conversions import names, rosmsg, rosmsg_map
 from gs_conversions.spool import FrameSpool
+from gs_core.clock_offsets import advice, clock_offsets_report
 from gs_core.dataset import write_trajectory
 from gs_core.durable import atomic_write_text
 from gs_core.keyframes import KeyframeDatabase
@@ -362,6 +363,9 @@ class GsTracker(SlamNode):
     def diagnostic_values(self) -> dict[str, str]:
         live = self.live
         values = {"tracking_state": self._health_state}
+        if self.frontend is not None and self.frontend.clock_offsets is not None:
+            values.update({f"clock_offset_{name}_ms": f"{estimate.offset_s * 1000:.1f}"
+                           for name, estimate in self.frontend.clock_offsets.estimates().items()})
         if live is not None:
             values.update(frames_waiting=str(live.pending), latency_median_s=f"{live.latency_median_s():.3f}")
         return values
@@ -370,6 +374,9 @@ class GsTracker(SlamNode):
         self._stop_worker()
         if self._spool is not None:
             self._spool.close()
+        if self.frontend is not None and self.frontend.clock_offsets is not None:
+            for line in advice(self.frontend.clock_offsets.estimates()):
+                self.get_logger().warning(f"clock: {line}")
         super().close()
         out = self.params["out_dir"]
         if out and self._live_poses and self.rig is not None:
@@ -393,7 +400,8 @@ class GsTracker(SlamNode):
                    "frames_waiting_at_stop": live.pending,
                    "latency_median_s": round(live.latency_median_s(), 4),
                    "latency_p90_s": round(float(np.percentile(live.latencies_s, 90)), 4) if live.latencies_s else None,
-                   "live_indices": indices}
+                   "live_indices": indices,
+                   "clock_offsets": clock_offsets_report(self.frontend.clock_offsets, self.rig)}
         atomic_write_text(out / "live.json", json.dumps(summary, indent=1))
 
     def _head_to_mount(self, angle: float) -> np.ndarray:

@@ -146,7 +146,8 @@ def _progress(iterable, total, description):
 
 
 # `rigsplat sim` flag -> CameraEffects field (gs_core.sim.effects), on top of the variant's.
-EFFECT_OPTIONS = {"color_offsets": "color_offsets_ms", "depth_offsets": "depth_offsets_ms", "exposure": "exposure",
+EFFECT_OPTIONS = {"color_offsets": "color_offsets_ms", "depth_offsets": "depth_offsets_ms",
+                  "clock_offsets": "clock_offsets_ms", "exposure": "exposure",
                   "vignetting": "vignetting", "blur": "blur_px", "full_well": "full_well",
                   "read_noise": "read_noise_dn", "jpeg": "jpeg_quality", "depth_max": "depth_max_m",
                   "depth_shift": "depth_shift_px"}
@@ -371,6 +372,8 @@ def cmd_run(args) -> int:
           f"s/frame")
     if mid:
         print(f"ATE (mid camera, first pose known): {mid['rmse_m'] * 100:.3f} cm")
+    for line in metrics["clock_offsets"].get("advice", []):
+        print(f"clock: {line}")
     print(f"{_psnr_summary(summary)}; outputs in {args.out}")
     return 0
 
@@ -566,6 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
                               "colour is the frame's stamp)")
     cameras.add_argument("--depth-offsets", type=_floats, default=None, metavar="MS,MS,MS",
                          help="each camera's depth exposes this long after its colour (RGB off the depth trigger)")
+    cameras.add_argument("--clock-offsets", type=_floats, default=None, metavar="MS,MS,MS",
+                         help="each camera's images were exposed this long after their stamps (up,0,down; "
+                              "rig.yaml's time_offset_s corrects it)")
     cameras.add_argument("--exposure", type=float, default=None, metavar="F",
                          help="auto-exposure: each image's gain in 1 +- F")
     cameras.add_argument("--vignetting", type=float, default=None, metavar="F", help="brightness lost at the corners")

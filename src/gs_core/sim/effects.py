@@ -23,6 +23,10 @@ class CameraEffects:
     color_offsets_ms: tuple[float, ...] = ()
     # ms each camera's depth exposes after its own colour: RGB off the depth trigger.
     depth_offsets_ms: tuple[float, ...] = ()
+    # ms each camera's images were exposed after the stamps they carry (a driver's latency, a
+    # host clock): what rig.yaml's time_offset_s corrects. The middle camera's stays 0: its
+    # colour stamp is the frame's.
+    clock_offsets_ms: tuple[float, ...] = ()
     exposure: float = 0.0           # per-image gain drawn from 1 +- this (uniform), bias +- 4x this in DN/255
     vignetting: float = 0.0         # brightness lost at the image corners (cos^4-like radial falloff)
     blur_px: float = 0.0            # Gaussian lens/demosaicing blur, sigma in pixels
@@ -42,7 +46,7 @@ class CameraEffects:
                              f"{self.vignetting!r}")
         if not 0 <= int(self.jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be 0 (off) to 100, got {self.jpeg_quality!r}")
-        for name in ("color_offsets_ms", "depth_offsets_ms"):
+        for name in ("color_offsets_ms", "depth_offsets_ms", "clock_offsets_ms"):
             if not all(math.isfinite(v) and abs(v) < 500 for v in getattr(self, name)):
                 raise ValueError(f"{name} must be finite milliseconds under 500, got {getattr(self, name)!r}")
         if not math.isfinite(self.depth_shift_px) or abs(self.depth_shift_px) > 4:
@@ -58,6 +62,9 @@ class CameraEffects:
 
     def depth_offset_s(self, camera_index: int) -> float:
         return _at(self.depth_offsets_ms, camera_index) * 1e-3
+
+    def clock_offset_s(self, camera_index: int) -> float:
+        return _at(self.clock_offsets_ms, camera_index) * 1e-3
 
 
 def _at(values: tuple[float, ...], index: int) -> float:

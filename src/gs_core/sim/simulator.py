@@ -203,7 +203,10 @@ class RigSimulator:
         # Drawn after every other model's streams, so those stay as they were.
         effect_streams = [np.random.default_rng(s) for s in seeds.spawn(len(cameras))] if effects.photometric \
             else [None] * len(cameras)
-        reference = effects.color_offset_s([c.name for c in cameras].index(self.rig.middle_camera))
+        middle = [c.name for c in cameras].index(self.rig.middle_camera)
+        if effects.clock_offset_s(middle):
+            raise ValueError("the middle camera's clock offset must be 0: its colour stamp is the frame's")
+        reference = effects.color_offset_s(middle)
         images = {}
         for k, (cam, rng, disparity_rng, effect_rng) in enumerate(zip(cameras, streams[1:], disparity_streams,
                                                                       effect_streams)):
@@ -223,8 +226,9 @@ class RigSimulator:
             if effect_rng is not None:
                 rgb = apply_color(rgb, effects, effect_rng)[0]
             depth = apply_depth(depth, effects)
-            images[cam.name] = CameraImage(rgb, depth, self._time(index, color_after, reference),
-                                           self._time(index, depth_after, reference))
+            late = effects.clock_offset_s(k)          # stamped this long before the exposure
+            images[cam.name] = CameraImage(rgb, depth, self._time(index, color_after - late, reference),
+                                           self._time(index, depth_after - late, reference))
         return RigFrameData(index, self.timestamp(index) + reference, self.encoder_angle(index, reference), images,
                             self._at(T_world_trigger, reference))
 
