@@ -1,5 +1,5 @@
-"""Free-running, the mapper and the loop server yield the CPU to the tracker: the launcher
-gives them a niceness (`nice`), and a SLAM node takes it on configure."""
+"""Free-running, the mapper and the loop server can yield the CPU to the tracker: the launcher
+gives them a niceness (`nice`, `--background-nice`), and a SLAM node takes it on configure."""
 import os
 
 import pytest
@@ -8,16 +8,16 @@ from rigsplat.launch import BACKGROUND_NICE, BACKGROUND_NODES, slam_node_paramet
 from tests.ros_processes import start_node
 
 
-def test_free_running_the_background_nodes_are_nicer_and_the_tracker_is_not(tmp_path):
-    own = slam_node_parameters(tmp_path, lockstep=False)
+def test_free_running_with_a_background_nice_the_background_nodes_are_nicer_and_the_tracker_is_not(tmp_path):
+    own = slam_node_parameters(tmp_path, lockstep=False, background_nice=10)
     assert {name: own[name].get("nice") for name in own} == {
-        "gs_tracker": None, **{name: BACKGROUND_NICE for name in BACKGROUND_NODES}}
-    assert BACKGROUND_NICE > 0
+        "gs_tracker": None, **{name: 10 for name in BACKGROUND_NODES}}
 
 
-def test_in_lockstep_or_with_nice_0_no_node_is_made_nicer(tmp_path):
+def test_by_default_or_in_lockstep_no_node_is_made_nicer(tmp_path):
     """In lockstep the nodes take turns, so there is nothing to yield to."""
-    for own in (slam_node_parameters(tmp_path, lockstep=True), slam_node_parameters(tmp_path, False, 0)):
+    assert BACKGROUND_NICE == 0
+    for own in (slam_node_parameters(tmp_path, lockstep=False), slam_node_parameters(tmp_path, True, 10)):
         assert not any("nice" in parameters for parameters in own.values())
 
 

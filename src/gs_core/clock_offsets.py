@@ -13,6 +13,8 @@ trusted. Where the rate changes (start, stop), the two separate; that is not mod
 """
 from __future__ import annotations
 
+import threading
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +26,7 @@ from .rig import Rig
 MIN_PAIRS = 300               # overlap pairs a frame needs to count
 MIN_RATE_RAD_S = np.radians(2.0)   # slower, the angle says nothing of the clock
 MIN_FRAMES = 5                # frames before an estimate is given
+WINDOW = 1000                 # the latest frames an estimate is the median of
 
 
 @dataclass
@@ -49,8 +52,9 @@ class ClockOffsetEstimator:
         direction = direction / np.linalg.norm(direction)
         # A turn about the motor axis as a step (translation, rotation) of the rig frame.
         self._turn = np.concatenate([-np.cross(direction, np.asarray(rig.axis_point, dtype=np.float64)), direction])
-        self._angles: dict[str, list[float]] = {name: [] for name in self.cameras}
-        self._rates: dict[str, list[float]] = {name: [] for name in self.cameras}
+        # (angle rad, rate rad/s) per frame; read from another thread (a node's diagnostics).
+        self._seen: dict[str, deque[tuple[float, float]]] = {name: deque(maxlen=WINDOW) for name in self.cameras}
+        self._lock = threading.Lock()
         self._last: tuple[float, float] | None = None      # (stamp, motor angle) of the last frame
 
     def observe(self, frame: RigDepthFrame, stamp: float, motor_angle: float) -> None:
@@ -66,21 +70,21 @@ class ClockOffsetEstimator:
             curvature = float(self._turn @ normal.H @ self._turn)
             if normal.pixels < MIN_PAIRS or curvature <= 0:
                 continue
-            self._angles[name].append(-float(self._turn @ normal.g) / curvature)
-            self._rates[name].append(rate)
+            with self._lock:
+                self._seen[name].append((-float(self._turn @ normal.g) / curvature, rate))
 
     def estimates(self) -> dict[str, ClockOffset]:
         found = {}
         for name in self.cameras:
-            # Read while the tracking thread may append: the pairs both lists hold.
-            count = min(len(self._angles[name]), len(self._rates[name]))
-            angles, rates = np.asarray(self._angles[name][:count]), np.asarray(self._rates[name][:count])
-            if count < MIN_FRAMES:
+            with self._lock:
+                seen = np.asarray(self._seen[name], dtype=np.float64).reshape(-1, 2)
+            if len(seen) < MIN_FRAMES:
                 continue
+            angles, rates = seen[:, 0], seen[:, 1]
             offsets = angles / rates
             median = float(np.median(offsets))
             found[name] = ClockOffset(name, median, float(np.median(np.abs(offsets - median))),
-                                      float(np.degrees(np.median(angles))), len(angles))
+                                      float(np.degrees(np.median(angles))), len(seen))
         return found
 
 

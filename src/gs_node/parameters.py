@@ -158,9 +158,9 @@ SLAM_PARAMETERS = {
     "calibration_topic": Param(RigTopics(NODE_PREFIX).calibration, "where rig_driver latches the rig's calibration"),
     "max_held_before_calibration": Param(200, "inputs held until the calibration arrives; more are dropped",
                                          (0, None)),
-    "nice": Param(0, "added to this process's scheduling niceness at start (0: none; rigsplat launch gives "
-                  "gs_mapper and gs_loop 10 when free-running, so that the tracker's live poses come first)",
-                  (0, 19)),
+    "nice": Param(0, "added to this process's scheduling niceness at start (0: none; rigsplat launch "
+                  "--background-nice N gives gs_mapper and gs_loop N when free-running, so that the tracker's "
+                  "live poses come first)", (0, 19)),
 }
 # For the nodes that follow the map with SlamNode.keep_replica.
 REPLICA_PARAMETERS = {

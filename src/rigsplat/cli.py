@@ -684,7 +684,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "(the mapper) its outputs (default 60; a large map takes longer to save)")
     launch.add_argument("--background-nice", type=int, choices=range(0, 20), default=BACKGROUND_NICE, metavar="N",
                         help="without --lockstep, gs_mapper and gs_loop run N steps nicer than the tracker, so that "
-                             f"the live poses get the CPU first (0-19; default {BACKGROUND_NICE}; 0: equal)")
+                             f"the live poses get the CPU first (0-19; default {BACKGROUND_NICE}: equal; see "
+                             "docs/slam_nodes.md for what it cost)")
     launch.add_argument("--node-log-level", choices=("debug", "info", "warn", "error"), default=None,
                         help="each node's own logger at this level (debug: the tracker's and the mapper's seconds "
                              "per frame in their logs); default: the nodes' (info)")

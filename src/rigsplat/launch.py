@@ -57,7 +57,9 @@ from gs_node.teardown import STACK_DUMP_SIGNAL
 
 SLAM_NODES = ("gs_tracker", "gs_mapper", "gs_loop")
 BACKGROUND_NODES = ("gs_mapper", "gs_loop")
-BACKGROUND_NICE = 10
+# Off by default: a niced loop server can miss the loop a live frame offers, and beside busy
+# work a niced mapper maps next to nothing (docs/results.md, "Live").
+BACKGROUND_NICE = 0
 STACK_DUMP_WAIT_S = 2.0
 RVIZ_CONFIG = CONFIG / "rigsplat.rviz"
 READY = {names.RigTopics(names.NODE_PREFIX).frame: 1, names.TRACKED_FRAME_TOPIC: 2, names.MAP_UPDATES_TOPIC: 2,
