@@ -13,8 +13,6 @@ trusted. Where the rate changes (start, stop), the two separate; that is not mod
 """
 from __future__ import annotations
 
-import threading
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,9 +50,10 @@ class ClockOffsetEstimator:
         direction = direction / np.linalg.norm(direction)
         # A turn about the motor axis as a step (translation, rotation) of the rig frame.
         self._turn = np.concatenate([-np.cross(direction, np.asarray(rig.axis_point, dtype=np.float64)), direction])
-        # (angle rad, rate rad/s) per frame; read from another thread (a node's diagnostics).
-        self._seen: dict[str, deque[tuple[float, float]]] = {name: deque(maxlen=WINDOW) for name in self.cameras}
-        self._lock = threading.Lock()
+        # (angle rad, rate rad/s) per frame. A node's diagnostics read it from another thread:
+        # copying a list is atomic under the GIL, and the estimator stays deep-copyable (a
+        # run's saved state holds it), which a lock is not.
+        self._seen: dict[str, list[tuple[float, float]]] = {name: [] for name in self.cameras}
         self._last: tuple[float, float] | None = None      # (stamp, motor angle) of the last frame
 
     def observe(self, frame: RigDepthFrame, stamp: float, motor_angle: float) -> None:
@@ -70,14 +69,15 @@ class ClockOffsetEstimator:
             curvature = float(self._turn @ normal.H @ self._turn)
             if normal.pixels < MIN_PAIRS or curvature <= 0:
                 continue
-            with self._lock:
-                self._seen[name].append((-float(self._turn @ normal.g) / curvature, rate))
+            seen = self._seen[name]
+            seen.append((-float(self._turn @ normal.g) / curvature, rate))
+            if len(seen) > 2 * WINDOW:
+                del seen[:-WINDOW]
 
     def estimates(self) -> dict[str, ClockOffset]:
         found = {}
         for name in self.cameras:
-            with self._lock:
-                seen = np.asarray(self._seen[name], dtype=np.float64).reshape(-1, 2)
+            seen = np.asarray(list(self._seen[name])[-WINDOW:], dtype=np.float64).reshape(-1, 2)
             if len(seen) < MIN_FRAMES:
                 continue
             angles, rates = seen[:, 0], seen[:, 1]
