@@ -376,7 +376,7 @@ class RigBag:
         names = self.rig.camera_names
         assembler = FrameAssembler(names, tolerance_s=self.tolerance_s, reference=self.rig.middle_camera,
                                    nominal_period_s=1.0 / self.rig.frame_rate_hz,
-                                   time_offsets_s={cam.name: cam.time_offset_s for cam in self.rig.cameras})
+                                   time_offsets_s=self.rig.time_offsets_s)
         for cam in self.rig.cameras:
             assembler.set_camera_size(cam.name, cam.height, cam.width)
         image_topics = self.topic_map.image_topics()

@@ -114,6 +114,11 @@ class Rig:
         """MIDDLE_CAMERA, or the first camera of a rig that has none by that name."""
         return MIDDLE_CAMERA if MIDDLE_CAMERA in self.camera_names else self.camera_names[0]
 
+    @property
+    def time_offsets_s(self) -> dict[str, float]:
+        """Each camera's time_offset_s, for FrameAssembler."""
+        return {cam.name: cam.time_offset_s for cam in self.cameras}
+
     def camera(self, name: str) -> CameraModel:
         for cam in self.cameras:
             if cam.name == name:

@@ -172,8 +172,7 @@ class LiveInputs:
             self._assembler = FrameAssembler(
                 cameras, tolerance_s=float(p["sync_tolerance_s"]) or None,
                 nominal_period_s=None if self._live_rig is None else 1.0 / self._live_rig.frame_rate_hz,
-                time_offsets_s=None if self._live_rig is None else
-                {cam.name: cam.time_offset_s for cam in self._live_rig.cameras})
+                time_offsets_s=None if self._live_rig is None else self._live_rig.time_offsets_s)
             self._topic_map = topic_map
         info, joint = message_type(names.CAMERA_INFO_TYPE), message_type(names.JOINT_STATE_TYPE)
         qos = stream_qos(p["input_reliability"], p["input_depth"])
