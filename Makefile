@@ -5,7 +5,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_profile.xml
 export FASTDDS_DEFAULT_PROFILES_FILE  ?= $(FASTRTPS_DEFAULT_PROFILES_FILE)
 OUT    ?= out
 
-.PHONY: setup demo test test-fast readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bench-tracking bags clean
+.PHONY: setup demo test test-fast readme bench bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bench-tracking bench-stations bags clean
 
 setup:
 	@VENV=$(VENV) scripts/setup.sh
@@ -29,7 +29,7 @@ readme: setup
 	$(PY) scripts/parameter_tables.py
 	$(PY) scripts/readme_figures.py
 
-bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bench-tracking
+bench: bench-state bench-sim bench-transport bench-raster bench-slam bench-ablation bench-profile bench-suite bench-live bench-cameras bench-tracking bench-stations
 
 bench-sim: setup
 	$(PY) -m bench.bench_sim
@@ -84,6 +84,11 @@ bench-tracking: setup
 	$(PY) -m rigsplat.cli sim --scene room --deg 3 --noise n1 --out $(OUT)/tracking/room3n1 --overwrite
 	$(PY) -m rigsplat.cli sim --scene office --deg 3 --noise n1 --rig-arm 0.1 --out $(OUT)/tracking/office3n1 --overwrite
 	$(PY) -m bench.bench_tracking $(OUT)/tracking/room3n1 $(OUT)/tracking/office3n1 --save
+
+# Surveys of three stations 1.5 m apart, without odometry, into one map (bench/results/stations.json):
+# about 30 minutes.
+bench-stations: setup
+	$(PY) -m bench.bench_stations $(STATIONS_ARGS)
 
 # Regenerates the sample and demo bags in bags/ (deterministic: fixed seeds).
 bags: setup

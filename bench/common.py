@@ -201,6 +201,13 @@ CLAIMS: dict[str, Claims] = {
         Figure("gaussians", "Gaussians", 0, at_most=(1.25, 0.0)),
         Figure("median_s_per_frame", "s / frame", 2, at_most=(2.0, 0.0)),
     ), same=("size",), command="python -m bench.bench_cameras --cases CASE... --check"),
+    "stations": Claims("rows", ("sequence",), (
+        Figure("stations_registered", "stations registered", 0, at_least=(1.0, 0.0)),
+        ATE, ROTATION, PSNR, Figure("psnr_db_other", "PSNR other views (dB)", 1, at_least=(1.0, 1.0)),
+        Figure("gaussians_over_one_station", "Gaussians / the first station's", 2, at_most=(1.25, 0.05)),
+        Figure("median_s_per_frame", "s / frame", 2, at_most=(2.0, 0.0)),
+        Figure("peak_rss_mb", "peak RSS (MB)", 0, at_most=(1.25, 0.0)),
+    ), same=("size",), command="python -m bench.bench_stations --cases CASE... --check"),
     "live": Claims("runs", ("sequence",), (
         Figure("live_poses_ate_cm_mid", "live poses ATE mid (cm)", 3, at_most=(1.25, 0.02)),
         Figure("live_poses_worst_cm_mid", "worst live pose (cm)", 3, at_most=(1.5, 0.05)),

@@ -112,6 +112,46 @@ def test_the_best_aligned_candidate_is_chosen_by_ssim():
     assert detector.evaluate(gmap, views, np.eye(4), 75, 0.0) is None   # within min_interval of the last
 
 
+def test_a_candidate_among_frames_tracked_afterwards_is_held_and_closes_with_the_next_run_or_the_end():
+    rig = default_rig(64, 48)
+    views = _scene(rig, np.eye(4), np.random.default_rng(2))
+    gmap = _map_from(views, np.eye(4), anchor=0)
+    detector = LoopDetector(LoopConfig(tau_t=60, min_history_hits=50, tau_ssim=0.0, window=2), backend="cpu")
+    shifted = make_transform(np.eye(3), np.array([0.0, 0.12, 0.0]))
+    held = [detector.evaluate(gmap, views, T, index, 0.0)
+            for index, T in ((71, shifted), (72, np.eye(4)), (73, shifted))]
+    for candidate in held:            # frames 71-73, tracked after the live frame 80
+        detector.hold(candidate)
+    assert detector.offer(None, 81) is None            # no live run ends: they stay held
+    assert len(detector.held) == 2 and detector.held[0] is held[1]       # the best `window` by SSIM
+    assert detector.flush(81) is held[1]
+    assert detector.held == [] and detector.evaluate(gmap, views, np.eye(4), 75, 0.0) is None  # |75 - 81| < 10
+    # ... and a live run that ends takes the held candidates into its ranking.
+    late = detector.evaluate(gmap, views, np.eye(4), 95, 0.0)
+    detector.hold(late)
+    live = detector.evaluate(gmap, views, shifted, 100, 0.0)
+    assert detector.offer(live, 100) is None
+    assert detector.offer(None, 101) is late and detector.ranked == [late, live]
+
+
+def test_the_loop_server_proposes_at_the_end_a_loop_only_a_frame_tracked_afterwards_saw():
+    from gs_core.config import SlamConfig
+    from gs_core.pipeline import LoopServer
+    rig = default_rig(64, 48)
+    views = _scene(rig, np.eye(4), np.random.default_rng(3))
+    gmap = _map_from(views, np.eye(4), anchor=0)
+    config = SlamConfig.from_dict({"loop": {"tau_t": 60, "min_history_hits": 50, "tau_ssim": 0.0}})
+    server = LoopServer(rig, config)
+    away = make_transform(rotation_about_axis(Z, np.pi), np.zeros(3))
+    proposed = []
+    server._propose = lambda candidate, _: proposed.append(candidate) or candidate
+    for index in (0, 40, 80):                       # live: facing away from the wall at 40 and 80
+        assert server.observe(index, views, np.eye(4) if index == 0 else away, 0.0, gmap) is None
+    server.observe_afterwards(70, views, np.eye(4), 0.0, gmap)     # skipped live, facing it
+    assert proposed == [] and set(server.poses) == {0, 40, 70, 80}
+    assert server.finish(gmap).frame_index == 70 and len(proposed) == 1
+
+
 # --- a closed loop on a simulated turn --------------------------------------------------------
 def _run_turn(degrees: float):
     from gs_core.config import SlamConfig

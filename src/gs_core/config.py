@@ -404,6 +404,38 @@ class ExposureConfig:
 
 
 @dataclass
+class StationConfig:
+    # A survey's next station: its first frame placed in the map by a global search over
+    # turn angle and translation, refined by geometric alignment to the map's render, and
+    # accepted only where the map explains enough of it, unambiguously (gs_core.stations).
+    voxel_m: float = setting(0.1, "the global search's voxel (and tolerance), metres", (0.01, 10))
+    yaw_step_deg: float = setting(4.0, "the global search's turn-angle step, degrees", (0.1, 90))
+    search_points: int = setting(4000, "depth points of the first frame the search places", (200, 10_000_000))
+    peaks_per_angle: int = setting(2, "best translations kept per turn angle", (1, 1000))
+    refined_candidates: int = setting(8, "distinct poses refined and verified", (1, 1000))
+    refine_rounds: int = setting(3, "render-and-align rounds per refined pose", (1, 100))
+    agreement_tolerance: float = setting(0.03,
+        "a depth pixel agrees with the map's render within this fraction of its depth", (0, 1))
+    min_overlap: float = setting(0.3,
+        "a station is registered only where the map agrees with this share of its first frame's depth", FRACTION)
+    max_ambiguity: float = setting(0.9,
+        "refused when a distinct pose explains this fraction of the best one's overlap or more", FRACTION)
+    distinct_m: float = setting(0.3, "poses further apart than this are distinct (metres)", (0, 1000))
+    distinct_deg: float = setting(10.0, "... or turned more than this (degrees)", (0, 360))
+    height_window_m: float = setting(0.2,
+        "the search keeps the rig within this height of the first station's (one floor; large: any)", (0, 1000))
+    prior_radius_m: float = setting(1.0, "with a prior (base odometry): search this far around it", (0, 1000))
+    prior_yaw_window_deg: float = setting(30.0, "with a prior: search this many degrees either side of it", (0, 180))
+    # The pose graph's edge into a station's first frame: registration against renders of the
+    # map is good to a few centimetres, and the loops the station closes with the earlier
+    # ones move it the rest of the way.
+    sigma_translation_m: float = setting(0.05, "pose graph: sigma of a registration, translation (m)", (1e-9, 100))
+    sigma_rotation_deg: float = setting(1.0, "pose graph: sigma of a registration, rotation (degrees)", (1e-9, 180))
+    panorama_height: int = setting(512,
+        "each station's equirectangular panorama is this many pixels high, twice as wide (0: none)", (0, 16384))
+
+
+@dataclass
 class SlamConfig:
     device: Literal["auto", "cpu", "cuda"] = setting("auto",
         "where the SLAM computes: auto (CUDA when present), cpu or cuda")
@@ -417,6 +449,7 @@ class SlamConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     exposure: ExposureConfig = field(default_factory=ExposureConfig)
+    stations: StationConfig = field(default_factory=StationConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

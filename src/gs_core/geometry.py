@@ -7,6 +7,12 @@ from __future__ import annotations
 import numpy as np
 
 
+def back_project(camera, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(N, 3) points in the camera's optical frame of pixels (u, v) at depth z (a pinhole
+    `camera`: fx, fy, cx, cy; pixel centres at integer coordinates)."""
+    return np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], axis=1)
+
+
 def rotation_about_axis(direction: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues' formula: 3x3 rotation by `angle` (rad) about the unit `direction`."""
     axis = np.asarray(direction, dtype=np.float64)

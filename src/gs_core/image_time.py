@@ -22,7 +22,7 @@ import dataclasses
 import numpy as np
 
 from .frames import CameraImage, ImageTime, RigFrameData
-from .geometry import invert
+from .geometry import back_project, invert
 from .rig import CameraModel, Rig
 
 EDGE_RATIO = 0.05      # four depths further apart than this, relative, straddle an edge
@@ -106,7 +106,7 @@ def _splat(depth: np.ndarray, camera: CameraModel, T_target_source: np.ndarray) 
     height, width = depth.shape
     v, u = np.nonzero(depth > 0)
     z = depth[v, u]
-    points = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], axis=1)
+    points = back_project(camera, u, v, z)
     points = points @ T_target_source[:3, :3].T + T_target_source[:3, 3]
     points = points[points[:, 2] > 1e-6]
     z_new = points[:, 2]

@@ -15,7 +15,7 @@ import numpy as np
 
 from .config import KeyframeConfig
 from .frames import RigFrameData
-from .geometry import invert
+from .geometry import back_project, invert
 from .image_time import image_camera
 from .rig import Rig
 
@@ -89,7 +89,7 @@ class KeyframeDatabase:
             v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
             z = depth[v, u].astype(np.float64)
             u, v = u * stride, v * stride
-            local = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], axis=1)
+            local = back_project(cam, u, v, z)
             T = T_world_rig @ cam.T_base_cam
             points.append(local @ T[:3, :3].T + T[:3, 3])
         return np.concatenate(points) if points else np.zeros((0, 3))

@@ -294,6 +294,7 @@ class MapBuilder:
         self.exposure = ExposureEstimator(rig, config.exposure, config.backend, device, config.densify.max_depth)
         self.revisits = Revisits(rig, config, self.keyframes, device, self.mapped)
         self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
+        self.station_encoders: list[tuple[int, PosePredictor]] = []     # (first frame, its encoder) of stations 2..
         self.loop_applier = LoopApplier(rig, config, self.keyframes.middle, self.encoder_pose)
         self.poses: dict[int, np.ndarray] = {}
         self.timestamps: dict[int, float] = {}
@@ -352,10 +353,19 @@ class MapBuilder:
             result.seconds["refine_map"] = refined.seconds
         return result
 
+    def start_station(self, index: int, T: np.ndarray, motor_angle: float) -> None:
+        """Frames from `index` on were turned at another station: their encoder poses are
+        about that station's axis, not the first one's."""
+        encoder = PosePredictor(self.rig, self.config.tracking)
+        encoder.start(T, motor_angle)
+        self.station_encoders.append((index, encoder))
+        self.loop_applier.station_starts.add(index)
+
     def encoder_pose(self, index: int) -> np.ndarray | None:
         if not self.config.tracking.use_motor_prior:
             return None
-        return self.encoder.prior(self.motor_angles.get(index, float("nan")))
+        encoder = next((enc for first, enc in reversed(self.station_encoders) if index >= first), self.encoder)
+        return encoder.prior(self.motor_angles.get(index, float("nan")))
 
     # --- mapping -----------------------------------------------------------------------------
     def _map(self, frame: RigFrameData, views: dict[str, View], T: np.ndarray, kind: str | None) -> list[float]:
@@ -397,14 +407,25 @@ class LoopServer:
     def observe(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
                 gmap: GaussianMap) -> LoopClosureResult | None:
         """Record the frame's pose; a proposal when a run of candidates is complete."""
+        candidate = self._evaluate(index, views, T, motor_angle, gmap, as_last=True)
+        chosen = self.detector.offer(candidate, index)
+        return self._propose(chosen, gmap) if chosen is not None else None
+
+    def observe_afterwards(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
+                           gmap: GaussianMap) -> None:
+        """A frame tracked after later ones (a live tracker's skipped frame, caught up): its
+        pose joins the graph and its candidate, if any, is held until finish(). Without this
+        a loop is found only if a frame that the tracker happened to take live sees it."""
+        self.detector.hold(self._evaluate(index, views, T, motor_angle, gmap, as_last=False))
+
+    def _evaluate(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
+                  gmap: GaussianMap, as_last: bool) -> LoopCandidate | None:
         self.poses[index] = T
         if not self.config.loop.enabled:
             return None
         if self.config.loop.edge_method == "geometric":
-            self.edge_references.add(RigDepthFrame(index, T, views, self.config.tracking))
-        candidate = self.detector.evaluate(gmap, views, T, index, motor_angle)
-        chosen = self.detector.offer(candidate, index)
-        return self._propose(chosen, gmap) if chosen is not None else None
+            self.edge_references.add(RigDepthFrame(index, T, views, self.config.tracking), as_last=as_last)
+        return self.detector.evaluate(gmap, views, T, index, motor_angle)
 
     def finish(self, gmap: GaussianMap) -> LoopClosureResult | None:
         if not self.config.loop.enabled or not self.poses:

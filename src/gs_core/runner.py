@@ -50,10 +50,14 @@ class SequenceRun:
         self.motor_angles: dict[int, float] = {}   # the encoder's readings, for the encoder-alone poses
         self.eval_stride = eval_stride
         self._non_keyframes = 0
+        self.start_pose: np.ndarray | None = None   # set: the next frame starts a station there
 
     def step(self, frame: RigFrameData):
         clock = time.perf_counter()
-        result = self.slam.process(frame, frame.T_world_rig_gt if not self.slam.poses else None)
+        start = self.start_pose if self.start_pose is not None else \
+            frame.T_world_rig_gt if not self.slam.poses else None
+        self.start_pose = None
+        result = self.slam.process(frame, start)
         elapsed = time.perf_counter() - clock
         if result is None:
             return None
@@ -67,7 +71,8 @@ class SequenceRun:
                 self.held_out.append(frame)
         return result
 
-    def finish(self, source: FrameSource, out_dir: str | Path, progress: bool = False) -> dict[str, Any]:
+    def finish(self, source: FrameSource, out_dir: str | Path, progress: bool = False,
+               encoder_alone: bool = True) -> dict[str, Any]:
         if not self.slam.poses:
             skipped = ", ".join(f"{count} {reason}" for reason, count in self.slam.skipped.items())
             raise NoFramesError(f"{source.description}: no frame could be tracked"
@@ -77,7 +82,7 @@ class SequenceRun:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         return write_outputs(self.slam, source, out_dir, self.truth, self.held_out, self.frame_seconds,
-                             self.config, self.motor_angles, refinement)
+                             self.config, self.motor_angles if encoder_alone else None, refinement)
 
     def refine_end(self, source: FrameSource, progress: bool) -> dict[str, Any] | None:
         """The end-of-scan refinement, with the views' scores before it (what it bought)."""

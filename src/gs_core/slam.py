@@ -22,8 +22,10 @@ from .loop import LoopClosureResult, LoopDetector
 from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, pick_device
 from .refinement import RefineBudget, RefineReport
 from .rig import Rig
+from .stations import Registration, StationRegistrar
 from .threads import CoreShare, apply_threads
 from .tracking import TrackingResult
+from .views import frame_views
 
 log = logging.getLogger("rigsplat.slam")
 __all__ = ["FrameRejected", "FrameResult", "RigSlam", "pick_device"]
@@ -52,6 +54,8 @@ class RigSlam:
         self.builder = MapBuilder(rig, self.config, self.device)
         self.frontend = FrameTracker(rig, self.config, self.device)
         self.loop_server = LoopServer(rig, self.config)
+        self.registrar = StationRegistrar(rig, self.config.stations, self.config.tracking, self.config.backend,
+                                          self.config.densify.max_depth)
         self.loops: list[LoopClosureResult] = []
         self.skipped: Counter[str] = Counter()
 
@@ -105,6 +109,22 @@ class RigSlam:
             seconds["loop"] = time.perf_counter() - clock
         return FrameResult(frame.index, frame.timestamp, self.poses[frame.index], tracked.tracking, added, kind,
                            losses, seconds, loop)
+
+    def register_station(self, station: int, frame: RigFrameData, prior: np.ndarray | None = None) -> Registration:
+        """Place the first frame of another station in the map (gs_core.stations). Registered,
+        tracking starts over from that pose (its references, motion and encoder anchor are the
+        new station's) into the same map. FrameRejected if the frame is unusable."""
+        self.frontend.validate(frame)
+        views = frame_views(self.rig, depth_in_color_view(self.rig, frame), self.device,
+                            self.config.densify.max_depth, list(self.rig.camera_names))
+        with self.core_share.working():
+            registration = self.registrar.register(station, self.builder.map, views, self.poses[min(self.poses)],
+                                                   prior)
+        if registration.registered:
+            self.frontend = FrameTracker(self.rig, self.config, self.device)
+            self.builder.start_station(frame.index, registration.T_world_rig, frame.motor_angle)
+            self.loop_server.proposer.station_starts.add(frame.index)
+        return registration
 
     def finish(self) -> LoopClosureResult | None:
         """At the end of a sequence: close the loop a run of candidates was still building."""

@@ -22,7 +22,7 @@ import numpy as np
 
 from .config import ExposureConfig
 from .frames import RigFrameData
-from .geometry import invert
+from .geometry import back_project, invert
 from .rig import CameraModel, Rig
 from .sources import FrameSource
 
@@ -71,7 +71,7 @@ def estimate(rig: Rig, frames: list[RigFrameData], camera: str) -> tuple[float, 
         z = depth[v, u].astype(np.float64)
         ok = np.isfinite(z) & (z > 0)
         u, v, z = u[ok], v[ok], z[ok]
-        points = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], axis=1)
+        points = back_project(cam, u, v, z)
         points = points @ T_before_now[:3, :3].T + T_before_now[:3, 3]
         front = points[:, 2] > 1e-3
         u, v, points = u[front], v[front], points[front]

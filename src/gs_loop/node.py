@@ -67,22 +67,25 @@ class GsLoop(SlamNode):
         if frame.index in self.server.poses:
             self.counts["duplicates_ignored"] += 1
             return
-        if self.server.poses and frame.index < max(self.server.poses):
-            # A frame the tracker skipped live and tracked afterwards: its pose joins the
-            # pose graph; detection runs on the live order only (its history split is by time).
-            self.server.poses[frame.index] = T
-            self.counts["frames_recorded_afterwards"] += 1
-            return
+        # A frame older than one already here was skipped live and tracked afterwards: the
+        # candidate runs follow the live order, so its candidate is held until one ends or
+        # ~/optimise flushes it.
+        afterwards = bool(self.server.poses) and frame.index < max(self.server.poses)
         views = frame_views(self.rig, frame, self.device, self.config.densify.max_depth)
         try:
-            proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)
+            proposal = None
+            if afterwards:
+                self.server.observe_afterwards(frame.index, views, T, frame.motor_angle, self.replica.map)
+            else:
+                proposal = self.server.observe(frame.index, views, T, frame.motor_angle, self.replica.map)
         except Exception as exc:          # a failed detection must not stop the server
             self.counts["frames_failed"] += 1
             self.record_failure()
             self.get_logger().error(f"loop detection on frame {frame.index} failed: {exc!r}")
             return
-        self.counts["frames_observed"] += 1
-        self._stamp = rosmsg.header_ns(msg.header)
+        self.counts["frames_observed_afterwards" if afterwards else "frames_observed"] += 1
+        if not afterwards:
+            self._stamp = rosmsg.header_ns(msg.header)
         if proposal is not None:
             self._publish_proposal(proposal)
 

@@ -136,7 +136,7 @@ def _floats(text: str) -> tuple[float, ...]:
 # `rigsplat sim` flag -> SimConfig field; a flag left out leaves the field at its default.
 SIM_OPTIONS = {"depth_noise": "depth_noise", "encoder_scale": "encoder_scale", "encoder_slip": "encoder_slip",
                "base_creep": "base_creep", "rig_spacing": "rig_spacing", "rig_pitch": "rig_pitch_deg",
-               "rig_arm": "rig_arm", "fps": "fps"}
+               "rig_arm": "rig_arm", "fps": "fps", "station": "station", "start_s": "start_s"}
 
 
 def _progress(iterable, total, description):
@@ -217,6 +217,7 @@ def _clear_output(args, path: Path, *inputs: Path | None) -> None:
     if resolved in (Path.cwd().resolve(), *Path.cwd().resolve().parents, Path.home().resolve()):
         args.command_parser.error(f"{path} holds the current folder or is the home folder: not removing it")
     named = [getattr(args, name, None) for name in INPUT_ARGUMENTS] + list(inputs)
+    named = [p for value in named for p in (value if isinstance(value, list) else [value])]
     for source in (Path(p) for p in named if p is not None and not isinstance(p, bool)):
         source_resolved = source.resolve()
         if source_resolved == resolved or resolved in source_resolved.parents or source_resolved in resolved.parents:
@@ -361,9 +362,21 @@ def cmd_run(args) -> int:
         config.loop.enabled = False
     if args.frames:
         config.max_frames = args.frames
-    source = _open_sequence(args, args.sequence)
+    sources = [_open_sequence(args, sequence) for sequence in args.sequence]
     _clear_output(args, args.out)
-    metrics = run_sequence(source, args.out, config)
+    if len(sources) == 1:
+        metrics = run_sequence(sources[0], args.out, config)
+    else:
+        from gs_core.survey import StationsError, run_stations
+        try:
+            metrics = run_stations(sources, args.out, config)
+        except StationsError as exc:
+            args.command_parser.error(str(exc))
+        for station in metrics["stations"]:
+            how = (f"registered ({station['method']}, overlap {100 * station['overlap']:.0f} %)"
+                   if station["registered"] else f"not registered: {station['reason']}; "
+                   f"mapped on its own in {args.out / station['fragment']}")
+            print(f"station {station['station']}: {station['frames']} frames, {how}")
     trajectory = metrics.get("trajectory") or {}
     summary = metrics["views"]["summary"]
     mid = trajectory.get("mid_unaligned", {})
@@ -560,6 +573,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--fps", type=_positive, default=None, metavar="HZ",
                      help="frames a second (default 30): the rig turns DEG x HZ degrees a second, and a bag "
                           "of it replays at that rate")
+    sim.add_argument("--station", type=_floats, default=None, metavar="DX,DY,DEG",
+                     help="the rig stands DX, DY metres from the scene's stand, turned DEG degrees about its axis "
+                          "(the next station of a multi-station survey)")
+    sim.add_argument("--start-s", type=float, default=None, metavar="S",
+                     help="the turn starts S seconds after the first station's (its stamps follow)")
     sim.add_argument("--frames", type=_positive_int, default=None, help="default: a little more than one turn")
     sim.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     sim.add_argument("--seed", type=_count, default=0)
@@ -634,7 +652,8 @@ def build_parser() -> argparse.ArgumentParser:
     repair.set_defaults(func=cmd_bag_reindex)
 
     run = sub.add_parser("run", help="the SLAM offline on a sequence folder or bag, with a report")
-    run.add_argument("sequence", type=_sequence)
+    run.add_argument("sequence", type=_sequence, nargs="+",
+                     help="a sequence folder or bag; several: the stations of a survey, one turn each, in one map")
     run.add_argument("--out", required=True, type=Path)
     _overwrite_option(run)
     run.add_argument("--config", type=_existing_file, help="YAML overriding any SLAM parameter")

@@ -79,9 +79,20 @@ class _LoopStage:
         self.rig = rig
         self.config = check(config)
         c = config.loop
+        stations = config.stations
         self.graph = PoseGraph((c.odometry_sigma_rotation, c.odometry_sigma_translation),
-                               (c.loop_sigma_rotation, c.loop_sigma_translation), c.huber_scale, c.reject_sigma)
+                               (c.loop_sigma_rotation, c.loop_sigma_translation), c.huber_scale, c.reject_sigma,
+                               (np.radians(stations.sigma_rotation_deg), stations.sigma_translation_m))
         self.edges: list[Edge] = []
+        self.station_starts: set[int] = set()      # first frames of a survey's later stations
+
+    def earlier_stations(self, poses: dict[int, np.ndarray], frame: int) -> dict[int, np.ndarray]:
+        """The poses of the stations before the one `frame` belongs to: a closure moves the
+        station it is in, never those before it. Each was closed on its own turn already,
+        and a loop edge across stations, measured over a metre or more, is the least sure
+        edge of the graph: let it bend the first station and the whole survey pays."""
+        start = max((s for s in self.station_starts if s <= frame), default=None)
+        return {} if start is None else {i: T for i, T in poses.items() if i < start}
 
     def _splats(self, views: dict[str, View], device: torch.device) -> Gaussians | None:
         if self.config.tracking.target != "splatted":
@@ -125,7 +136,8 @@ class LoopProposer(_LoopStage):
         log.info("loop %d-%d: the edge is %.2f mm, %.4f deg from the odometry", edge.i, edge.j,
                  1000 * translation, np.degrees(rotation))
         clock = time.perf_counter()
-        first = self.graph.optimise(poses, odometry_edges(poses) + self.edges + [edge])
+        first = self.graph.optimise(poses, odometry_edges(poses, self.station_starts) + self.edges + [edge],
+                                    fixed=self.earlier_stations(poses, edge.j))
         seconds["pose_graph"] = time.perf_counter() - clock
         result.graph.append(first)
         if edge in first.rejected:
@@ -192,8 +204,9 @@ class LoopApplier(_LoopStage):
             # Started where BA left its frames: started from the pre-BA poses, priors of
             # 1e-6 against BA's millimetre moves made an initial error of 3e8-3e9, and the
             # loop edges were then dropped as contradicting the odometry.
-            second = self.graph.optimise({**new_poses, **adjusted}, odometry_edges(poses) + self.edges,
-                                         fixed=adjusted,
+            second = self.graph.optimise({**new_poses, **adjusted},
+                                         odometry_edges(poses, self.station_starts) + self.edges,
+                                         fixed={**self.earlier_stations(new_poses, proposal.frame), **adjusted},
                                          fixed_sigmas=(c.bundle_sigma_rotation, c.bundle_sigma_translation))
             seconds["pose_graph_2"] = time.perf_counter() - clock
             result.graph.append(second)

@@ -76,6 +76,7 @@ class LoopDetector:
         self.config = config
         self.backend = backend
         self.pending: list[LoopCandidate] = []
+        self.held: list[LoopCandidate] = []          # candidates among frames evaluated out of order
         self.ranked: list[LoopCandidate] = []        # the last run handed over, best first
         self.last_closed: int | None = None
         self.evaluated = 0
@@ -87,7 +88,7 @@ class LoopDetector:
         c = self.config
         if len(gmap) == 0 or frame_index < c.tau_t:
             return None
-        if self.last_closed is not None and frame_index - self.last_closed < c.min_interval:
+        if self.last_closed is not None and abs(frame_index - self.last_closed) < c.min_interval:
             return None
         self.evaluated += 1
         history = gmap.history_mask(frame_index, c.tau_t)
@@ -150,13 +151,22 @@ class LoopDetector:
             return None
         return self._take(frame_index)
 
+    def hold(self, candidate: LoopCandidate | None) -> None:
+        """Keep a candidate of a frame evaluated out of order (tracked after later frames, as
+        a live tracker does with the frames it skipped) until flush: the runs and windows of
+        offer() follow the live order, which such a frame is not part of. The best `window`
+        by SSIM are kept (each holds its frame's views)."""
+        if candidate is None:
+            return
+        self.held = sorted([*self.held, candidate], key=lambda cand: cand.ssim, reverse=True)[:self.config.window]
+
     def flush(self, frame_index: int) -> LoopCandidate | None:
-        """At the end of a sequence: the best pending candidate, if any."""
-        return self._take(frame_index) if self.pending else None
+        """At the end of a sequence: the best pending or held candidate, if any."""
+        return self._take(frame_index) if self.pending or self.held else None
 
     def _take(self, frame_index: int) -> LoopCandidate:
         # The run best first: if the best cannot be closed, the next may (see LoopServer).
-        self.ranked = sorted(self.pending, key=lambda cand: cand.ssim, reverse=True)
-        self.pending = []
+        self.ranked = sorted([*self.pending, *self.held], key=lambda cand: cand.ssim, reverse=True)
+        self.pending, self.held = [], []
         self.last_closed = frame_index
         return self.ranked[0]

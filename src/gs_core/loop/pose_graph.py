@@ -38,7 +38,7 @@ class Edge:
     i: int
     j: int
     T_ij: np.ndarray                 # T_world_i^-1 @ T_world_j
-    kind: str                        # "odometry" or "loop"
+    kind: str                        # "odometry", "loop" or "station" (into a station's first frame)
 
 
 @dataclass
@@ -50,9 +50,12 @@ class PoseGraphResult:
     seconds: float = 0.0
 
 
-def odometry_edges(poses: dict[int, np.ndarray]) -> list[Edge]:
+def odometry_edges(poses: dict[int, np.ndarray], station_starts=frozenset()) -> list[Edge]:
+    """Consecutive frames' relative poses; into the first frame of a station (a survey's next
+    turn, placed by registration) the edge is a "station" edge, as uncertain as that is."""
     indices = sorted(poses)
-    return [Edge(a, b, invert(poses[a]) @ poses[b], "odometry") for a, b in zip(indices, indices[1:])]
+    return [Edge(a, b, invert(poses[a]) @ poses[b], "station" if b in station_starts else "odometry")
+            for a, b in zip(indices, indices[1:])]
 
 
 def _pose3(T: np.ndarray) -> gtsam.Pose3:
@@ -66,10 +69,12 @@ def _sigmas(rotation: float, translation: float) -> gtsam.noiseModel.Diagonal:
 
 class PoseGraph:
     def __init__(self, odometry_sigmas: tuple[float, float], loop_sigmas: tuple[float, float],
-                 huber_scale: float = 3.0, reject_sigma: float = 5.0):
+                 huber_scale: float = 3.0, reject_sigma: float = 5.0,
+                 station_sigmas: tuple[float, float] = (0.02, 0.05)):
         """Sigmas are (rotation rad, translation m) per edge."""
         self.odometry_sigmas = np.asarray(odometry_sigmas, dtype=np.float64)
         self.loop_sigmas = np.asarray(loop_sigmas, dtype=np.float64)
+        self.station_sigmas = np.asarray(station_sigmas, dtype=np.float64)
         self.huber_scale = huber_scale
         self.reject_sigma = reject_sigma
 
@@ -88,12 +93,14 @@ class PoseGraph:
         return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.huber_scale),
                                               self.loop_noise)
 
-    def disagreement(self, edge: Edge, poses: dict[int, np.ndarray]) -> float:
+    def disagreement(self, edge: Edge, poses: dict[int, np.ndarray], station_starts=frozenset()) -> float:
         """How far the loop edge is from what the odometry says, in sigmas of the drift the
         chain between its ends can have accumulated (the worse of rotation and translation)."""
         residual = gtsam.Pose3.Logmap(_pose3(invert(edge.T_ij) @ invert(poses[edge.i]) @ poses[edge.j]))
-        links = sum(1 for k in poses if min(edge.i, edge.j) < k <= max(edge.i, edge.j))
-        sigma = np.sqrt(links * self.odometry_sigmas ** 2 + self.loop_sigmas ** 2)
+        between = [k for k in poses if min(edge.i, edge.j) < k <= max(edge.i, edge.j)]
+        stations = sum(1 for k in between if k in station_starts)
+        sigma = np.sqrt((len(between) - stations) * self.odometry_sigmas ** 2 + stations * self.station_sigmas ** 2
+                        + self.loop_sigmas ** 2)
         return float(max(np.linalg.norm(residual[:3]) / sigma[0], np.linalg.norm(residual[3:]) / sigma[1]))
 
     def optimise(self, poses: dict[int, np.ndarray], edges: list[Edge],
@@ -105,9 +112,10 @@ class PoseGraph:
         first = min(poses)
         fixed = {i: T for i, T in (fixed or {}).items() if i != first}
         loops = [e for e in edges if e.kind == "loop"]
+        station_starts = {e.j for e in edges if e.kind == "station"}
         rejected: list[Edge] = []
         for edge in loops:
-            off = self.disagreement(edge, poses)
+            off = self.disagreement(edge, poses, station_starts)
             if off > self.reject_sigma:
                 log.warning("loop edge %d-%d rejected: %.1f sigmas from the odometry between its ends "
                             "(> %.1f)", edge.i, edge.j, off, self.reject_sigma)
@@ -142,9 +150,10 @@ class PoseGraph:
         fixed_noise = _sigmas(*fixed_sigmas)
         for i, T in fixed.items():
             graph.add(gtsam.PriorFactorPose3(i, _pose3(T), fixed_noise))
-        odometry_noise, loop_noise = self.odometry_noise, self.robust_loop_noise
+        noises = {"odometry": self.odometry_noise, "loop": self.robust_loop_noise,
+                  "station": _sigmas(*self.station_sigmas)}
         for e in edges:
-            noise = odometry_noise if e.kind == "odometry" else loop_noise
+            noise = noises[e.kind]
             graph.add(gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), noise))
         return graph, initial
 

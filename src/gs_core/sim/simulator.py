@@ -8,6 +8,7 @@ from typing import Iterator
 import numpy as np
 
 from ..frames import CameraImage, ImageTime, RigFrameData
+from ..geometry import make_transform, rotation_about_axis
 from ..rig import DEFAULT_CAMERA_ARM_M, DEFAULT_CAMERA_PITCH_DEG, DEFAULT_CAMERA_SPACING_M, CameraModel, Rig, \
     default_rig
 from . import disparity, noise
@@ -65,6 +66,10 @@ class SimConfig:
     motor axis) set the rig's geometry. `fps`: frames a second (the stamps' spacing); the rig
     turns deg_per_frame * fps degrees a second, so a bag of it replayed in real time arrives
     at that rate. `effects` (sim/effects.py), given, replaces the variant's camera effects.
+    `station` (dx, dy metres, yaw degrees): the rig stands that far from the scene's stand,
+    turned about its axis by yaw, as a robot carrying it to the next station leaves it.
+    `start_s`: the turn begins that many seconds after the first station's (stations are
+    turns at different times).
     """
     scene: str = "room"
     deg_per_frame: float = 3.0
@@ -82,6 +87,8 @@ class SimConfig:
     rig_arm: float = DEFAULT_CAMERA_ARM_M
     fps: float = 30.0
     effects: CameraEffects | None = None
+    station: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_s: float = 0.0
 
     def __post_init__(self):
         if self.scene not in SCENES:
@@ -106,7 +113,9 @@ class SimConfig:
         if self.base_creep is not None and (len(self.base_creep) != 2
                                             or not all(math.isfinite(v) for v in self.base_creep)):
             raise ValueError(f"base_creep must be (mm, degrees), got {self.base_creep!r}")
-        for name in ("rig_spacing", "rig_pitch_deg", "rig_arm"):
+        if len(self.station) != 3 or not all(math.isfinite(v) for v in self.station):
+            raise ValueError(f"station must be (dx m, dy m, yaw degrees), got {self.station!r}")
+        for name in ("rig_spacing", "rig_pitch_deg", "rig_arm", "start_s"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be a finite number, got {getattr(self, name)!r}")
 
@@ -144,7 +153,10 @@ class RigSimulator:
         # The rig's nominal rate matches the sequence, so a calibration saved from it is consistent.
         self.rig: Rig = dataclasses.replace(
             rig, frame_rate_hz=float(c.fps), rate_rad_per_s=math.radians(c.deg_per_frame * c.fps))
-        self.T_world_base: np.ndarray = self.scene.T_world_base.copy()
+        dx, dy, yaw_deg = c.station
+        self.T_world_base: np.ndarray = make_transform(np.eye(3), np.array([dx, dy, 0.0])) \
+            @ self.scene.T_world_base @ make_transform(rotation_about_axis(self.rig.axis_direction,
+                                                                           math.radians(yaw_deg)), np.zeros(3))
         creep = BaseCreep(*self.variant.base_creep)
         self._creep = CreepingBase(creep, self.rig.axis_direction, c.seed) if creep.active else None
         self._slip = None if c.encoder_slip is None else EncoderSlip(int(c.encoder_slip[0]),
@@ -176,7 +188,7 @@ class RigSimulator:
         return self.T_world_base @ self._creep.transform(self.nominal_angle(index))
 
     def timestamp(self, index: int) -> float:
-        return START_TIME_S + index / self.rig.frame_rate_hz
+        return START_TIME_S + self.config.start_s + index / self.rig.frame_rate_hz
 
     def render(self, camera: CameraModel, T_world_cam: np.ndarray) -> CameraImage:
         """The noise-free image of any camera at any pose in this scene."""

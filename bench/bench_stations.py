@@ -1,0 +1,81 @@
+"""A survey of several stations, one turn each, into one map (`rigsplat run SEQ1 SEQ2 ...`).
+
+    python -m bench.bench_stations [--cases room3 office3] [--size 320x240] [--frames N]
+
+Each case is a simulated survey without odometry (CASES: scene, and each station's offset
+from the scene's stand and its turn about the axis). Each row: whether every station was
+registered, and how (overlap, residual, seconds); ATE (mid camera, first pose known) and
+rotation error over all stations and per station; keyframe and other-view PSNR; Gaussians
+after the first station and at the end; seconds a frame per station; peak RSS. Results go
+to bench/results/stations.json, each run's outputs to bench/results/station_runs/<case>/.
+"""
+from __future__ import annotations
+
+import argparse
+import resource
+import shutil
+import time
+
+import numpy as np
+
+from bench.bench_slam import summarise
+from bench.common import RESULTS_DIR, add_check_option, finish, write_results
+from gs_core.config import SlamConfig
+from gs_core.sources import simulated
+from gs_core.survey import run_stations
+
+# Stations 1.5 m from the first (the issue's spacing), each turned another way on arrival.
+CASES = {
+    "room3": ("room", [(0.0, 0.0, 0.0), (1.2, -0.9, 70.0), (-1.2, -0.9, -110.0)]),
+    "office3": ("office", [(0.0, 0.0, 0.0), (1.5, 0.0, 50.0), (-1.2, -0.9, -100.0)]),
+}
+STATION_GAP_S = 1000.0          # a survey's turns follow each other; their stamps too
+
+
+def run_case(name: str, width: int, height: int, frames: int | None) -> dict:
+    scene, stations = CASES[name]
+    sources = [simulated(scene, 3.0, "n1", frames, width, height, station=station, start_s=STATION_GAP_S * k)
+               for k, station in enumerate(stations)]
+    out = RESULTS_DIR / "station_runs" / name
+    shutil.rmtree(out, ignore_errors=True)
+    started = time.perf_counter()
+    metrics = run_stations(sources, out, SlamConfig(), progress=False)
+    wall = time.perf_counter() - started
+    row = summarise(name, "default", metrics, wall)
+    per_frame = np.asarray(metrics["timing"]["per_frame_s"])
+    row["stations"] = [{key: station.get(key) for key in
+                        ("station", "registered", "method", "overlap", "runner_up_overlap", "residual_mm", "seconds",
+                         "frames", "gaussians_after", "mid_unaligned_rmse_cm", "reason", "fragment")}
+                       for station in metrics["stations"]]
+    row["stations_registered"] = sum(1 for station in metrics["stations"] if station["registered"])
+    row["gaussians_one_station"] = metrics["stations"][0]["gaussians_after"]
+    row["gaussians_over_one_station"] = round(row["gaussians"] / max(row["gaussians_one_station"], 1), 3)
+    counts = np.cumsum([0] + [station["frames"] for station in metrics["stations"] if station["registered"]])
+    row["median_s_per_frame_by_station"] = [round(float(np.median(per_frame[a:b])), 3)
+                                            for a, b in zip(counts, counts[1:]) if b > a]
+    row["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 0)
+    row["scene"], row["station_offsets"] = scene, stations
+    return row
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--size", default="320x240")
+    parser.add_argument("--frames", type=int, default=None, help="frames a station (default: the whole turn)")
+    add_check_option(parser)
+    args = parser.parse_args()
+    width, height = (int(v) for v in args.size.split("x"))
+    rows = []
+    for name in args.cases:
+        row = run_case(name, width, height, args.frames)
+        print({k: row[k] for k in ("sequence", "stations_registered", "ate_cm_mid_first_pose_known", "rot_err_deg",
+                                   "psnr_db_keyframes", "gaussians_over_one_station", "median_s_per_frame_by_station",
+                                   "peak_rss_mb")}, flush=True)
+        rows.append(row)
+        write_results("stations", {"size": [width, height], "frames": args.frames, "rows": rows}, args.check)
+    return finish({"size": [width, height], "frames": args.frames, "rows": rows}, args.check, "stations")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

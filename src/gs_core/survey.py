@@ -1,0 +1,180 @@
+"""`rigsplat run SEQ1 SEQ2 ...`: a survey's stations, one turn each, in one map.
+
+The first station is run as a single sequence is. Each later station's frames are numbered on
+from the last one's, its first frame is registered against the map (gs_core.stations), and
+its turn is tracked and mapped into the same map from there: densification adds Gaussians
+only where the map is thin, so the overlap with earlier stations costs little. Loop
+detection splits history from novel Gaussians by anchor age, so an earlier station's
+Gaussians are history to a later one and loops close across stations as within one. The
+gauge stays with the first station's first pose.
+
+A station that cannot be registered is not forced into the map. It is mapped on its own, as
+a fragment, into `<out>/fragments/station_<k>/` (a `rigsplat run` of it alone).
+
+Writes what `rigsplat run` writes, over all stations, and:
+    trajectory_station_<k>.txt   station k's rig poses (TUM)
+    panorama_station_<k>.png     its equirectangular panorama from its centre (gs_core.panorama),
+    panorama_station_<k>_range.png  and the range along each ray (16-bit millimetres)
+    stations.json                per station: how it was registered (method, overlap, residual),
+                                 its frames, the Gaussians after it, its panorama's pose and PSNR
+                                 against its keyframes and, with ground truth, its ATE
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from .config import SlamConfig
+from .dataset import write_trajectory
+from .durable import atomic_write_text
+from .frames import RigFrameData
+from .panorama import panorama_psnr, render_panorama, station_centre, write_panorama
+from .pipeline import FrameRejected
+from .report import to_json_value, write_metrics_json
+from .runner import SequenceRun, _progress_bar, run_sequence
+from .sources import FrameSource
+from .stations import Registration
+from .trajectory import ate
+from .vignetting import calibrated_source
+
+log = logging.getLogger("rigsplat.survey")
+
+
+class StationsError(ValueError):
+    """Sequences that cannot be stations of one survey; the message says why."""
+
+
+def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamConfig | None = None,
+                 progress: bool = True, eval_stride: int = 10, calibrate: bool = True) -> dict[str, Any]:
+    config = config or SlamConfig()
+    if len(sources) == 1:
+        return run_sequence(sources[0], out_dir, config, progress, eval_stride, calibrate)
+    _check_one_rig(sources)
+    if calibrate:
+        sources = [calibrated_source(source, config.exposure) for source in sources]
+    out_dir = Path(out_dir)
+    run = SequenceRun(sources[0].rig, config, eval_stride)
+    stations: list[dict[str, Any]] = []
+    first_index, last_stamp = 0, -np.inf
+    for k, source in enumerate(sources):
+        frames = _numbered(source.frames(), first_index)
+        bar = _progress_bar(source.length, f"station {k}: {source.description}", progress)
+        registration, indices, first_stamp = None, [], None
+        for frame in frames:
+            if first_stamp is None:
+                first_stamp = frame.timestamp
+                if first_stamp <= last_stamp:
+                    raise StationsError(f"station {k} ({source.description}) starts at {first_stamp:.3f} s, before "
+                                        f"station {k - 1} ended ({last_stamp:.3f} s): a survey's turns follow "
+                                        "each other (simulated stations: rigsplat sim --start-s)")
+            if k and registration is None:
+                registration = _register(run, k, frame)
+                if registration is None:           # this frame is unusable: the next one is tried
+                    bar.update(1)
+                    continue
+                log.info("station %d: %s", k, _describe(registration))
+                if not registration.registered:
+                    break
+                run.start_pose = registration.T_world_rig
+            if run.step(frame) is not None:
+                indices.append(frame.index)
+                last_stamp = max(last_stamp, frame.timestamp)
+            bar.update(1)
+        bar.close()
+        if k == 0:
+            registration = Registration(0, True, "first station", run.slam.poses[min(run.slam.poses)]
+                                        if run.slam.poses else None, overlap=1.0)
+        entry = {**(registration.summary() if registration else
+                    {"station": k, "registered": False, "reason": "no usable frame"}),
+                 "sequence": source.description, "frames": len(indices),
+                 "first_index": indices[0] if indices else None, "gaussians_after": len(run.slam.map)}
+        if registration is not None and registration.registered:
+            first_index = max(run.slam.poses) + 1
+        else:
+            entry["fragment"] = str(Path("fragments") / f"station_{k}")
+            fragment = run_sequence(source, out_dir / entry["fragment"], config, progress, eval_stride,
+                                    calibrate=False)
+            entry["fragment_gaussians"] = fragment["gaussians"]
+        entry["indices"] = indices
+        stations.append(entry)
+    source = FrameSource(sources[0].rig, lambda: iter(()), sum(s["frames"] for s in stations),
+                         " + ".join(source.description for source in sources))
+    # The encoder-alone poses assume one mount: not a figure for several stations.
+    metrics = run.finish(source, out_dir, progress, encoder_alone=False)
+    if config.stations.panorama_height:
+        _panoramas(run, stations, out_dir, config)
+    _station_outputs(run, stations, out_dir)
+    metrics["stations"] = stations
+    write_metrics_json(out_dir / "metrics.json", metrics)
+    return metrics
+
+
+def _register(run: SequenceRun, station: int, frame: RigFrameData) -> Registration | None:
+    try:
+        return run.slam.register_station(station, frame)
+    except FrameRejected as exc:
+        run.slam.skipped[exc.reason] += 1
+        log.warning("station %d: frame %d cannot be registered: %s", station, frame.index, exc)
+        return None
+
+
+def _describe(registration: Registration) -> str:
+    if registration.registered:
+        return (f"registered by {registration.method} in {registration.seconds:.1f} s: the map agrees with "
+                f"{100 * registration.overlap:.0f} % of its first frame's depth (next best pose "
+                f"{100 * registration.runner_up:.0f} %), median residual {1000 * registration.residual_m:.1f} mm")
+    return f"not registered ({registration.reason}); mapped as a fragment of its own"
+
+
+def _numbered(frames: Iterator[RigFrameData], first_index: int) -> Iterator[RigFrameData]:
+    for frame in frames:
+        yield dataclasses.replace(frame, index=frame.index + first_index)
+
+
+def _check_one_rig(sources: list[FrameSource]) -> None:
+    names = [tuple(source.rig.camera_names) for source in sources]
+    if len(set(names)) > 1:
+        raise StationsError("the stations' rigs differ (cameras " + "; ".join(", ".join(n) for n in names)
+                            + "): a survey is one rig carried from station to station")
+
+
+def _panoramas(run: SequenceRun, stations: list[dict[str, Any]], out_dir: Path, config: SlamConfig) -> None:
+    """Each registered station's panorama from its centre, scored against its keyframes."""
+    slam = run.slam
+    builder = slam.builder
+    for entry in stations:
+        indices = [i for i in entry["indices"] if i in builder.poses]
+        if not indices or not entry["registered"]:
+            continue
+        first = indices[0]
+        T_world_panorama = station_centre(builder.rig, builder.poses[first], builder.motor_angles[first])
+        panorama = render_panorama(slam.map, T_world_panorama, config.stations.panorama_height, config.backend)
+        stem = out_dir / f"panorama_station_{entry['station']}"
+        entry["panorama"] = [Path(name).name for name in write_panorama(panorama, stem)]
+        entry["T_world_panorama"] = T_world_panorama.round(6).tolist()
+        own = set(indices)
+        keyframes = [k.frame for k in slam.keyframes.keyframes if k.index in own]
+        entry["panorama_psnr_db_keyframes"] = round(panorama_psnr(panorama, builder.rig, keyframes, builder.poses,
+                                                                  slam.keyframes.middle), 2)
+
+
+def _station_outputs(run: SequenceRun, stations: list[dict[str, Any]], out_dir: Path) -> None:
+    builder = run.slam.builder
+    for entry in stations:
+        indices = [i for i in entry.pop("indices") if i in builder.poses]
+        if not indices:
+            continue
+        write_trajectory(out_dir / f"trajectory_station_{entry['station']}.txt",
+                         [builder.timestamps[i] for i in indices], [builder.poses[i] for i in indices])
+        if all(i in run.truth for i in indices):
+            middle = run.slam.keyframes.middle
+            T_base_cam = builder.rig.camera(middle).T_base_cam
+            errors = ate(np.stack([run.truth[i] @ T_base_cam for i in indices]),
+                         np.stack([builder.poses[i] @ T_base_cam for i in indices]), align=False).summary()
+            entry[f"{middle}_unaligned_rmse_cm"] = round(100 * errors["rmse_m"], 4)
+    atomic_write_text(out_dir / "stations.json", json.dumps(to_json_value(stations), indent=1, allow_nan=False) + "\n")

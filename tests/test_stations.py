@@ -1,0 +1,148 @@
+"""Several stations, one map: a later station's first frame registered against the map without
+odometry, a wrong prior corrected, a station elsewhere refused, a station's panorama, and a
+survey of two stations run into one map with a loop across them."""
+import copy
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from gs_core.config import SlamConfig
+from gs_core.geometry import invert, make_transform
+from gs_core.loop import Edge, PoseGraph, odometry_edges
+from gs_core.sources import simulated
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+# 80x60 at 15 degrees a frame, as test_loop's turns; tau_t as half a turn.
+SMALL = {"loop": {"tau_t": 12, "min_history_hits": 200}}
+SECOND_STATION = (0.8, -0.6, 40.0)
+
+
+def _station(station, frames=25, scene="room", start_s=100.0):
+    return simulated(scene, 15.0, "n1", frames, 80, 60, station=station, start_s=start_s)
+
+
+@pytest.fixture(scope="module")
+def first_station():
+    from gs_core.runner import SequenceRun
+    source = _station((0.0, 0.0, 0.0), start_s=0.0)
+    run = SequenceRun(source.rig, SlamConfig.from_dict(SMALL))
+    for frame in source.frames():
+        run.step(frame)
+    return run
+
+
+def _first_frame(source, index=1000):
+    frame = next(iter(source.frames()))
+    return dataclasses.replace(frame, index=index)
+
+
+def _error(T_true, T):
+    relative = invert(T_true) @ T
+    angle = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1, 1)))
+    return float(np.linalg.norm(relative[:3, 3])), float(angle)
+
+
+def test_the_simulated_station_stands_where_it_is_told_and_turns_later():
+    home, away = _station((0.0, 0.0, 0.0), 2, start_s=0.0), _station(SECOND_STATION, 2)
+    a, b = next(iter(home.frames())), next(iter(away.frames()))
+    np.testing.assert_allclose((b.T_world_rig_gt[:3, 3] - a.T_world_rig_gt[:3, 3])[:2],
+                               [0.8, -0.6], atol=0.2)                # the arm turns with the stand
+    turned = invert(a.T_world_rig_gt) @ b.T_world_rig_gt
+    assert np.degrees(np.arctan2(turned[1, 0], turned[0, 0])) == pytest.approx(40.0, abs=1.0)
+    assert b.timestamp - a.timestamp == pytest.approx(100.0)
+
+
+def test_a_later_station_is_registered_without_odometry(first_station):
+    slam = copy.deepcopy(first_station.slam)
+    frame = _first_frame(_station(SECOND_STATION))
+    registration = slam.register_station(1, frame)
+    assert registration.registered and registration.method == "global search", registration.summary()
+    # Measured at 80x60: 5.5 cm, 1.0 degrees from the truth (the map's renders from 1 m away
+    # are that blunt; a loop with the first station moves it the rest, below).
+    metres, degrees = _error(frame.T_world_rig_gt, registration.T_world_rig)
+    assert metres < 0.08 and degrees < 1.5, (metres, degrees)
+    assert registration.overlap > 0.8 and registration.runner_up < registration.overlap * 0.9
+    assert 1000 in slam.loop_server.proposer.station_starts and slam.frontend.last_index is None
+
+
+def test_a_prior_half_a_metre_off_is_corrected_not_accepted(first_station):
+    slam = copy.deepcopy(first_station.slam)
+    frame = _first_frame(_station(SECOND_STATION))
+    prior = make_transform(np.eye(3), np.array([0.5, 0.0, 0.0])) @ frame.T_world_rig_gt
+    registration = slam.register_station(1, frame, prior=prior)
+    assert registration.registered and registration.method == "around the prior"
+    metres, _ = _error(frame.T_world_rig_gt, registration.T_world_rig)
+    assert metres < 0.08 and registration.prior_error_m > 0.4
+
+
+def test_a_station_the_map_does_not_hold_is_refused(first_station):
+    slam = copy.deepcopy(first_station.slam)
+    elsewhere = _first_frame(simulated("workshop", 15.0, "n1", 2, 80, 60, start_s=100.0))
+    registration = slam.register_station(1, elsewhere)
+    assert not registration.registered and registration.T_world_rig is None
+    assert registration.reason, registration.summary()
+    assert not slam.loop_server.proposer.station_starts          # nothing changed for the run
+
+
+def test_a_stations_panorama_matches_the_frames_it_was_built_from(first_station):
+    from gs_core.panorama import Panorama, panorama_psnr, render_panorama, station_centre
+    builder, slam = first_station.slam.builder, first_station.slam
+    T_world_panorama = station_centre(builder.rig, builder.poses[0], builder.motor_angles[0])
+    np.testing.assert_allclose(T_world_panorama[:3, 2], [0, 0, 1], atol=0.02)      # level: up is the axis
+    panorama = render_panorama(slam.map, T_world_panorama, 256, backend="cpu")
+    assert panorama.rgb.shape == (256, 512, 3) and (panorama.range_m > 0).mean() > 0.5
+    keyframes = [k.frame for k in slam.keyframes.keyframes]
+    psnr = panorama_psnr(panorama, builder.rig, keyframes, builder.poses, "mid")
+    # Measured 27.6 dB at 80x60 (n1 colour noise in the frames); 10 px off, 17.7.
+    turned = Panorama(np.roll(panorama.rgb, 10, axis=1), np.roll(panorama.range_m, 10, axis=1), T_world_panorama)
+    assert psnr > 24.0 and panorama_psnr(turned, builder.rig, keyframes, builder.poses, "mid") < psnr - 5.0
+
+
+def test_a_registration_edge_is_as_loose_as_a_registration_and_odometry_stays_tight():
+    graph = PoseGraph((0.002, 0.001), (0.005, 0.005), station_sigmas=(0.02, 0.05))
+    poses = {i: make_transform(np.eye(3), np.array([0.1 * i, 0.0, 0.0])) for i in range(6)}
+    off = make_transform(np.eye(3), np.array([0.0, 0.04, 0.0]))        # 4 cm the chain does not show
+    loop = Edge(1, 4, invert(poses[1]) @ off @ poses[4], "loop")
+    within = graph.optimise(poses, odometry_edges(poses) + [loop])
+    assert loop in within.rejected                                     # 4 cm over 3 odometry links
+    across = graph.optimise(poses, odometry_edges(poses, {3}) + [loop])
+    assert [e.kind for e in odometry_edges(poses, {3})].count("station") == 1
+    assert not across.rejected
+    np.testing.assert_allclose(across.poses[4][:3, 3] - poses[4][:3, 3], [0, 0.04, 0], atol=0.005)
+    np.testing.assert_allclose(across.poses[1], poses[1], atol=1e-3)   # the station before stays
+
+
+def test_two_stations_run_into_one_map_with_a_loop_across_them(tmp_path, capsys):
+    from gs_core.dataset import DatasetWriter
+    from rigsplat.cli import main
+    paths = []
+    for k, station in enumerate([(0.0, 0.0, 0.0), SECOND_STATION]):
+        source = _station(station, start_s=100.0 * k)
+        paths.append(tmp_path / f"station{k}")
+        with DatasetWriter(paths[-1], source.rig) as writer:
+            for frame in source.frames():
+                writer.write(frame)
+    config = tmp_path / "small.yaml"
+    config.write_text(json.dumps({**SMALL, "mapping": {"refine_end_iterations": 50}}))
+    out = tmp_path / "survey"
+    assert main(["run", *map(str, paths), "--out", str(out), "--config", str(config)]) == 0
+    assert "station 1: 25 frames, registered (global search" in capsys.readouterr().out
+    stations = json.loads((out / "stations.json").read_text())
+    assert [s["registered"] for s in stations] == [True, True] and stations[1]["first_index"] == 25
+    assert len((out / "trajectory_station_1.txt").read_text().splitlines()) == 1 + 25
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["frames_processed"] == 50
+    across = [loop for loop in metrics["loops"] if loop["accepted"] and loop["partner"] < 25 <= loop["frame"]]
+    assert across, metrics["loops"]
+    # Measured: the second station 0.47 cm (its registration alone: 5.7), the survey 0.38 cm;
+    # the second station grew the map by nothing net (the room was mapped from the first).
+    assert stations[1]["mid_unaligned_rmse_cm"] < 1.5, stations
+    assert metrics["trajectory"]["mid_unaligned"]["rmse_m"] < 0.01
+    assert stations[1]["gaussians_after"] < 1.3 * stations[0]["gaussians_after"]
+    for station in stations:                          # a panorama from each station's centre
+        assert station["panorama"] == [f"panorama_station_{station['station']}.png",
+                                       f"panorama_station_{station['station']}_range.png"]
+        assert all((out / name).exists() for name in station["panorama"])
+        assert station["panorama_psnr_db_keyframes"] > 22.0, station
