@@ -414,8 +414,9 @@ class LoopServer:
     def observe_afterwards(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
                            gmap: GaussianMap) -> None:
         """A frame tracked after later ones (a live tracker's skipped frame, caught up): its
-        pose joins the graph and its candidate, if any, is held until finish(). Without this
-        a loop is found only if a frame that the tracker happened to take live sees it."""
+        pose joins the graph and its candidate, if any, is held until a live run of candidates
+        ends or finish(). Without this a loop is found only if a frame that the tracker
+        happened to take live sees it."""
         self.detector.hold(self._evaluate(index, views, T, motor_angle, gmap, as_last=False))
 
     def _evaluate(self, index: int, views: dict[str, View], T: np.ndarray, motor_angle: float,
