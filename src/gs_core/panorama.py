@@ -29,10 +29,6 @@ class Panorama:
     range_m: np.ndarray             # (H, 2H) float32, 0 = nothing there
     T_world_panorama: np.ndarray    # x: the middle column, z: up (the motor axis)
 
-    def directions(self) -> np.ndarray:
-        """(H, W, 3) unit rays in the panorama's frame, one per pixel centre."""
-        return equirect_directions(*self.range_m.shape)
-
 
 def station_centre(rig: Rig, T_world_rig: np.ndarray, motor_angle: float) -> np.ndarray:
     """T_world_panorama for a station: on the motor axis at the middle camera's height,

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -70,7 +70,6 @@ class _Candidate:
     T: np.ndarray
     overlap: float = 0.0
     residual_m: float = float("nan")
-    yaw: float = field(default=0.0, repr=False)
 
 
 def frame_points(views: dict[str, View], count: int, max_depth: float) -> np.ndarray:
@@ -178,14 +177,14 @@ class StationRegistrar:
         if prior is not None:
             prior_yaw = _turn_about(axis, prior[:3, :3] @ R_level.T)
             yaws = yaws[np.abs(_wrap(yaws - prior_yaw)) <= np.radians(c.prior_yaw_window_deg)]
-        turned = [(float(yaw), rotation_about_axis(axis, float(yaw))) for yaw in yaws]
+        turned = [rotation_about_axis(axis, float(yaw)) for yaw in yaws]
         # One transform size for every angle, so that the map's spectrum is computed once.
-        extent = np.max([np.ptp(levelled @ R.T, axis=0) for _, R in turned], axis=0)
+        extent = np.max([np.ptp(levelled @ R.T, axis=0) for R in turned], axis=0)
         size = tuple(int(a + b) for a, b in zip(grid.shape, np.floor(extent / grid.voxel).astype(int) + 1))
         spectrum = torch.fft.rfftn(grid.occupied, s=size)
         found: list[_Candidate] = []
         scored = 0
-        for yaw, R in turned:
+        for R in turned:
             rotated = levelled @ R.T
             scores, origin = _score_translations(grid, spectrum, size, rotated)
             scores = self._within_reach(scores, origin, size, grid, T_level[:3, 3], axis, prior)
@@ -193,7 +192,7 @@ class StationRegistrar:
             flat = torch.topk(scores.flatten(), c.peaks_per_angle).indices.numpy()
             for k in np.stack(np.unravel_index(flat, size), axis=1):
                 t = origin + _shift(k, grid.shape, size) * grid.voxel
-                found.append(_Candidate(float(scores[tuple(k)]), make_transform(R @ R_level, t), yaw=float(yaw)))
+                found.append(_Candidate(float(scores[tuple(k)]), make_transform(R @ R_level, t)))
         found.sort(key=lambda cand: cand.score, reverse=True)
         kept: list[_Candidate] = []
         for cand in found:
