@@ -7,14 +7,19 @@ from the scene's stand and its turn about the axis). Each row: whether every sta
 registered, and how (overlap, residual, seconds); ATE (mid camera, first pose known) and
 rotation error over all stations and per station; keyframe and other-view PSNR; Gaussians
 after the first station and at the end; seconds a frame per station; peak RSS. Results go
-to bench/results/stations.json, each run's outputs to bench/results/station_runs/<case>/.
+to bench/results/stations.json (the rows of cases not run are kept from it), each run's
+outputs to bench/results/station_runs/<case>/. Each case runs in a process of its own: its
+peak RSS is its own.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import multiprocessing
 import resource
 import shutil
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -28,6 +33,9 @@ from gs_core.survey import run_stations
 CASES = {
     "room3": ("room", [(0.0, 0.0, 0.0), (1.2, -0.9, 70.0), (-1.2, -0.9, -110.0)]),
     "office3": ("office", [(0.0, 0.0, 0.0), (1.5, 0.0, 50.0), (-1.2, -0.9, -100.0)]),
+    # Five stations in one room, for memory: the issue's "five must not cost five times one".
+    "room5": ("room", [(0.0, 0.0, 0.0), (1.2, -0.9, 70.0), (-1.2, -0.9, -110.0), (0.2, 0.5, 160.0),
+                       (-1.6, 0.6, -30.0)]),
 }
 STATION_GAP_S = 1000.0          # a survey's turns follow each other; their stamps too
 
@@ -66,15 +74,28 @@ def main() -> int:
     add_check_option(parser)
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
-    rows = []
+    rows = [] if args.check else _other_cases(args.cases, [width, height], args.frames)
     for name in args.cases:
-        row = run_case(name, width, height, args.frames)
+        # A process of its own per case, so that its peak RSS is its own.
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            row = pool.submit(run_case, name, width, height, args.frames).result()
         print({k: row[k] for k in ("sequence", "stations_registered", "ate_cm_mid_first_pose_known", "rot_err_deg",
                                    "psnr_db_keyframes", "gaussians_over_one_station", "median_s_per_frame_by_station",
                                    "peak_rss_mb")}, flush=True)
         rows.append(row)
         write_results("stations", {"size": [width, height], "frames": args.frames, "rows": rows}, args.check)
     return finish({"size": [width, height], "frames": args.frames, "rows": rows}, args.check, "stations")
+
+
+def _other_cases(cases: list[str], size: list[int], frames: int | None) -> list[dict]:
+    """The rows of the cases not run now, kept from the results of the same size and frames."""
+    path = RESULTS_DIR / "stations.json"
+    if not path.exists():
+        return []
+    results = json.loads(path.read_text())
+    if results.get("size") != size or results.get("frames") != frames:
+        return []
+    return [row for row in results.get("rows", []) if row.get("sequence") not in cases]
 
 
 if __name__ == "__main__":

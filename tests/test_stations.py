@@ -33,9 +33,10 @@ def first_station():
     return run
 
 
-def _first_frame(source, index=1000):
-    frame = next(iter(source.frames()))
-    return dataclasses.replace(frame, index=index)
+def _first_frames(source, count=9, index=1000):
+    """The station's first frames, numbered on from `index`: 9 at 15 degrees a frame are the
+    first 120 degrees of its turn, which stations.register_span_deg registers together."""
+    return [dataclasses.replace(frame, index=index + k) for k, frame in zip(range(count), source.frames())]
 
 
 def _error(T_true, T):
@@ -56,34 +57,81 @@ def test_the_simulated_station_stands_where_it_is_told_and_turns_later():
 
 def test_a_later_station_is_registered_without_odometry(first_station):
     slam = copy.deepcopy(first_station.slam)
-    frame = _first_frame(_station(SECOND_STATION))
-    registration = slam.register_station(1, frame)
+    frames = _first_frames(_station(SECOND_STATION))
+    registration = slam.register_station(1, frames)
     assert registration.registered and registration.method == "global search", registration.summary()
-    # Measured at 80x60: 5.5 cm, 1.0 degrees from the truth (the map's renders from 1 m away
-    # are that blunt; a loop with the first station moves it the rest, below).
-    metres, degrees = _error(frame.T_world_rig_gt, registration.T_world_rig)
-    assert metres < 0.08 and degrees < 1.5, (metres, degrees)
-    assert registration.overlap > 0.8 and registration.runner_up < registration.overlap * 0.9
+    assert registration.index == 1000 and registration.frames == 3
+    metres, degrees = _error(frames[0].T_world_rig_gt, registration.T_world_rig)
+    assert metres < 0.005 and degrees < 0.2, (metres, degrees)     # measured 0.14 cm
+    # Measured 0.77: the later frames see what the first station saw from a metre away.
+    assert registration.overlap > 0.6 and registration.runner_up < registration.overlap * 0.9
     assert 1000 in slam.loop_server.proposer.station_starts and slam.frontend.last_index is None
 
 
-def test_a_prior_half_a_metre_off_is_corrected_not_accepted(first_station):
+def test_a_station_registered_by_its_first_frame_alone_is_left_off_along_a_plain_view(first_station):
+    """The first frames of one station, registered together, pin what the first frame alone
+    leaves free; and the last alignment is to the earlier station's own depth, not to renders."""
+    frames = _first_frames(_station(SECOND_STATION))
+    errors = {}
+    for name, stations in {"first frame, renders": {"register_span_deg": 0.0, "frame_references": 0},
+                           "three frames, renders": {"frame_references": 0},
+                           "three frames, then earlier frames": {}}.items():
+        slam = copy.deepcopy(first_station.slam)
+        slam.config.stations = dataclasses.replace(slam.config.stations, **stations)
+        slam.registrar.config = slam.config.stations
+        chosen = frames if slam.config.stations.register_span_deg else frames[:1]
+        registration = slam.register_station(1, chosen)
+        assert registration.registered, (name, registration.summary())
+        errors[name] = _error(frames[0].T_world_rig_gt, registration.T_world_rig)[0]
+    # Measured at 80x60: 5.3 cm, 3.6 cm and 0.14 cm.
+    assert errors["three frames, then earlier frames"] < 0.5 * min(errors["first frame, renders"],
+                                                                   errors["three frames, renders"]), errors
+
+
+def test_a_prior_half_a_metre_off_is_corrected_not_accepted_and_an_unusable_first_frame_is_passed_over(
+        first_station):
     slam = copy.deepcopy(first_station.slam)
-    frame = _first_frame(_station(SECOND_STATION))
-    prior = make_transform(np.eye(3), np.array([0.5, 0.0, 0.0])) @ frame.T_world_rig_gt
-    registration = slam.register_station(1, frame, prior=prior)
+    frames = _first_frames(_station(SECOND_STATION))
+    frames[0] = dataclasses.replace(frames[0], images={name: image for name, image in frames[0].images.items()
+                                                       if name != "up"})
+    prior = make_transform(np.eye(3), np.array([0.5, 0.0, 0.0])) @ frames[1].T_world_rig_gt
+    registration = slam.register_station(1, frames, prior=prior)
     assert registration.registered and registration.method == "around the prior"
-    metres, _ = _error(frame.T_world_rig_gt, registration.T_world_rig)
-    assert metres < 0.08 and registration.prior_error_m > 0.4
+    assert registration.index == 1001 and slam.skipped["missing_camera"] == 1
+    metres, _ = _error(frames[1].T_world_rig_gt, registration.T_world_rig)
+    assert metres < 0.01 and registration.prior_error_m > 0.4
 
 
 def test_a_station_the_map_does_not_hold_is_refused(first_station):
     slam = copy.deepcopy(first_station.slam)
-    elsewhere = _first_frame(simulated("workshop", 15.0, "n1", 2, 80, 60, start_s=100.0))
+    elsewhere = _first_frames(simulated("workshop", 15.0, "n1", 9, 80, 60, start_s=100.0))
     registration = slam.register_station(1, elsewhere)
     assert not registration.registered and registration.T_world_rig is None
     assert registration.reason, registration.summary()
     assert not slam.loop_server.proposer.station_starts          # nothing changed for the run
+
+
+def test_a_loop_edge_across_stations_is_measured_against_the_images_that_see_the_same_surfaces(first_station):
+    from gs_core.image_time import depth_in_color_view
+    from gs_core.loop.closure import LoopProposer
+    from gs_core.loop.detection import LoopCandidate
+    from gs_core.views import frame_views
+    slam = first_station.slam
+    frame = _first_frames(_station(SECOND_STATION), count=1)[0]
+    views = frame_views(slam.rig, depth_in_color_view(slam.rig, frame), slam.device, slam.config.densify.max_depth)
+    poses = dict(slam.poses)
+    poses[frame.index] = make_transform(np.eye(3), np.array([0.01, -0.006, 0.0])) @ frame.T_world_rig_gt
+    candidate = LoopCandidate(frame.index, poses[frame.index], frame.motor_angle, 1.0, 1000, 100, 0.9, 0, views)
+    proposer = LoopProposer(slam.rig, slam.config)
+    errors = {}
+    for name, starts in {"within a station": set(), "across stations": {frame.index}}.items():
+        proposer.station_starts = starts
+        edge = proposer.loop_edge(candidate, poses, slam.map, slam.loop_server.edge_references)
+        assert edge is not None and edge.j == frame.index and edge.i < 25
+        errors[name] = _error(frame.T_world_rig_gt, poses[edge.i] @ edge.T_ij)[0]
+    # The frame nearest in rotation, a metre away, looks elsewhere; the best-seeing images do
+    # not. Measured at 80x60 from 1.2 cm off: 0.34 cm against 0.16 cm.
+    assert errors["across stations"] < 0.003 and errors["across stations"] < 0.7 * errors["within a station"], errors
 
 
 def test_a_stations_panorama_matches_the_frames_it_was_built_from(first_station):

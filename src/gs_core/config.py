@@ -405,15 +405,23 @@ class ExposureConfig:
 
 @dataclass
 class StationConfig:
-    # A survey's next station: its first frame placed in the map by a global search over
+    # A survey's next station: its first frames placed in the map by a global search over
     # turn angle and translation, refined by geometric alignment to the map's render, and
     # accepted only where the map explains enough of it, unambiguously (gs_core.stations).
     voxel_m: float = setting(0.1, "the global search's voxel (and tolerance), metres", (0.01, 10))
     yaw_step_deg: float = setting(4.0, "the global search's turn-angle step, degrees", (0.1, 90))
     search_points: int = setting(4000, "depth points of the first frame the search places", (200, 10_000_000))
     peaks_per_angle: int = setting(2, "best translations kept per turn angle", (1, 1000))
+    register_span_deg: float = setting(120.0,
+        "a station is registered by its frames over this much of its first turn, degrees (0: the first alone)",
+        (0, 360))
+    register_frames: int = setting(3, "... of which this many, evenly spread, are aligned together", (1, 100))
     refined_candidates: int = setting(8, "distinct poses refined and verified", (1, 1000))
     refine_rounds: int = setting(3, "render-and-align rounds per refined pose", (1, 100))
+    frame_references: int = setting(2,
+        "the best pose is aligned last to this many earlier camera images per view (0: to renders alone)",
+        (0, 100))
+    frame_rounds: int = setting(2, "... in this many rounds, the images chosen again each round", (1, 100))
     agreement_tolerance: float = setting(0.03,
         "a depth pixel agrees with the map's render within this fraction of its depth", (0, 1))
     min_overlap: float = setting(0.3,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +23,7 @@ from .loop import LoopClosureResult, LoopDetector
 from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, pick_device
 from .refinement import RefineBudget, RefineReport
 from .rig import Rig
-from .stations import Registration, StationRegistrar
+from .stations import Registration, StationRegistrar, station_views
 from .threads import CoreShare, apply_threads
 from .tracking import TrackingResult
 from .views import frame_views
@@ -110,21 +111,60 @@ class RigSlam:
         return FrameResult(frame.index, frame.timestamp, self.poses[frame.index], tracked.tracking, added, kind,
                            losses, seconds, loop)
 
-    def register_station(self, station: int, frame: RigFrameData, prior: np.ndarray | None = None) -> Registration:
-        """Place the first frame of another station in the map (gs_core.stations). Registered,
-        tracking starts over from that pose (its references, motion and encoder anchor are the
-        new station's) into the same map. FrameRejected if the frame is unusable."""
-        self.frontend.validate(frame)
-        views = frame_views(self.rig, depth_in_color_view(self.rig, frame), self.device,
-                            self.config.densify.max_depth, list(self.rig.camera_names))
+    def register_station(self, station: int, frames: Sequence[RigFrameData],
+                         prior: np.ndarray | None = None) -> Registration:
+        """Place another station in the map by its first frames (gs_core.stations): the first
+        usable one and, turned from it by the encoder, up to `stations.register_frames` in
+        all spread over the rest. Registered, tracking starts over from the first usable
+        frame's pose (its references, motion and encoder anchor are the new station's) into
+        the same map. Unusable frames are counted as skipped."""
+        usable = []
+        for frame in frames:
+            try:
+                self.frontend.validate(frame)
+            except FrameRejected as exc:
+                self.skipped[exc.reason] += 1
+                log.warning("station %d: frame %d cannot be registered: %s", station, frame.index, exc)
+                continue
+            usable.append(frame)
+        if not usable:
+            return Registration(station, False, "", reason=f"none of its first {len(frames)} frames is usable")
+        chosen = self._registration_frames(usable)
+        joined = station_views([(T_rig0_rig, frame_views(self.rig, depth_in_color_view(self.rig, frame), self.device,
+                                                         self.config.densify.max_depth, list(self.rig.camera_names)))
+                                for frame, T_rig0_rig in chosen])
         with self.core_share.working():
-            registration = self.registrar.register(station, self.builder.map, views, self.poses[min(self.poses)],
-                                                   prior)
+            registration = self.registrar.register(station, self.builder.map, joined, self.poses[min(self.poses)],
+                                                   prior, self._earlier_frames())
+        first = usable[0]
+        registration.index, registration.frames = first.index, len(chosen)
         if registration.registered:
             self.frontend = FrameTracker(self.rig, self.config, self.device)
-            self.builder.start_station(frame.index, registration.T_world_rig, frame.motor_angle)
-            self.loop_server.proposer.station_starts.add(frame.index)
+            self.builder.start_station(first.index, registration.T_world_rig, first.motor_angle)
+            self.loop_server.proposer.station_starts.add(first.index)
         return registration
+
+    def _earlier_frames(self) -> list[tuple[np.ndarray, dict]]:
+        """The stored keyframes (the earlier stations' so far) at their current poses."""
+        if not self.config.stations.frame_references:
+            return []
+        names = list(self.rig.camera_names)
+        return [(self.poses[stored.index], frame_views(self.rig, depth_in_color_view(self.rig, stored.frame),
+                                                       self.device, self.config.densify.max_depth, names))
+                for stored in self.keyframes.keyframes if stored.index in self.poses]
+
+    def _registration_frames(self, usable: list[RigFrameData]) -> list[tuple[RigFrameData, np.ndarray]]:
+        """(frame, T_rig0_rig): the first frame and, with encoder readings, the rest evenly
+        spread over them, each turned from the first as the encoder says (its scale as
+        estimated so far)."""
+        first = usable[0]
+        turned = [frame for frame in usable if np.isfinite(frame.motor_angle)] if np.isfinite(first.motor_angle) else []
+        count = min(self.config.stations.register_frames, len(turned))
+        if count <= 1:
+            return [(first, np.eye(4))]
+        picks = sorted(set(np.linspace(0, len(turned) - 1, count).round().astype(int).tolist()))
+        encoder = self.frontend.predictor
+        return [(turned[k], encoder.encoder_step(first.motor_angle, turned[k].motor_angle)) for k in picks]
 
     def finish(self) -> LoopClosureResult | None:
         """At the end of a sequence: close the loop a run of candidates was still building."""

@@ -1,28 +1,39 @@
-"""Registering a new station's first frame against the map the earlier stations built.
+"""Registering a new station's first frames against the map the earlier stations built.
 
 A survey carries the rig from station to station; its next turn starts somewhere else, and
 without odometry nothing says where. The rig's motor axis stays vertical on a level base, so
-the unknown is a translation and a turn about that axis (4 degrees of freedom):
+the unknown is a translation and a turn about that axis (4 degrees of freedom).
+
+The station's first frames, over the first `stations.register_span_deg` of its turn, are
+registered as one: the encoder says how each is turned from the first (about the station's
+own axis), so they are the cameras of one wider rig whose pose is the first frame's
+(station_views). One frame facing a plain wall leaves the pose free along it (measured: 13 cm
+off on room3's second station); a third of a turn sees the walls that pin it.
 
 1. Global search. The map's Gaussian centres fill a voxel grid (dilated by a voxel, the
-   search's tolerance). For each turn angle on a grid, the frame's back-projected depth
+   search's tolerance). For each turn angle on a grid, the frames' back-projected depth
    is voxelised the same way and cross-correlated with the map's grid by FFT: one product
    scores every translation at once, as the fraction of the frame's points that land in
    occupied space. A prior (base odometry) only narrows the search, so a prior half a metre
    off is corrected, not accepted.
-2. Refinement. The best few distinct poses are rendered from the map (all cameras) and the
-   frame is aligned to those renders by the geometric tracker (point-to-plane, the same as
-   frame-to-frame tracking), re-rendered and aligned again. (Aligning the frame to the
-   map's Gaussian centres instead, point to plane, was tried: the centres lie about half a
-   radius behind the surfaces they render, and corrected for that it was no better: 1.0-1.5
-   cm from the truth at 160x120 against 0.2-3.0 cm.)
-3. Verification. At each refined pose, the share of the frame's depth pixels that the map's
+2. Refinement. The best few distinct poses are rendered from the map (all cameras of all the
+   frames) and the frames are aligned to those renders by the geometric tracker
+   (point-to-plane, the same as frame-to-frame tracking), re-rendered and aligned again.
+   (Aligning the frame to the map's Gaussian centres instead, point to plane, was tried:
+   the centres lie about half a radius behind the surfaces they render, and corrected for
+   that it was no better: 1.0-1.5 cm from the truth at 160x120 against 0.2-3.0 cm.)
+3. Verification. At each refined pose, the share of the frames' depth pixels that the map's
    render agrees with is its overlap. The best is accepted when its overlap reaches
-   `stations.min_overlap` and no distinct pose explains the frame nearly as well (an
+   `stations.min_overlap` and no distinct pose explains the frames nearly as well (an
    ambiguous place is refused, never guessed).
+4. Alignment to the earlier stations' own depth. A render from a new viewpoint is blunt, so
+   the accepted pose is aligned last to the earlier stations' keyframes, each view to the
+   earlier camera images that see most of it (real depth against real depth, as
+   frame-to-frame tracking), and then the first frame alone from there.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -38,11 +49,13 @@ from .rig import Rig
 from .views import View
 
 MIN_FRAME_POINTS = 200
+# An earlier image that sees less of a view than this is no reference for it.
+MIN_REFERENCE_SHARE = 0.1
 
 
 @dataclass
 class Registration:
-    """How a station's first frame was placed in the map, or why it was not."""
+    """How a station's first frames were placed in the map, or why they were not."""
     station: int
     registered: bool
     method: str                          # "first station", "global search", "around the prior"
@@ -54,9 +67,12 @@ class Registration:
     seconds: float = 0.0
     reason: str = ""
     prior_error_m: float | None = None   # how far the prior was from the registered pose
+    index: int | None = None             # the frame T_world_rig places: the first usable one
+    frames: int = 1                      # frames registered together
 
     def summary(self) -> dict:
         return {"station": self.station, "registered": self.registered, "method": self.method,
+                "registered_frames": self.frames,
                 "overlap": round(self.overlap, 4), "runner_up_overlap": round(self.runner_up, 4),
                 "residual_mm": None if not math.isfinite(self.residual_m) else round(1000 * self.residual_m, 2),
                 "candidates": self.candidates, "seconds": round(self.seconds, 2), "reason": self.reason,
@@ -70,6 +86,19 @@ class _Candidate:
     T: np.ndarray
     overlap: float = 0.0
     residual_m: float = float("nan")
+
+
+def station_views(frames: list[tuple[np.ndarray, dict[str, View]]]) -> dict[str, View]:
+    """Frames of one station as one rig's views, posed by the first frame: (T_rig0_rig, views)
+    per frame, and its camera c becomes camera "c@k" (k its place in the list), mounted at
+    T_rig0_rig @ T_base_cam."""
+    joined = {}
+    for k, (T_rig0_rig, views) in enumerate(frames):
+        for name, view in views.items():
+            camera = dataclasses.replace(view.camera, name=f"{name}@{k}",
+                                         T_base_cam=T_rig0_rig @ view.camera.T_base_cam)
+            joined[camera.name] = View(camera, view.color, view.depth)
+    return joined
 
 
 def frame_points(views: dict[str, View], count: int, max_depth: float) -> np.ndarray:
@@ -119,7 +148,7 @@ def _shift(k: np.ndarray, grid_shape: tuple, size: tuple) -> np.ndarray:
 
 
 class StationRegistrar:
-    """Places a station's first frame in the map (see the module's description)."""
+    """Places a station's first frames in the map (see the module's description)."""
 
     def __init__(self, rig: Rig, config: StationConfig, tracking: TrackingConfig, backend: str = "auto",
                  max_depth: float = 1e9):
@@ -128,19 +157,21 @@ class StationRegistrar:
         self.tracking = tracking
         self.backend = backend
         self.max_depth = max_depth
-        self.tracker = GeometricTracker(rig, tracking)
 
     def register(self, station: int, gmap, views: dict[str, View], T_level: np.ndarray,
-                 prior: np.ndarray | None = None) -> Registration:
-        """T_level: any pose of an earlier station (its rotation is the level orientation the
-        turn angle is measured from; the motor axis is taken as vertical at every station)."""
+                 prior: np.ndarray | None = None,
+                 earlier: list[tuple[np.ndarray, dict[str, View]]] | None = None) -> Registration:
+        """views: one frame's, or several frames' as station_views joins them. T_level: any
+        pose of an earlier station (its rotation is the level orientation the turn angle is
+        measured from; the motor axis is taken as vertical at every station). earlier: frames
+        of the earlier stations (T_world_rig, views), which the best pose is aligned to last."""
         c = self.config
         started = time.perf_counter()
         method = "global search" if prior is None else "around the prior"
         points = frame_points(views, c.search_points, self.max_depth)
         if len(points) < MIN_FRAME_POINTS or len(gmap) == 0:
             return Registration(station, False, method, seconds=time.perf_counter() - started,
-                                reason=f"{len(points)} depth points in the first frame, {len(gmap)} Gaussians "
+                                reason=f"{len(points)} depth points in the first frames, {len(gmap)} Gaussians "
                                        "in the map: nothing to register")
         with torch.no_grad():
             visible = torch.sigmoid(gmap.opacity_logits.detach()).cpu() > 0.5
@@ -150,13 +181,21 @@ class StationRegistrar:
         refined = [self._refine(candidate, gmap, views) for candidate in candidates]
         refined.sort(key=lambda cand: cand.overlap, reverse=True)
         best = refined[0]
+        if earlier and c.frame_references:
+            best.T = align_to_frames(best.T, views, earlier, c, self.tracking)
+            # The encoder turns the other frames about the axis, blind to its wobble (n1: 0.1-0.3
+            # degrees); the first frame alone, from there, is placed with its own.
+            first = {name: view for name, view in views.items() if name.endswith("@0")}
+            if len(first) < len(views):
+                best.T = align_to_frames(best.T, first, earlier, c, self.tracking)
+            best.overlap, best.residual_m = self._agreement(gmap, views, best.T)
         runner_up = max((cand.overlap for cand in refined[1:] if _distinct(cand.T, best.T, c)), default=0.0)
         registration = Registration(station, False, method, best.T, best.overlap, runner_up, best.residual_m,
                                     scored, time.perf_counter() - started)
         if prior is not None:
             registration.prior_error_m = float(np.linalg.norm(prior[:3, 3] - best.T[:3, 3]))
         if best.overlap < c.min_overlap:
-            registration.reason = (f"the map explains {100 * best.overlap:.0f} % of the first frame's depth at best "
+            registration.reason = (f"the map explains {100 * best.overlap:.0f} % of the first frames' depth at best "
                                    f"(stations.min_overlap {100 * c.min_overlap:.0f} %)")
         elif runner_up >= c.max_ambiguity * best.overlap:
             registration.reason = (f"ambiguous: another pose explains {100 * runner_up:.0f} % against "
@@ -223,14 +262,15 @@ class StationRegistrar:
         """Aligned to the map's renders by the geometric tracker, re-rendered and aligned again.
         From a viewpoint the map was built from this is good to 2 mm at 80x60; from a new one
         a render is blunter (holes where no earlier station looked, blobs seen from the side)
-        and the pose is good to a few centimetres, which the station's first loop with the
-        earlier ones corrects (the pose graph's station edge)."""
+        and the pose is good to about a centimetre: enough to rank the candidates, and for
+        the alignment to the earlier frames (align_to_frames) to start from."""
         current = RigDepthFrame(-1, candidate.T, views, self.tracking)
+        tracker = views_tracker(views, self.tracking)
         T = candidate.T
         for _ in range(self.config.refine_rounds):
             reference = RigDepthFrame(-2, T, self._rendered_views(gmap, views, T), self.tracking)
             try:
-                T = self.tracker.track(current, [reference], T).T_world_rig
+                T = tracker.track(current, [reference], T).T_world_rig
             except np.linalg.LinAlgError:     # no overlap to speak of at this pose
                 break
         candidate.T = T
@@ -263,6 +303,89 @@ class StationRegistrar:
         if valid_total == 0 or differences.numel() == 0:
             return 0.0, float("nan")
         return differences.numel() / valid_total, float(differences.median())
+
+
+def views_tracker(views: dict[str, View], tracking: TrackingConfig) -> GeometricTracker:
+    """A geometric tracker of the views' cameras as one rig, every view aligned (whichever
+    cameras frame-to-frame tracking is set to use)."""
+    return GeometricTracker(Rig(tuple(view.camera for view in views.values())),
+                            dataclasses.replace(tracking, cameras=[]))
+
+
+def align_to_frames(T: np.ndarray, views: dict[str, View], earlier: list[tuple[np.ndarray, dict[str, View]]],
+                    config: StationConfig, tracking: TrackingConfig) -> np.ndarray:
+    """The views' pose aligned to earlier frames' own depth at their poses (T_world_rig,
+    views), as frame-to-frame tracking aligns, from T. Each view is paired with the
+    `stations.frame_references` earlier camera images that see most of its depth, chosen
+    again in each of `stations.frame_rounds` rounds. Across stations a render from a new
+    viewpoint is blunt (measured: 0.7-0.8 cm off after the render rounds, three frames of
+    room3's stations) and the earlier frame nearest in rotation looks elsewhere from a metre
+    away; the images that see the same surfaces are neither."""
+    tracker = views_tracker(views, tracking)
+    for _ in range(config.frame_rounds):
+        references = _frame_references(T, views, earlier, config, tracking)
+        if not references:
+            break
+        try:
+            T = tracker.track(RigDepthFrame(-1, T, views, tracking), references, T).T_world_rig
+        except np.linalg.LinAlgError:
+            break
+    return T
+
+
+def _frame_references(T: np.ndarray, views: dict[str, View], earlier: list[tuple[np.ndarray, dict[str, View]]],
+                      config: StationConfig, tracking: TrackingConfig) -> list[RigDepthFrame]:
+    """References posed at T whose camera c is the earlier camera image that sees view c
+    best (the j-th best in the j-th reference; an empty image where there is none)."""
+    images = [(T_world_rig @ view.camera.T_base_cam, view) for T_world_rig, frame in earlier
+              for view in frame.values()]
+    count = config.frame_references
+    paired: dict[str, list[tuple[np.ndarray, View]]] = {}
+    for name, view in views.items():
+        points = _world_points(view, T @ view.camera.T_base_cam, stride=8)
+        shares = [_seen_share(points, T_world_cam, image, config.agreement_tolerance) for T_world_cam, image in images]
+        order = np.argsort(shares)[::-1][:count]
+        paired[name] = [images[i] for i in order if shares[i] >= MIN_REFERENCE_SHARE]
+    references = []
+    T_rig_world = invert(T)
+    for j in range(count):
+        if not any(len(pairs) > j for pairs in paired.values()):
+            break
+        reference = {}
+        for name, view in views.items():
+            if len(paired[name]) > j:
+                T_world_cam, image = paired[name][j]
+                camera = dataclasses.replace(image.camera, name=name, T_base_cam=T_rig_world @ T_world_cam)
+                reference[name] = View(camera, image.color, image.depth)
+            else:
+                reference[name] = View(view.camera, view.color, torch.zeros_like(view.depth))
+        references.append(RigDepthFrame(-3 - j, T, reference, tracking))
+    return references
+
+
+def _world_points(view: View, T_world_cam: np.ndarray, stride: int) -> np.ndarray:
+    depth = view.depth.detach().cpu().numpy()[::stride, ::stride]
+    v, u = np.nonzero(depth > 0)
+    local = back_project(view.camera, u * stride, v * stride, depth[v, u].astype(np.float64))
+    return local @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+
+
+def _seen_share(points: np.ndarray, T_world_cam: np.ndarray, image: View, tolerance: float) -> float:
+    """Share of the world points that the image sees where its own depth puts them (within
+    `tolerance` of the depth): not behind a wall, not out of its view."""
+    if len(points) == 0:
+        return 0.0
+    cam = image.camera
+    T_cam_world = invert(T_world_cam)
+    local = points @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    z = local[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(cam.fx * local[:, 0] / z + cam.cx)
+        v = np.round(cam.fy * local[:, 1] / z + cam.cy)
+    inside = (z > 0.05) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    depth = image.depth.detach().cpu().numpy()
+    seen = depth[v[inside].astype(int), u[inside].astype(int)]
+    return float(((seen > 0) & (np.abs(seen - z[inside]) <= tolerance * z[inside])).sum() / len(points))
 
 
 def _turn_about(axis: np.ndarray, R: np.ndarray) -> float:

@@ -1,7 +1,7 @@
 """`rigsplat run SEQ1 SEQ2 ...`: a survey's stations, one turn each, in one map.
 
 The first station is run as a single sequence is. Each later station's frames are numbered on
-from the last one's, its first frame is registered against the map (gs_core.stations), and
+from the last one's, its first frames are registered against the map (gs_core.stations), and
 its turn is tracked and mapped into the same map from there: densification adds Gaussians
 only where the map is thin, so the overlap with earlier stations costs little. Loop
 detection splits history from novel Gaussians by anchor age, so an earlier station's
@@ -22,6 +22,7 @@ Writes what `rigsplat run` writes, over all stations, and:
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import logging
 from pathlib import Path
@@ -34,7 +35,6 @@ from .dataset import write_trajectory
 from .durable import atomic_write_text
 from .frames import RigFrameData
 from .panorama import panorama_psnr, render_panorama, station_centre, write_panorama
-from .pipeline import FrameRejected
 from .report import to_json_value, write_metrics_json
 from .runner import SequenceRun, _progress_bar, run_sequence
 from .sources import FrameSource
@@ -64,37 +64,34 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
     for k, source in enumerate(sources):
         frames = _numbered(source.frames(), first_index)
         bar = _progress_bar(source.length, f"station {k}: {source.description}", progress)
-        registration, indices, first_stamp = None, [], None
-        for frame in frames:
-            if first_stamp is None:
-                first_stamp = frame.timestamp
-                if first_stamp <= last_stamp:
-                    raise StationsError(f"station {k} ({source.description}) starts at {first_stamp:.3f} s, before "
-                                        f"station {k - 1} ended ({last_stamp:.3f} s): a survey's turns follow "
-                                        "each other (simulated stations: rigsplat sim --start-s)")
-            if k and registration is None:
-                registration = _register(run, k, frame)
-                if registration is None:           # this frame is unusable: the next one is tried
-                    bar.update(1)
-                    continue
-                log.info("station %d: %s", k, _describe(registration))
-                if not registration.registered:
-                    break
+        registration, indices = None, []
+        head = _first_turn(frames, config.stations.register_span_deg if k else 0.0)
+        if head and head[0].timestamp <= last_stamp:
+            raise StationsError(f"station {k} ({source.description}) starts at {head[0].timestamp:.3f} s, before "
+                                f"station {k - 1} ended ({last_stamp:.3f} s): a survey's turns follow "
+                                "each other (simulated stations: rigsplat sim --start-s)")
+        if k:
+            registration = run.slam.register_station(k, head)
+            log.info("station %d: %s", k, _describe(registration))
+            if registration.registered:
                 run.start_pose = registration.T_world_rig
-            if run.step(frame) is not None:
-                indices.append(frame.index)
-                last_stamp = max(last_stamp, frame.timestamp)
-            bar.update(1)
+        if registration is None or registration.registered:
+            for frame in itertools.chain(head, frames):
+                # Frames before the first usable one were counted as skipped by the registration.
+                if registration is None or frame.index >= registration.index:
+                    if run.step(frame) is not None:
+                        indices.append(frame.index)
+                        last_stamp = max(last_stamp, frame.timestamp)
+                bar.update(1)
         bar.close()
         if k == 0:
             registration = Registration(0, True, "first station", run.slam.poses[min(run.slam.poses)]
                                         if run.slam.poses else None, overlap=1.0)
-        entry = {**(registration.summary() if registration else
-                    {"station": k, "registered": False, "reason": "no usable frame"}),
+        entry = {**registration.summary(),
                  "sequence": source.description, "frames": len(indices),
                  "first_index": indices[0] if indices else None, "gaussians_after": len(run.slam.map)}
         if registration is not None and registration.registered:
-            first_index = max(run.slam.poses) + 1
+            first_index = max(run.slam.poses, default=first_index - 1) + 1
         else:
             entry["fragment"] = str(Path("fragments") / f"station_{k}")
             fragment = run_sequence(source, out_dir / entry["fragment"], config, progress, eval_stride,
@@ -114,19 +111,25 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
     return metrics
 
 
-def _register(run: SequenceRun, station: int, frame: RigFrameData) -> Registration | None:
-    try:
-        return run.slam.register_station(station, frame)
-    except FrameRejected as exc:
-        run.slam.skipped[exc.reason] += 1
-        log.warning("station %d: frame %d cannot be registered: %s", station, frame.index, exc)
-        return None
+def _first_turn(frames: Iterator[RigFrameData], span_deg: float) -> list[RigFrameData]:
+    """The frames from the first on until the encoder has turned `span_deg` from the first
+    reading (all of them when it never does)."""
+    head: list[RigFrameData] = []
+    start = None
+    for frame in frames:
+        head.append(frame)
+        if start is None and np.isfinite(frame.motor_angle):
+            start = frame.motor_angle
+        if start is not None and abs(frame.motor_angle - start) >= np.radians(span_deg):
+            break
+    return head
 
 
 def _describe(registration: Registration) -> str:
     if registration.registered:
         return (f"registered by {registration.method} in {registration.seconds:.1f} s: the map agrees with "
-                f"{100 * registration.overlap:.0f} % of its first frame's depth (next best pose "
+                f"{100 * registration.overlap:.0f} % of the depth of its first {registration.frames} frames "
+                f"(next best pose "
                 f"{100 * registration.runner_up:.0f} %), median residual {1000 * registration.residual_m:.1f} mm")
     return f"not registered ({registration.reason}); mapped as a fragment of its own"
 

@@ -40,6 +40,7 @@ from ..keyframes import KeyframeDatabase, StoredFrame
 from ..mapping import observation_splats
 from ..raster import Gaussians, render, se3_exp
 from ..rig import Rig
+from ..stations import align_to_frames
 from ..tracking import RigTracker, tracking_loss
 from ..views import View, downsample, frame_views
 from .detection import LoopCandidate
@@ -91,8 +92,12 @@ class _LoopStage:
         station it is in, never those before it. Each was closed on its own turn already,
         and a loop edge across stations, measured over a metre or more, is the least sure
         edge of the graph: let it bend the first station and the whole survey pays."""
-        start = max((s for s in self.station_starts if s <= frame), default=None)
+        start = self.station_start(frame)
         return {} if start is None else {i: T for i, T in poses.items() if i < start}
+
+    def station_start(self, frame: int) -> int | None:
+        """The first frame of the later station `frame` belongs to (None: the first station)."""
+        return max((s for s in self.station_starts if s <= frame), default=None)
 
     def _splats(self, views: dict[str, View], device: torch.device) -> Gaussians | None:
         if self.config.tracking.target != "splatted":
@@ -156,8 +161,18 @@ class LoopProposer(_LoopStage):
             partner = references.nearest_older(poses, j, c.tau_t) if references is not None else None
             if partner is None or not set(partner.views) >= set(self.edge_aligner.camera_names):
                 return None
-            current = RigDepthFrame(j, poses[j], candidate.views, self.config.tracking)
-            T_j = self.edge_aligner.track(current, [partner], poses[j]).T_world_rig
+            start = self.station_start(j)
+            if start is not None and partner.index < start:
+                # Across stations, as a station is registered: to the earlier stations' images
+                # that see the same surfaces (the partner, nearest in rotation, looks elsewhere
+                # from a metre away; measured on room3, such edges moved a station registered
+                # to 0.01 cm by 0.1-0.5 cm a loop).
+                earlier = [(poses[k.index], k.views) for k in references.keyframes
+                           if k.index < start and k.index in poses]
+                T_j = align_to_frames(poses[j], candidate.views, earlier, self.config.stations, self.config.tracking)
+            else:
+                current = RigDepthFrame(j, poses[j], candidate.views, self.config.tracking)
+                T_j = self.edge_aligner.track(current, [partner], poses[j]).T_world_rig
             return Edge(partner.index, j, invert(poses[partner.index]) @ T_j, "loop")
         if candidate.partner not in poses:
             return None
