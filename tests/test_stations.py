@@ -184,9 +184,9 @@ def test_two_stations_run_into_one_map_with_a_loop_across_them(tmp_path, capsys)
     assert metrics["frames_processed"] == 50
     across = [loop for loop in metrics["loops"] if loop["accepted"] and loop["partner"] < 25 <= loop["frame"]]
     assert across, metrics["loops"]
-    # Measured: the second station 0.47 cm (its registration alone: 5.7), the survey 0.38 cm;
+    # Measured: the second station 0.38 cm (its registration alone: 0.14), the survey 0.32 cm;
     # the second station grew the map by nothing net (the room was mapped from the first).
-    assert stations[1]["mid_unaligned_rmse_cm"] < 1.5, stations
+    assert stations[1]["mid_unaligned_rmse_cm"] < 1.0, stations
     assert metrics["trajectory"]["mid_unaligned"]["rmse_m"] < 0.01
     assert stations[1]["gaussians_after"] < 1.3 * stations[0]["gaussians_after"]
     for station in stations:                          # a panorama from each station's centre

@@ -434,9 +434,9 @@ class StationConfig:
         "the search keeps the rig within this height of the first station's (one floor; large: any)", (0, 1000))
     prior_radius_m: float = setting(1.0, "with a prior (base odometry): search this far around it", (0, 1000))
     prior_yaw_window_deg: float = setting(30.0, "with a prior: search this many degrees either side of it", (0, 180))
-    # The pose graph's edge into a station's first frame: registration against renders of the
-    # map is good to a few centimetres, and the loops the station closes with the earlier
-    # ones move it the rest of the way.
+    # The pose graph's edge into a station's first frame: loose, so that the loops the station
+    # closes with the earlier ones (measured like the registration's last step) place it.
+    # Registration alone was 0.01-0.3 cm off on bench-stations' surveys (docs/method.md).
     sigma_translation_m: float = setting(0.05, "pose graph: sigma of a registration, translation (m)", (1e-9, 100))
     sigma_rotation_deg: float = setting(1.0, "pose graph: sigma of a registration, rotation (degrees)", (1e-9, 180))
     panorama_height: int = setting(512,
