@@ -186,7 +186,7 @@ class StationRegistrar:
             # The encoder turns the other frames about the axis, blind to its wobble (n1: 0.1-0.3
             # degrees); the first frame alone, from there, is placed with its own.
             first = {name: view for name, view in views.items() if name.endswith("@0")}
-            if len(first) < len(views):
+            if first and len(first) < len(views):
                 best.T = align_to_frames(best.T, first, earlier, c, self.tracking)
             best.overlap, best.residual_m = self._agreement(gmap, views, best.T)
         runner_up = max((cand.overlap for cand in refined[1:] if _distinct(cand.T, best.T, c)), default=0.0)
