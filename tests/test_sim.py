@@ -624,3 +624,96 @@ def test_dataset_and_bag_carry_the_encoder_reading_and_the_ground_truth(tmp_path
     for frame, truth in zip(frames, expected):
         assert frame.motor_angle == pytest.approx(truth.motor_angle, abs=1e-8)
         np.testing.assert_allclose(frame.T_world_rig_gt, truth.T_world_rig_gt, atol=1e-6)
+
+
+def _looking_east(x: float, y: float, z: float = 1.3) -> np.ndarray:
+    """T_world_cam of a camera at (x, y, z) facing +x, level (image right is -y, down is -z)."""
+    return make_transform(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), [x, y, z])
+
+
+def test_the_suite_is_two_rooms_that_see_each_other_through_a_doorway():
+    with RigSimulator(SimConfig(scene="suite", width=80, height=60, frames=1)) as sim:
+        cam = sim.rig.camera("mid")
+        through = sim.render(cam, _looking_east(4.0, 2.2)).depth
+        beside = sim.render(cam, _looking_east(4.0, 0.8)).depth
+    # Through the opening (y 1.4-3.0) to the office's far wall at x 10.3; beside it, the
+    # wall the rooms share at x 5.0.
+    assert through[30, 40] == pytest.approx(10.3 - 4.0 - 0.02, abs=0.03)      # a whiteboard hangs there
+    assert beside[30, 40] == pytest.approx(1.0, abs=0.01)
+    extent = np.ptp(SCENES["suite"]().vertices[:, :3], axis=0)
+    assert extent[0] == pytest.approx(10.3) and extent[1] == pytest.approx(4.0)
+
+
+def _station_odometry(station, route, drift):
+    with RigSimulator(SimConfig(scene="suite", width=DRIFT_W, height=DRIFT_H, frames=1, station=station,
+                                route=route, odometry_drift=drift)) as sim:
+        return sim.T_world_base, sim.T_odom_base
+
+
+def test_base_odometry_drifts_by_its_share_of_each_leg_and_extends_its_earlier_readings():
+    route = ((0.0, 0.0, 0.0), (1.2, -0.45, 60.0))
+    here = (2.25, -0.25, 75.0)
+    start, at_start = _station_odometry(route[0], (), 0.03)
+    np.testing.assert_array_equal(at_start, np.eye(4))            # odom starts where the base first stood
+    second, second_reading = _station_odometry(route[1], route[:1], 0.03)
+    third, third_reading = _station_odometry(here, route, 0.03)
+    _, exact = _station_odometry(here, route, 0.0)
+    np.testing.assert_allclose(exact, invert(start) @ third, atol=1e-12)
+    axis = default_rig(DRIFT_W, DRIFT_H).axis_direction
+    legs = [(invert(start) @ second, second_reading), (invert(second) @ third, invert(second_reading) @ third_reading)]
+    for true_leg, measured_leg in legs:
+        length = np.linalg.norm(true_leg[:3, 3])
+        shift = measured_leg[:3, 3] - true_leg[:3, 3]
+        assert np.linalg.norm(shift) == pytest.approx(0.03 * length, rel=1e-9)
+        assert abs(shift @ axis) < 1e-12, "the base drives over the floor"
+        turn = measured_leg[:3, :3] @ true_leg[:3, :3].T
+        assert rotation_angle_deg(turn[None])[0] == pytest.approx(math.degrees(0.03 * length), rel=1e-6)
+    _, none = _station_odometry(here, route, None)
+    assert none is None
+    with pytest.raises(ValueError, match="odometry_drift"):
+        SimConfig(odometry_drift=1.5)
+    with pytest.raises(ValueError, match="station"):
+        SimConfig(route=((0.0, 0.0),))
+
+
+def test_a_dataset_carries_the_base_odometry(tmp_path):
+    from gs_core.config import ExposureConfig
+    from gs_core.sources import dataset_source
+    from gs_core.vignetting import calibrated_source
+    from rigsplat.cli import main
+    out = tmp_path / "seq"
+    assert main(["sim", "--scene", "suite", "--deg", "30", "--frames", "3", "--size", f"{DRIFT_W}x{DRIFT_H}",
+                 "--station", "2.25,-0.25,75", "--route", "0,0,0", "1.2,-0.45,60", "--odometry-drift", "0.03",
+                 "--out", str(out)]) == 0
+    _, expected = _station_odometry((2.25, -0.25, 75.0), ((0.0, 0.0, 0.0), (1.2, -0.45, 60.0)), 0.03)
+    source = dataset_source(out)
+    np.testing.assert_allclose(source.T_odom_base, expected, atol=1e-8)
+    estimated = calibrated_source(source, ExposureConfig(vignetting="estimate"))
+    np.testing.assert_allclose(estimated.T_odom_base, expected, atol=1e-8)
+    plain = _plain_sequence(tmp_path)
+    assert dataset_source(plain).T_odom_base is None
+    # In a bag it is odom -> rig_mount on /tf, and it comes back from one.
+    from gs_conversions.bagio import bag_source
+    assert main(["bag", "convert", str(out), str(tmp_path / "bag")]) == 0
+    np.testing.assert_allclose(bag_source(tmp_path / "bag").T_odom_base, expected, atol=1e-6)
+    assert main(["bag", "convert", str(tmp_path / "bag"), "--out", str(tmp_path / "again")]) == 0
+    np.testing.assert_allclose(dataset_source(tmp_path / "again").T_odom_base, expected, atol=1e-6)
+    assert main(["bag", "convert", str(plain), str(tmp_path / "plain_bag")]) == 0
+    assert bag_source(tmp_path / "plain_bag").T_odom_base is None
+
+
+def test_the_base_odometry_taken_from_a_bag_is_the_one_at_the_turns_start():
+    from gs_conversions.bagio import _nearer_the_start
+    start = 100
+    # the last not after the start, else the first after it
+    assert _nearer_the_start(90, 80, start) and not _nearer_the_start(80, 90, start)
+    assert _nearer_the_start(95, 120, start) and not _nearer_the_start(120, 95, start)
+    assert _nearer_the_start(110, 130, start) and not _nearer_the_start(130, 110, start)
+    assert _nearer_the_start(130, 110, None)
+
+
+def _plain_sequence(tmp_path):
+    from rigsplat.cli import main
+    out = tmp_path / "plain"
+    assert main(["sim", "--deg", "30", "--frames", "2", "--size", f"{DRIFT_W}x{DRIFT_H}", "--out", str(out)]) == 0
+    return out

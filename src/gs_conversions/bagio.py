@@ -8,6 +8,8 @@ A bag holds what a real rig's drivers publish, under the standard type names, so
     <prefix>/<cam>/color/camera_info    sensor_msgs/msg/CameraInfo
     <prefix>/motor/joint_states         sensor_msgs/msg/JointState (joint "rig_motor", rad)
     /tf_static                          tf2_msgs/msg/TFMessage (rig_base -> cam_<name>)
+    /tf                                 tf2_msgs/msg/TFMessage (odom -> rig_mount: the base odometry
+                                        during the turn, where the sequence has it; a survey's prior)
     <prefix>/calibration                std_msgs/msg/String (the rig.yaml text; once)
     <prefix>/ground_truth               geometry_msgs/msg/PoseStamped (map <- rig_base; simulated data)
 """
@@ -32,8 +34,8 @@ from gs_core.sync import FrameAssembler
 from . import rosmsg
 from .mcap_records import MCAP_MAGIC, seal_chunk_crcs
 from .image_transport import COMPRESSED_IMAGE_TYPE, image_to_numpy
-from .names import (CAMERA_INFO_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, RIG_FRAME, STRING_TYPE, TF_STATIC_TOPIC,
-                    RigTopics, camera_frame)
+from .names import (CAMERA_INFO_TYPE, IMAGE_TYPE, JOINT_STATE_TYPE, MOUNT_FRAME, ODOM_FRAME, RIG_FRAME, STRING_TYPE,
+                    TF_MESSAGE_TYPE, TF_STATIC_TOPIC, TF_TOPIC, RigTopics, camera_frame)
 from .static_tree import lookup_static
 from .topic_map import TopicMap, TopicMapError
 from .undistort import DistortionError, undistorter_for
@@ -93,8 +95,10 @@ def new_writer(path: str | Path, storage: str = "mcap", compress: bool = True) -
 
 
 def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storage: str = "mcap",
-              topics: RigTopics = RigTopics(), encoder_readings: int = 0) -> int:
-    """Write a rig sequence as a bag; returns the number of frames written.
+              topics: RigTopics = RigTopics(), encoder_readings: int = 0,
+              T_odom_mount: np.ndarray | None = None) -> int:
+    """Write a rig sequence as a bag; returns the number of frames written. T_odom_mount: the
+    base odometry's pose of the mount, on /tf at the first frame's stamp.
 
     encoder_readings 0: one JointState per frame, at the frame's stamp (a triggered encoder).
     N > 0: N a frame period, at (j + 0.5) / N of the period after each frame (j < N), none at
@@ -112,6 +116,8 @@ def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storag
         connections = {topic: connect(topic, message.__msgtype__, latched=True) for topic, message in description}
         connections.update({topic: connect(topic, typename)
                             for topic, typename in rosmsg.sensor_topic_types(rig, topics).items()})
+        if T_odom_mount is not None:
+            connections[TF_TOPIC] = connect(TF_TOPIC, TF_MESSAGE_TYPE)
 
         def write(messages, stamp):
             for topic, message in messages:
@@ -127,6 +133,9 @@ def write_bag(path: str | Path, rig: Rig, frames: Iterable[RigFrameData], storag
                     messages = _encoder_between(previous, frame, encoder_readings, topics) + messages
             if count == 0:
                 messages = rosmsg.rig_description(rig, stamp, topics) + messages
+                if T_odom_mount is not None:
+                    messages.append((TF_TOPIC, rosmsg.tf_message([rosmsg.transform_stamped(
+                        T_odom_mount, stamp, ODOM_FRAME, MOUNT_FRAME)])))
             write(messages, stamp)
             previous = frame
             count += 1
@@ -336,6 +345,30 @@ class RigBag:
                                    f"{transform.child_frame_id}: {exc}") from exc
         return tree
 
+    def base_odometry(self) -> np.ndarray | None:
+        """T_odom_mount from /tf (through /tf_static where the odometry names another frame
+        that the mount hangs below, as odom -> base_link -> rig_mount), at the last stamp not
+        after the first image's (the base stands still through a turn); None without it."""
+        first = next(self.raw_messages([self.topic_map.cameras[self.rig.camera_names[0]].color]), None)
+        start = None if first is None else rosmsg.header_ns(self.decode(*first).header)
+        moving: dict[str, tuple[int, tuple[str, np.ndarray]]] = {}
+        for topic, typename, log_ns, data in self.raw_messages([TF_TOPIC]):
+            for transform in self.decode(topic, typename, log_ns, data).transforms:
+                stamp = rosmsg.header_ns(transform.header)
+                held = moving.get(transform.child_frame_id)
+                if held is not None and not _nearer_the_start(stamp, held[0], start):
+                    continue
+                try:
+                    moving[transform.child_frame_id] = (stamp, (transform.header.frame_id,
+                                                                rosmsg.transform_from_msg(transform.transform)))
+                except rosmsg.MessageError as exc:
+                    raise BagError(f"{self.path}: {TF_TOPIC} {transform.header.frame_id} -> "
+                                   f"{transform.child_frame_id}: {exc}") from exc
+        if not moving:
+            return None
+        tree = self._static_transforms() | {child: link for child, (_, link) in moving.items()}
+        return lookup_static(tree, ODOM_FRAME, MOUNT_FRAME)
+
     def _rig_from_camera_topics(self, calibration: Rig | None) -> Rig:
         """Intrinsics from camera_info (the calibration's where the bag has none); extrinsics
         and motor axis from the calibration, else from /tf_static and a vertical axis through
@@ -426,6 +459,16 @@ class RigBag:
         return RigFrameData(index, assembled.stamp_ns * 1e-9, assembled.motor_angle, assembled.images, gt)
 
 
+def _nearer_the_start(stamp: int, held: int, start: int | None) -> bool:
+    """Whether a transform at `stamp` replaces one held at `held`: the last not after the
+    start, else the first after it (the last of all without a start)."""
+    if start is None:
+        return stamp >= held
+    if stamp <= start:
+        return held > start or stamp >= held
+    return held > start and stamp < held
+
+
 def bag_source(path: str | Path, calibration: Rig | None = None, topic_map: TopicMap | None = None) -> FrameSource:
     """A rosbag2 bag of a rig sequence as a frame source."""
     bag = RigBag(path, calibration=calibration, topic_map=topic_map)
@@ -435,4 +478,4 @@ def bag_source(path: str | Path, calibration: Rig | None = None, topic_map: Topi
 
     first = bag.topic_map.cameras[bag.rig.camera_names[0]].color
     count = bag.topic_summary().get(first, (None, None))[1]
-    return FrameSource(bag.rig, frames, count, f"bag {path}")
+    return FrameSource(bag.rig, frames, count, f"bag {path}", bag.base_odometry())

@@ -3,6 +3,8 @@
     <seq>/rig.yaml                      rig calibration (see rig.py)
     <seq>/motor.txt                     timestamp angle_rad         (encoder readings)
     <seq>/groundtruth.txt               timestamp tx ty tz qx qy qz qw   (rig pose, world <- rig; optional)
+    <seq>/odometry.txt                  timestamp tx ty tz qx qy qz qw   (the mount's pose from the base
+                                        odometry during the turn, odom <- base; optional, one line)
     <seq>/<camera>/rgb/<ts>.png         8-bit colour
     <seq>/<camera>/depth/<ts>.png       16-bit depth in units of the camera's depth_scale per metre
     <seq>/<camera>/rgb.txt, depth.txt   timestamp filename         (TUM lists)
@@ -30,6 +32,7 @@ from .rig import MAX_IMAGE_SIDE, MIDDLE_CAMERA, CalibrationError, CameraModel, R
 RIG_FILE = "rig.yaml"
 MOTOR_FILE = "motor.txt"
 GROUNDTRUTH_FILE = "groundtruth.txt"
+ODOMETRY_FILE = "odometry.txt"
 TUM_DEFAULT_K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
 TUM_DEPTH_SCALE = 5000.0
 # A listed image further than this from its frame's stamp is not of that frame.
@@ -137,9 +140,10 @@ def write_depth(path: Path, depth_m: np.ndarray, depth_scale: float) -> None:
 class DatasetWriter:
     """Writes a rig sequence frame by frame; `close()` writes the lists."""
 
-    def __init__(self, root: str | Path, rig: Rig):
+    def __init__(self, root: str | Path, rig: Rig, T_odom_base: np.ndarray | None = None):
         self.root = Path(root)
         self.rig = rig
+        self.T_odom_base = T_odom_base
         self.root.mkdir(parents=True, exist_ok=True)
         rig.save(self.root / RIG_FILE)
         for cam in rig.cameras:
@@ -183,6 +187,8 @@ class DatasetWriter:
         (self.root / MOTOR_FILE).write_text("\n".join(lines) + "\n")
         if self._gt_rig and len(self._gt_rig) == len(self._stamps):
             write_trajectory(self.root / GROUNDTRUTH_FILE, self._stamps, self._gt_rig)
+        if self.T_odom_base is not None and self._stamps:
+            write_trajectory(self.root / ODOMETRY_FILE, self._stamps[:1], [self.T_odom_base])
 
     def __enter__(self) -> "DatasetWriter":
         return self
@@ -249,6 +255,16 @@ class Dataset:
             self.cameras[cam.name] = files
         self.motor_angles = self._read_motor()
         self.ground_truth = self._read_ground_truth()
+        self.T_odom_base = self._read_odometry()
+
+    def _read_odometry(self) -> np.ndarray | None:
+        path = self.root / ODOMETRY_FILE
+        if not path.exists():
+            return None
+        _, poses = read_trajectory(path)
+        if len(poses) != 1:
+            raise DatasetError(f"{path}: {len(poses)} poses; the base stands still during a turn, so it holds one")
+        return poses[0]
 
     def _read_motor(self) -> np.ndarray:
         path = self.root / MOTOR_FILE

@@ -128,7 +128,7 @@ def calibrated_source(source: FrameSource, config: ExposureConfig, reread: bool 
         cameras.append(cam)
     rig = dataclasses.replace(source.rig, cameras=tuple(cameras))
     if reread:
-        return FrameSource(rig, source.frames, source.length, source.description)
+        return dataclasses.replace(source, rig=rig)
 
     def replay():
         yield from first
@@ -143,4 +143,4 @@ def calibrated_source(source: FrameSource, config: ExposureConfig, reread: bool 
             return replay()
         return source.frames()
 
-    return FrameSource(rig, frames_again, source.length, source.description)
+    return dataclasses.replace(source, rig=rig, frames=frames_again)

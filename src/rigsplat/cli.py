@@ -136,7 +136,8 @@ def _floats(text: str) -> tuple[float, ...]:
 # `rigsplat sim` flag -> SimConfig field; a flag left out leaves the field at its default.
 SIM_OPTIONS = {"depth_noise": "depth_noise", "encoder_scale": "encoder_scale", "encoder_slip": "encoder_slip",
                "base_creep": "base_creep", "rig_spacing": "rig_spacing", "rig_pitch": "rig_pitch_deg",
-               "rig_arm": "rig_arm", "fps": "fps", "station": "station", "start_s": "start_s"}
+               "rig_arm": "rig_arm", "fps": "fps", "station": "station", "start_s": "start_s",
+               "odometry_drift": "odometry_drift", "route": "route"}
 
 
 def _progress(iterable, total, description):
@@ -156,6 +157,8 @@ EFFECT_OPTIONS = {"color_offsets": "color_offsets_ms", "depth_offsets": "depth_o
 def _sim_options(args) -> dict:
     """SimConfig fields from `rigsplat sim`'s flags; camera-effect flags change the variant's effects."""
     options = {field: getattr(args, flag) for flag, field in SIM_OPTIONS.items() if getattr(args, flag) is not None}
+    if "route" in options:
+        options["route"] = tuple(options["route"])
     effects = {field: getattr(args, flag) for flag, field in EFFECT_OPTIONS.items() if getattr(args, flag) is not None}
     if effects:
         import dataclasses
@@ -174,7 +177,7 @@ def cmd_sim(args) -> int:
     source = _simulated(args, args.scene, args.deg, args.noise, args.frames, width, height, args.seed, **options)
     _clear_output(args, args.out)
     start = time.perf_counter()
-    with DatasetWriter(args.out, source.rig) as writer:
+    with DatasetWriter(args.out, source.rig, source.T_odom_base) as writer:
         for frame in _progress(source.frames(), source.length, source.description):
             writer.write(frame)
     print(f"wrote {source.length} frames x {len(source.rig.cameras)} cameras to {args.out} "
@@ -243,7 +246,7 @@ def cmd_bag_convert(args) -> int:
         from gs_core.dataset import DatasetWriter
         _clear_output(args, args.out)
         count = 0
-        with DatasetWriter(args.out, source.rig) as writer:
+        with DatasetWriter(args.out, source.rig, source.T_odom_base) as writer:
             for frame in _progress(source.frames(), source.length, "convert"):
                 writer.write(frame)
                 count += 1
@@ -252,7 +255,7 @@ def cmd_bag_convert(args) -> int:
     from gs_conversions.bagio import write_bag
     _clear_output(args, args.bag)
     count = write_bag(args.bag, source.rig, _progress(source.frames(), source.length, "convert"),
-                      storage=args.storage, encoder_readings=args.encoder_readings)
+                      storage=args.storage, encoder_readings=args.encoder_readings, T_odom_mount=source.T_odom_base)
     size = sum(p.stat().st_size for p in Path(args.bag).rglob("*") if p.is_file())
     print(f"wrote {count} frames to {args.bag} ({args.storage}, {size / 2**20:.1f} MiB)")
     return 0
@@ -578,6 +581,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "(the next station of a multi-station survey)")
     sim.add_argument("--start-s", type=float, default=None, metavar="S",
                      help="the turn starts S seconds after the first station's (its stamps follow)")
+    sim.add_argument("--odometry-drift", type=float, default=None, metavar="F",
+                     help="write the base odometry's reading at this station (odometry.txt), each leg between "
+                          "stations F x its length off (e.g. 0.03)")
+    sim.add_argument("--route", type=_floats, nargs="+", default=None, metavar="DX,DY,DEG",
+                     help="the stations the base stood at before this one, in order, as --station gives them "
+                          "(the odometry starts at the first)")
     sim.add_argument("--frames", type=_positive_int, default=None, help="default: a little more than one turn")
     sim.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     sim.add_argument("--seed", type=_count, default=0)

@@ -69,3 +69,30 @@ class CreepingBase:
         return make_transform(rotation_about_axis(self.tilt_axis, progress * math.radians(self.creep.tilt_deg)),
                               progress * self.creep.translation_mm * 1e-3 * self.shift_direction)
 
+
+
+# Each leg of the base's odometry draws from a stream of its own, keyed by the leg.
+_ODOMETRY_STREAM_KEY = 0x6f646f6d
+
+
+def odometry_reading(bases: list[np.ndarray], drift: float, axis_direction: np.ndarray, seed: int) -> np.ndarray:
+    """T_odom_base at the last of `bases` (T_world_base of each station the base stood at, in
+    the order it drove them): odom is where the base stood first, and each leg between
+    stations is measured with an error that grows with its length, as wheel odometry's
+    does. A leg of length d comes out `drift` x d off in a random direction across the axis,
+    and turned `drift` x d radians (d in metres) too far or too short about the axis.
+    Errors add up leg by leg, so a later station's reading extends an earlier one's."""
+    axis = np.asarray(axis_direction, np.float64)
+    axis = axis / np.linalg.norm(axis)
+    reading = np.eye(4)
+    for leg, (start, end) in enumerate(zip(bases, bases[1:])):
+        T_start_end = np.linalg.inv(start) @ end
+        length = float(np.linalg.norm(T_start_end[:3, 3]))
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_ODOMETRY_STREAM_KEY, leg)))
+        shift = random_perpendicular(axis, rng) * drift * length
+        turn = rotation_about_axis(axis, float(rng.choice([-1.0, 1.0])) * drift * length)
+        measured = T_start_end.copy()
+        measured[:3, 3] += shift
+        measured[:3, :3] = turn @ measured[:3, :3]
+        reading = reading @ measured
+    return reading

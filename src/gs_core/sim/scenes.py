@@ -13,9 +13,10 @@ right and an edge down; the texture's first row is its top, so pictures hang upr
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable, Mapping
+from typing import Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -68,6 +69,8 @@ class SceneBuilder:
         self._triangles: list[np.ndarray] = []
         # Random texture offsets keep neighbouring faces from showing identical patches.
         self._rng = np.random.default_rng(seed)
+        # Where the parts being built go: one room's furniture can stand in another scene.
+        self.placement = np.eye(4)
 
     def _layer(self, name: str) -> int:
         if name not in self._layers:
@@ -80,7 +83,9 @@ class SceneBuilder:
         return self._layers[name]
 
     def quad(self, corner, right, down, material: Material) -> None:
-        corner, right, down = (np.asarray(v, np.float64) for v in (corner, right, down))
+        R, t = self.placement[:3, :3], self.placement[:3, 3]
+        corner, right, down = (R @ np.asarray(v, np.float64) for v in (corner, right, down))
+        corner = corner + t
         normal = np.cross(down, right)
         normal /= np.linalg.norm(normal)
         uv_min, uv_span = np.zeros(2), np.ones(2)
@@ -112,6 +117,21 @@ class SceneBuilder:
             if inward:
                 corner, right = corner + right, -right
             self.quad(corner, right, down, face_material)
+
+    @contextmanager
+    def placed(self, T_scene_part: np.ndarray) -> Iterator[None]:
+        """Quads built inside go where T_scene_part puts the part's own frame."""
+        before = self.placement
+        self.placement = before @ T_scene_part
+        try:
+            yield
+        finally:
+            self.placement = before
+
+    def placed_lights(self, *lights: PointLight) -> tuple[PointLight, ...]:
+        """The lights of the part being built, where its placement puts them."""
+        R, t = self.placement[:3, :3], self.placement[:3, 3]
+        return tuple(PointLight(tuple(float(v) for v in R @ light.position + t), light.power) for light in lights)
 
     def build(self, name: str, lights, ambient: float, T_world_base: np.ndarray) -> Scene:
         vertices = np.concatenate(self._triangles).astype(np.float32)
@@ -227,10 +247,14 @@ def _table(b: SceneBuilder, lo, hi, top: Material, legs: Material, top_thickness
             b.box([x, y, lo[2]], [x + leg, y + leg, hi[2] - top_thickness], legs)
 
 
-@lru_cache(maxsize=None)
-def living_room() -> Scene:
-    room = np.array([5.0, 4.0, 2.7])
-    table = _common_textures() | {
+_LIVING_ROOM = np.array([5.0, 4.0, 2.7])
+_OFFICE = np.array([5.2, 4.0, 2.7])
+_LIVING_ROOM_EAST_PAINT = Material("plain", tint=(0.80, 0.84, 0.88))
+_OFFICE_EAST_PAINT = Material("plain", tint=(0.86, 0.85, 0.78))
+
+
+def _living_room_textures() -> dict[str, Callable[[], np.ndarray]]:
+    return _common_textures() | {
         "floor": lambda: tex.wood_planks((150, 105, 65), planks=6),
         "brick": lambda: tex.gradient_map(tex.grey_photo("brick.png"), (70, 30, 20), (215, 140, 110), 1.4),
         "plaster": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (200, 185, 160), (235, 222, 200), 0.5),
@@ -250,10 +274,15 @@ def living_room() -> Scene:
         "colour_wheel": _picture("color.png", (230, 230, 230)),
         "hubble": _picture("hubble_deep_field.jpg", (15, 15, 15)),
     }
-    b = SceneBuilder(table, seed=1)
+
+
+def _living_room_parts(b: SceneBuilder, east_wall: bool = True) -> tuple[PointLight, ...]:
+    """The living room's shell and furniture (its east wall left out where another scene
+    opens it), and its lights."""
+    room = _LIVING_ROOM
     b.box(np.zeros(3), room, Material("plaster", (1.0, 1.0)), inward=True, faces={
         "nx": Material("brick", (1.0, 1.4)),                 # west: the feature wall behind the TV
-        "px": Material("plain", tint=(0.80, 0.84, 0.88)),   # east: plain paint, the low-texture case
+        "px": _LIVING_ROOM_EAST_PAINT if east_wall else None,   # east: plain paint, the low-texture case
         "py": Material("wallpaper", (0.7, 0.7)),
         "nz": Material("floor", (1.2, 1.2)),
         "pz": Material("ceiling", (3.0, 3.0)),
@@ -297,14 +326,18 @@ def living_room() -> Scene:
     b.box([0.6, 0.3, 0.9], [0.9, 0.6, 1.15], Material("sofa", (0.3, 0.3), tint=(1.6, 1.5, 1.2)))
     b.box([2.2, 1.8, 2.45], [2.8, 2.4, 2.7], Material("plain", tint=(0.95, 0.92, 0.85)))
 
-    lights = (PointLight((2.5, 2.1, 2.3), 1.1), PointLight((0.75, 0.45, 1.3), 0.35))
-    return b.build("room", lights, 0.42, _rig_stand(2.8, 2.45, 25.0))
+    return b.placed_lights(PointLight((2.5, 2.1, 2.3), 1.1), PointLight((0.75, 0.45, 1.3), 0.35))
 
 
 @lru_cache(maxsize=None)
-def office() -> Scene:
-    room = np.array([5.2, 4.0, 2.7])
-    table = _common_textures() | {
+def living_room() -> Scene:
+    b = SceneBuilder(_living_room_textures(), seed=1)
+    lights = _living_room_parts(b)
+    return b.build("room", lights, 0.42, _rig_stand(2.8, 2.45, 25.0))
+
+
+def _office_textures() -> dict[str, Callable[[], np.ndarray]]:
+    return _common_textures() | {
         "carpet": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (55, 65, 85), (150, 160, 175), 1.3),
         "ceiling_tiles": tex.ceiling_tiles,
         "paint": lambda: tex.gradient_map(tex.grey_photo("gravel.png"), (170, 172, 160), (232, 232, 222), 1.0),
@@ -327,9 +360,14 @@ def office() -> Scene:
         "chelsea": _picture("chelsea.png", (240, 240, 240)),
         "moon": _picture("moon.png", (20, 20, 20)),
     }
-    b = SceneBuilder(table, seed=2)
+
+
+def _office_parts(b: SceneBuilder, east_wall: bool = True) -> tuple[PointLight, ...]:
+    """The office's shell and furniture (its east wall left out where another scene opens
+    it), and its lights."""
+    room = _OFFICE
     b.box(np.zeros(3), room, Material("paint", (1.5, 1.5)), inward=True, faces={
-        "px": Material("plain", tint=(0.86, 0.85, 0.78)),   # east: plain paint, the low-texture case
+        "px": _OFFICE_EAST_PAINT if east_wall else None,   # east: plain paint, the low-texture case
         "nz": Material("carpet", (0.8, 0.8)),
         "pz": Material("ceiling_tiles", (0.6, 0.6)),
     })
@@ -367,8 +405,43 @@ def office() -> Scene:
     _hang(b, room, "nx", (2.8, 1.65), _photo_size("coffee.png", 0.3), Material("coffee"), depth=0.03)
     _hang(b, room, "nx", (3.2, 1.55), _photo_size("chelsea.png", 0.3), Material("chelsea"), depth=0.03)
 
-    lights = (PointLight((1.6, 1.4, 2.6), 0.8), PointLight((3.7, 2.6, 2.6), 0.8))
+    return b.placed_lights(PointLight((1.6, 1.4, 2.6), 0.8), PointLight((3.7, 2.6, 2.6), 0.8))
+
+
+@lru_cache(maxsize=None)
+def office() -> Scene:
+    b = SceneBuilder(_office_textures(), seed=2)
+    lights = _office_parts(b)
     return b.build("office", lights, 0.45, _rig_stand(2.9, 2.1, -15.0))
+
+
+# The suite's wall between its two rooms, and the opening in it (y from, y to, height).
+_SUITE_WALL_X = (5.0, 5.1)
+_SUITE_OPENING = (1.4, 3.0, 2.1)
+
+
+@lru_cache(maxsize=None)
+def suite() -> Scene:
+    """Two rooms joined by a wide doorway, for surveys through a building: the living room
+    (x 0-5 m) and, east of a 10 cm wall, the office turned half about (x 5.1-10.3 m), so
+    that its plain east wall is the wall they share. The opening (1.6 m wide, 2.1 m high)
+    is where nothing of either room stands against that wall. The rig stands where the
+    living room's does."""
+    b = SceneBuilder(_living_room_textures() | _office_textures(), seed=4)
+    lights = _living_room_parts(b, east_wall=False)
+    west, east = _SUITE_WALL_X
+    with b.placed(make_transform(rotation_about_axis([0, 0, 1], np.pi), [east + _OFFICE[0], _OFFICE[1], 0.0])):
+        lights += _office_parts(b, east_wall=False)
+    south, north, lintel = _SUITE_OPENING
+    top = _LIVING_ROOM[2]
+    jamb = Material("plain", tint=(0.82, 0.82, 0.80))
+    sides = {"nx": _LIVING_ROOM_EAST_PAINT, "px": _OFFICE_EAST_PAINT}
+    b.box([west, 0.0, 0.0], [east, south, top], jamb, faces=sides | {"ny": None, "pz": None, "nz": None})
+    b.box([west, north, 0.0], [east, _LIVING_ROOM[1], top], jamb, faces=sides | {"py": None, "pz": None, "nz": None})
+    b.box([west, south, lintel], [east, north, top], jamb, faces=sides | {"py": None, "ny": None, "pz": None})
+    b.box([west, south, -0.01], [east, north, 0.0], Material("floor", (1.2, 1.2)),
+          faces={name: None for name in ("px", "nx", "py", "ny", "nz")})
+    return b.build("suite", lights, 0.43, _rig_stand(2.8, 2.45, 25.0))
 
 
 @lru_cache(maxsize=None)
@@ -455,7 +528,8 @@ def workshop() -> Scene:
     return b.build("workshop", lights, 0.28, _rig_stand(2.3, 3.75, 70.0))
 
 
-SCENES: dict[str, Callable[[], Scene]] = {"room": living_room, "office": office, "workshop": workshop}
+SCENES: dict[str, Callable[[], Scene]] = {"room": living_room, "office": office, "workshop": workshop,
+                                          "suite": suite}
 
 
 def load_scene(name: str) -> Scene:

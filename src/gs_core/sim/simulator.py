@@ -12,7 +12,7 @@ from ..geometry import make_transform, rotation_about_axis
 from ..rig import DEFAULT_CAMERA_ARM_M, DEFAULT_CAMERA_PITCH_DEG, DEFAULT_CAMERA_SPACING_M, CameraModel, Rig, \
     default_rig
 from . import disparity, noise
-from .drift import BaseCreep, CreepingBase, EncoderSlip, reported_angle
+from .drift import BaseCreep, CreepingBase, EncoderSlip, odometry_reading, reported_angle
 from .effects import REALISTIC, CameraEffects, apply_color, apply_depth
 from .renderer import SceneRenderer
 from .choices import DEPTH_NOISE_NAMES
@@ -69,7 +69,10 @@ class SimConfig:
     `station` (dx, dy metres, yaw degrees): the rig stands that far from the scene's stand,
     turned about its axis by yaw, as a robot carrying it to the next station leaves it.
     `start_s`: the turn begins that many seconds after the first station's (stations are
-    turns at different times).
+    turns at different times). `odometry_drift` (a fraction, e.g. 0.03 for 3 %), given, gives
+    the base odometry's reading at this station (T_odom_base, sim/drift.odometry_reading):
+    odom starts at the first of `route` (the stations the base stood at before this one, in
+    order, each as `station` is given), or here when `route` is empty.
     """
     scene: str = "room"
     deg_per_frame: float = 3.0
@@ -89,6 +92,8 @@ class SimConfig:
     effects: CameraEffects | None = None
     station: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_s: float = 0.0
+    odometry_drift: float | None = None
+    route: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self):
         if self.scene not in SCENES:
@@ -113,8 +118,12 @@ class SimConfig:
         if self.base_creep is not None and (len(self.base_creep) != 2
                                             or not all(math.isfinite(v) for v in self.base_creep)):
             raise ValueError(f"base_creep must be (mm, degrees), got {self.base_creep!r}")
-        if len(self.station) != 3 or not all(math.isfinite(v) for v in self.station):
-            raise ValueError(f"station must be (dx m, dy m, yaw degrees), got {self.station!r}")
+        for station in (self.station, *self.route):
+            if len(station) != 3 or not all(math.isfinite(v) for v in station):
+                raise ValueError(f"a station must be (dx m, dy m, yaw degrees), got {station!r}")
+        if self.odometry_drift is not None and not (math.isfinite(self.odometry_drift) and
+                                                    0 <= self.odometry_drift < 1):
+            raise ValueError(f"odometry_drift must be a fraction in [0, 1), got {self.odometry_drift!r}")
         for name in ("rig_spacing", "rig_pitch_deg", "rig_arm", "start_s"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be a finite number, got {getattr(self, name)!r}")
@@ -153,15 +162,26 @@ class RigSimulator:
         # The rig's nominal rate matches the sequence, so a calibration saved from it is consistent.
         self.rig: Rig = dataclasses.replace(
             rig, frame_rate_hz=float(c.fps), rate_rad_per_s=math.radians(c.deg_per_frame * c.fps))
-        dx, dy, yaw_deg = c.station
-        self.T_world_base: np.ndarray = make_transform(np.eye(3), np.array([dx, dy, 0.0])) \
-            @ self.scene.T_world_base @ make_transform(rotation_about_axis(self.rig.axis_direction,
-                                                                           math.radians(yaw_deg)), np.zeros(3))
+        self.T_world_base: np.ndarray = self._station_base(c.station)
         creep = BaseCreep(*self.variant.base_creep)
         self._creep = CreepingBase(creep, self.rig.axis_direction, c.seed) if creep.active else None
         self._slip = None if c.encoder_slip is None else EncoderSlip(int(c.encoder_slip[0]),
                                                                      float(c.encoder_slip[1]))
         self._renderer = SceneRenderer(self.scene)
+
+    def _station_base(self, station: tuple[float, float, float]) -> np.ndarray:
+        dx, dy, yaw_deg = station
+        return make_transform(np.eye(3), np.array([dx, dy, 0.0])) @ self.scene.T_world_base \
+            @ make_transform(rotation_about_axis(self.rig.axis_direction, math.radians(yaw_deg)), np.zeros(3))
+
+    @property
+    def T_odom_base(self) -> np.ndarray | None:
+        """The base odometry's reading here, None without odometry."""
+        c = self.config
+        if c.odometry_drift is None:
+            return None
+        bases = [self._station_base(station) for station in (*c.route, c.station)]
+        return odometry_reading(bases, c.odometry_drift, self.rig.axis_direction, c.seed)
 
     @property
     def num_frames(self) -> int:
