@@ -2,8 +2,8 @@
 
     python -m bench.bench_stations [--cases room3 office3] [--size 320x240] [--frames N]
 
-Each case is a simulated survey without odometry (CASES: scene, and each station's offset
-from the scene's stand and its turn about the axis). Each row: whether every station was
+Each case is a simulated survey (CASES: scene, each station's offset from the scene's stand
+and its turn about the axis, and the base odometry's drift or none). Each row: whether every station was
 registered, and how (overlap, residual, seconds); ATE (mid camera, first pose known) and
 rotation error over all stations and per station; keyframe and other-view PSNR; Gaussians
 after the first station and at the end; seconds a frame per station; peak RSS. Results go
@@ -29,21 +29,27 @@ from gs_core.config import SlamConfig
 from gs_core.sources import simulated
 from gs_core.survey import run_stations
 
-# Stations 1.5 m from the first (the spacing), each turned another way on arrival.
+# Stations 1.5 m from the first (the spacing), each turned another way on arrival;
+# and the base odometry's drift (None: no odometry).
 CASES = {
-    "room3": ("room", [(0.0, 0.0, 0.0), (1.2, -0.9, 70.0), (-1.2, -0.9, -110.0)]),
-    "office3": ("office", [(0.0, 0.0, 0.0), (1.5, 0.0, 50.0), (-1.2, -0.9, -100.0)]),
+    "room3": ("room", [(0.0, 0.0, 0.0), (1.2, -0.9, 70.0), (-1.2, -0.9, -110.0)], None),
+    "office3": ("office", [(0.0, 0.0, 0.0), (1.5, 0.0, 50.0), (-1.2, -0.9, -100.0)], None),
     # Five stations in one room, for memory: the "five must not cost five times one".
     "room5": ("room", [(0.0, 0.0, 0.0), (1.2, -0.9, 70.0), (-1.2, -0.9, -110.0), (0.2, 0.5, 160.0),
-                       (-1.6, 0.6, -30.0)]),
+                       (-1.6, 0.6, -30.0)], None),
+    # Through two rooms: the living room, its doorway, the office beyond (1.1-2.4 m apart),
+    # carried by a base whose odometry is 3 % off on each leg.
+    "suite4": ("suite", [(0.0, 0.0, 0.0), (1.2, -0.45, 60.0), (2.25, -0.25, 75.0), (4.6, -0.35, -80.0)], 0.03),
 }
 STATION_GAP_S = 1000.0          # a survey's turns follow each other; their stamps too
 
 
 def run_case(name: str, width: int, height: int, frames: int | None) -> dict:
-    scene, stations = CASES[name]
-    sources = [simulated(scene, 3.0, "n1", frames, width, height, station=station, start_s=STATION_GAP_S * k)
-               for k, station in enumerate(stations)]
+    scene, stations, drift = CASES[name]
+    odometry = [{} if drift is None else {"route": tuple(stations[:k]), "odometry_drift": drift}
+                for k in range(len(stations))]
+    sources = [simulated(scene, 3.0, "n1", frames, width, height, station=station, start_s=STATION_GAP_S * k,
+                         **odometry[k]) for k, station in enumerate(stations)]
     out = RESULTS_DIR / "station_runs" / name
     shutil.rmtree(out, ignore_errors=True)
     started = time.perf_counter()
@@ -53,7 +59,7 @@ def run_case(name: str, width: int, height: int, frames: int | None) -> dict:
     per_frame = np.asarray(metrics["timing"]["per_frame_s"])
     row["stations"] = [{key: station.get(key) for key in
                         ("station", "registered", "method", "overlap", "runner_up_overlap", "residual_mm", "seconds",
-                         "frames", "gaussians_after", "mid_unaligned_rmse_cm", "reason", "fragment")}
+                         "prior_error_m", "frames", "gaussians_after", "mid_unaligned_rmse_cm", "reason", "fragment")}
                        for station in metrics["stations"]]
     row["stations_registered"] = sum(1 for station in metrics["stations"] if station["registered"])
     row["gaussians_one_station"] = metrics["stations"][0]["gaussians_after"]
@@ -62,7 +68,7 @@ def run_case(name: str, width: int, height: int, frames: int | None) -> dict:
     row["median_s_per_frame_by_station"] = [round(float(np.median(per_frame[a:b])), 3)
                                             for a, b in zip(counts, counts[1:]) if b > a]
     row["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 0)
-    row["scene"], row["station_offsets"] = scene, stations
+    row["scene"], row["station_offsets"], row["odometry_drift"] = scene, stations, drift
     return row
 
 

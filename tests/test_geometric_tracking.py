@@ -122,6 +122,28 @@ def test_novel_references_leave_out_frames_older_than_tau_t():
     assert all(125 - index <= 60 for index in chosen[60])
 
 
+def test_references_keep_a_later_stations_frames_that_turn_as_an_earlier_one_did():
+    """A frame is near a kept one only if it is near that one both in rotation and in
+    translation: a second station, 1.5 m away, turning through the same angles keeps as many
+    frames as the first."""
+    from gs_core.geometric_tracking import ReferenceSet, RigDepthFrame
+    from gs_core.geometry import make_transform, rotation_about_axis
+
+    def pose(deg, x):
+        return make_transform(rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.radians(deg)), [x, 0.0, 0.0])
+
+    config = SlamConfig().tracking
+    references = ReferenceSet(config, spacing_deg=10.0)
+    for index in range(120):
+        references.add(RigDepthFrame(index, pose(3.0 * index, 0.0), {}, config))
+    first = len(references.keyframes)
+    for index in range(120, 240):
+        references.add(RigDepthFrame(index, pose(3.0 * index, 1.5), {}, config))
+    assert first == 30 and len(references.keyframes) == 2 * first      # every 12 degrees (3-degree steps)
+    references.add(RigDepthFrame(240, pose(1.0, 0.01), {}, config))        # near frame 0 in both
+    assert len(references.keyframes) == 2 * first
+
+
 @pytest.mark.parametrize("association", ["bilinear", "nearest"])
 def test_compiled_normal_equations_match_the_torch_rule(noisy, association):
     """The kernel (raster/icp_kernel.cpp) against the torch specification, from a pose a few

@@ -94,12 +94,45 @@ def test_a_prior_half_a_metre_off_is_corrected_not_accepted_and_an_unusable_firs
     frames = _first_frames(_station(SECOND_STATION))
     frames[0] = dataclasses.replace(frames[0], images={name: image for name, image in frames[0].images.items()
                                                        if name != "up"})
-    prior = make_transform(np.eye(3), np.array([0.5, 0.0, 0.0])) @ frames[1].T_world_rig_gt
-    registration = slam.register_station(1, frames, prior=prior)
+    T_world_base = frames[1].T_world_rig_gt @ invert(slam.rig.motor_transform(frames[1].motor_angle))
+    prior = make_transform(np.eye(3), np.array([0.5, 0.0, 0.0])) @ T_world_base
+    registration = slam.register_station(1, frames, T_world_base_prior=prior)
     assert registration.registered and registration.method == "around the prior"
     assert registration.index == 1001 and slam.skipped["missing_camera"] == 1
     metres, _ = _error(frames[1].T_world_rig_gt, registration.T_world_rig)
     assert metres < 0.01 and registration.prior_error_m > 0.4
+
+
+def test_a_pose_out_of_the_priors_reach_is_not_accepted(first_station):
+    """With the prior's radius shrunk to 5 cm and the prior 30 cm off, the search stays near
+    the prior but its refinement walks to the true pose, out of reach: refused, since the
+    odometry rules that pose out (the suite's office, 80x60: a look-alike 1.7 m away)."""
+    slam = copy.deepcopy(first_station.slam)
+    slam.registrar.config = dataclasses.replace(slam.registrar.config, prior_radius_m=0.05)
+    frames = _first_frames(_station(SECOND_STATION))
+    T_world_base = frames[0].T_world_rig_gt @ invert(slam.rig.motor_transform(frames[0].motor_angle))
+    prior = make_transform(np.eye(3), np.array([0.3, 0.0, 0.0])) @ T_world_base
+    registration = slam.register_station(1, frames, T_world_base_prior=prior)
+    assert not registration.registered and "prior_radius_m" in registration.reason, registration.summary()
+    assert not slam.loop_server.proposer.station_starts
+
+
+def test_the_odometry_prior_is_the_bases_move_from_where_the_earlier_station_was_tracked(first_station):
+    from gs_core.survey import _odometry_prior
+    route = ((0.0, 0.0, 0.0),)
+    here = simulated("room", 15.0, "n1", 1, 80, 60, station=SECOND_STATION, route=route, odometry_drift=0.0)
+    there = simulated("room", 15.0, "n1", 1, 80, 60, odometry_drift=0.0)
+    tracked = {"first_index": 0, "registered": True}
+    prior = _odometry_prior(first_station, [there], [tracked], here)
+    frame = next(iter(here.frames()))
+    T_world_base = frame.T_world_rig_gt @ invert(here.rig.motor_transform(frame.motor_angle))
+    metres, degrees = _error(T_world_base, prior)
+    assert metres < 0.005 and degrees < 0.2, (metres, degrees)     # as well as station 0's first frame is known
+    # No reading at the earlier station, or no registered one: nothing to start from.
+    blind = dataclasses.replace(there, T_odom_base=None)
+    assert _odometry_prior(first_station, [blind], [tracked], here) is None
+    assert _odometry_prior(first_station, [there], [{**tracked, "registered": False}], here) is None
+    assert _odometry_prior(first_station, [there], [tracked], dataclasses.replace(here, T_odom_base=None)) is None
 
 
 def test_a_station_the_map_does_not_hold_is_refused(first_station):

@@ -159,13 +159,17 @@ class ReferenceSet:
         self.last: RigDepthFrame | None = None
 
     def add(self, frame: RigDepthFrame, as_last: bool = True) -> None:
-        """Keep the frame if it is far from every kept one; as_last: it is also the last
-        tracked frame (not a frame tracked afterwards, between older ones)."""
+        """Keep the frame unless a kept one is near it both in rotation and in translation;
+        as_last: it is also the last tracked frame (not a frame tracked afterwards, between
+        older ones). (Near in rotation to one and in translation to another is not near: a
+        later station's frames all turn as some earlier station's did, and were once dropped
+        for it, all but its first. Loop edges across stations then had only the earlier
+        stations' images to align to: 17 cm off, through a doorway, in the suite.)"""
         c = self.config
-        nearest = min((_angle(k.T_world_rig, frame.T_world_rig) for k in self.keyframes), default=np.inf)
-        far = min((np.linalg.norm(k.T_world_rig[:3, 3] - frame.T_world_rig[:3, 3]) for k in self.keyframes),
-                  default=np.inf)
-        if nearest >= self.spacing or far >= c.icp_reference_spacing_m:
+        near = any(_angle(k.T_world_rig, frame.T_world_rig) < self.spacing
+                   and np.linalg.norm(k.T_world_rig[:3, 3] - frame.T_world_rig[:3, 3]) < c.icp_reference_spacing_m
+                   for k in self.keyframes)
+        if not near:
             self.keyframes.append(frame)
         if as_last:
             self.last = frame

@@ -13,6 +13,30 @@ def back_project(camera, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndar
     return np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], axis=1)
 
 
+def depth_points(camera, depth: np.ndarray, T_world_cam: np.ndarray, stride: int = 1) -> np.ndarray:
+    """(N, 3) world points of a depth image's valid pixels (finite, > 0) on a grid of every
+    `stride`-th row and column."""
+    grid = depth[::stride, ::stride]
+    v, u = np.nonzero(np.isfinite(grid) & (grid > 0))
+    local = back_project(camera, u * stride, v * stride, grid[v, u].astype(np.float64))
+    return local @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+
+
+def pixels_of(camera, T_world_cam: np.ndarray, points_world: np.ndarray,
+              near: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(column, row, depth, inside) of world points in a camera: the pixel each lands in
+    (rounded to the nearest; meaningful where inside), its depth along the optical axis, and
+    whether it lies further ahead than `near` and inside the image."""
+    T_cam_world = invert(T_world_cam)
+    local = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    z = local[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(camera.fx * local[:, 0] / z + camera.cx)
+        v = np.round(camera.fy * local[:, 1] / z + camera.cy)
+    inside = (z > near) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    return np.where(inside, u, 0).astype(int), np.where(inside, v, 0).astype(int), z, inside
+
+
 def rotation_about_axis(direction: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues' formula: 3x3 rotation by `angle` (rad) about the unit `direction`."""
     axis = np.asarray(direction, dtype=np.float64)

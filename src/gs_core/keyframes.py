@@ -15,7 +15,7 @@ import numpy as np
 
 from .config import KeyframeConfig
 from .frames import RigFrameData
-from .geometry import back_project, invert
+from .geometry import depth_points, pixels_of
 from .image_time import image_camera
 from .rig import Rig
 
@@ -85,13 +85,7 @@ class KeyframeDatabase:
         points = []
         for name, image in frame.images.items():
             cam = image_camera(self.rig, frame, name)
-            depth = image.depth[::stride, ::stride]
-            v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-            z = depth[v, u].astype(np.float64)
-            u, v = u * stride, v * stride
-            local = back_project(cam, u, v, z)
-            T = T_world_rig @ cam.T_base_cam
-            points.append(local @ T[:3, :3].T + T[:3, 3])
+            points.append(depth_points(cam, image.depth, T_world_rig @ cam.T_base_cam, stride))
         return np.concatenate(points) if points else np.zeros((0, 3))
 
     def overlap(self, points_world: np.ndarray, stored: StoredFrame) -> float:
@@ -101,13 +95,7 @@ class KeyframeDatabase:
         seen = np.zeros(len(points_world), dtype=bool)
         for name in stored.frame.images:
             cam = image_camera(self.rig, stored.frame, name)
-            T_cam_world = invert(stored.T_world_rig @ cam.T_base_cam)
-            local = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
-            z = local[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u = cam.fx * local[:, 0] / z + cam.cx
-                v = cam.fy * local[:, 1] / z + cam.cy
-            seen |= (z > 0.05) & (u >= -0.5) & (u < cam.width - 0.5) & (v >= -0.5) & (v < cam.height - 0.5)
+            seen |= pixels_of(cam, stored.T_world_rig @ cam.T_base_cam, points_world)[3]
         return float(seen.mean())
 
     def choose(self, points_world: np.ndarray, current_index: int, threshold: float,

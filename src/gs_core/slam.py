@@ -112,12 +112,14 @@ class RigSlam:
                            losses, seconds, loop)
 
     def register_station(self, station: int, frames: Sequence[RigFrameData],
-                         prior: np.ndarray | None = None) -> Registration:
+                         T_world_base_prior: np.ndarray | None = None) -> Registration:
         """Place another station in the map by its first frames (gs_core.stations): the first
         usable one and, turned from it by the encoder, up to `stations.register_frames` in
         all spread over the rest. Registered, tracking starts over from the first usable
         frame's pose (its references, motion and encoder anchor are the new station's) into
-        the same map. Unusable frames are counted as skipped."""
+        the same map. Unusable frames are counted as skipped. `T_world_base_prior`: where the
+        base odometry puts the rig's mount, a prior that narrows the search (never taken
+        as the answer)."""
         usable = []
         for frame in frames:
             try:
@@ -133,10 +135,13 @@ class RigSlam:
         joined = station_views([(T_rig0_rig, frame_views(self.rig, depth_in_color_view(self.rig, frame), self.device,
                                                          self.config.densify.max_depth, list(self.rig.camera_names)))
                                 for frame, T_rig0_rig in chosen])
+        first = usable[0]
+        prior = None
+        if T_world_base_prior is not None and np.isfinite(first.motor_angle):
+            prior = T_world_base_prior @ self.rig.motor_transform(first.motor_angle)
         with self.core_share.working():
             registration = self.registrar.register(station, self.builder.map, joined, self.poses[min(self.poses)],
                                                    prior, self._earlier_frames())
-        first = usable[0]
         registration.index, registration.frames = first.index, len(chosen)
         if registration.registered:
             self.frontend = FrameTracker(self.rig, self.config, self.device)

@@ -14,8 +14,9 @@ off on room3's second station); a third of a turn sees the walls that pin it.
    search's tolerance). For each turn angle on a grid, the frames' back-projected depth
    is voxelised the same way and cross-correlated with the map's grid by FFT: one product
    scores every translation at once, as the fraction of the frame's points that land in
-   occupied space. A prior (base odometry) only narrows the search, so a prior half a metre
-   off is corrected, not accepted.
+   occupied space. A prior (base odometry) narrows the search and is refined as a candidate
+   of its own; a pose out of its reach is never accepted, and a prior half a metre off is
+   corrected, not accepted.
 2. Refinement. The best few distinct poses are rendered from the map (all cameras of all the
    frames) and the frames are aligned to those renders by the geometric tracker
    (point-to-plane, the same as frame-to-frame tracking), re-rendered and aligned again.
@@ -43,7 +44,7 @@ import torch
 
 from .config import StationConfig, TrackingConfig
 from .geometric_tracking import GeometricTracker, RigDepthFrame
-from .geometry import back_project, invert, make_transform, rotation_about_axis
+from .geometry import depth_points, invert, make_transform, pixels_of, rotation_about_axis
 from .raster import render
 from .rig import Rig
 from .views import View
@@ -105,11 +106,8 @@ def frame_points(views: dict[str, View], count: int, max_depth: float) -> np.nda
     """(P, 3) points in the rig frame from the views' depth, an even subsample of `count`."""
     points = []
     for view in views.values():
-        cam = view.camera
         depth = view.depth.detach().cpu().numpy()
-        v, u = np.nonzero((depth > 0) & (depth <= max_depth))
-        z = depth[v, u]
-        points.append(back_project(cam, u, v, z) @ cam.T_base_cam[:3, :3].T + cam.T_base_cam[:3, 3])
+        points.append(depth_points(view.camera, np.where(depth <= max_depth, depth, 0.0), view.camera.T_base_cam))
     points = np.concatenate(points) if points else np.zeros((0, 3))
     if len(points) > count:
         points = points[np.linspace(0, len(points) - 1, count).astype(int)]
@@ -179,6 +177,14 @@ class StationRegistrar:
         grid = _MapGrid(means, c.voxel_m)
         candidates, scored = self._search(grid, points, T_level, prior)
         refined = [self._refine(candidate, gmap, views) for candidate in candidates]
+        if prior is not None:
+            # The refinement can walk a candidate out of the prior's reach, into a place that
+            # looks alike (measured: 1.7 m, in the suite's office); the prior rules it out.
+            refined = [cand for cand in refined if self._within_prior(cand.T, prior)]
+        if not refined:
+            return Registration(station, False, method, seconds=time.perf_counter() - started, candidates=scored,
+                                reason=f"no pose within stations.prior_radius_m ({c.prior_radius_m:g} m) of the "
+                                       "odometry's explains the first frames")
         refined.sort(key=lambda cand: cand.overlap, reverse=True)
         best = refined[0]
         if earlier and c.frame_references:
@@ -194,7 +200,10 @@ class StationRegistrar:
                                     scored, time.perf_counter() - started)
         if prior is not None:
             registration.prior_error_m = float(np.linalg.norm(prior[:3, 3] - best.T[:3, 3]))
-        if best.overlap < c.min_overlap:
+        if prior is not None and not self._within_prior(best.T, prior):
+            registration.reason = (f"aligned {registration.prior_error_m:.2f} m from the odometry's pose, out of "
+                                   f"stations.prior_radius_m ({c.prior_radius_m:g} m)")
+        elif best.overlap < c.min_overlap:
             registration.reason = (f"the map explains {100 * best.overlap:.0f} % of the first frames' depth at best "
                                    f"(stations.min_overlap {100 * c.min_overlap:.0f} %)")
         elif runner_up >= c.max_ambiguity * best.overlap:
@@ -205,6 +214,9 @@ class StationRegistrar:
         if not registration.registered:
             registration.T_world_rig = None
         return registration
+
+    def _within_prior(self, T: np.ndarray, prior: np.ndarray) -> bool:
+        return float(np.linalg.norm(T[:3, 3] - prior[:3, 3])) <= self.config.prior_radius_m
 
     def _search(self, grid: _MapGrid, points: np.ndarray, T_level: np.ndarray,
                 prior: np.ndarray | None) -> tuple[list[_Candidate], int]:
@@ -233,11 +245,13 @@ class StationRegistrar:
                 t = origin + _shift(k, grid.shape, size) * grid.voxel
                 found.append(_Candidate(float(scores[tuple(k)]), make_transform(R @ R_level, t)))
         found.sort(key=lambda cand: cand.score, reverse=True)
-        kept: list[_Candidate] = []
+        # The odometry's pose is refined as a candidate of its own: the voxel search scores a
+        # place with thinly mapped surfaces low even where the frames fit it.
+        kept: list[_Candidate] = [] if prior is None else [_Candidate(math.inf, prior.copy())]
         for cand in found:
             if all(_distinct(cand.T, other.T, c) for other in kept):
                 kept.append(cand)
-            if len(kept) == c.refined_candidates:
+            if len(kept) == c.refined_candidates + (prior is not None):
                 break
         return kept, scored
 
@@ -342,7 +356,7 @@ def _frame_references(T: np.ndarray, views: dict[str, View], earlier: list[tuple
     count = config.frame_references
     paired: dict[str, list[tuple[np.ndarray, View]]] = {}
     for name, view in views.items():
-        points = _world_points(view, T @ view.camera.T_base_cam, stride=8)
+        points = depth_points(view.camera, view.depth.detach().cpu().numpy(), T @ view.camera.T_base_cam, stride=8)
         shares = [_seen_share(points, T_world_cam, image, config.agreement_tolerance) for T_world_cam, image in images]
         order = np.argsort(shares)[::-1][:count]
         paired[name] = [images[i] for i in order if shares[i] >= MIN_REFERENCE_SHARE]
@@ -363,28 +377,13 @@ def _frame_references(T: np.ndarray, views: dict[str, View], earlier: list[tuple
     return references
 
 
-def _world_points(view: View, T_world_cam: np.ndarray, stride: int) -> np.ndarray:
-    depth = view.depth.detach().cpu().numpy()[::stride, ::stride]
-    v, u = np.nonzero(depth > 0)
-    local = back_project(view.camera, u * stride, v * stride, depth[v, u].astype(np.float64))
-    return local @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
-
-
 def _seen_share(points: np.ndarray, T_world_cam: np.ndarray, image: View, tolerance: float) -> float:
     """Share of the world points that the image sees where its own depth puts them (within
     `tolerance` of the depth): not behind a wall, not out of its view."""
     if len(points) == 0:
         return 0.0
-    cam = image.camera
-    T_cam_world = invert(T_world_cam)
-    local = points @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
-    z = local[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.round(cam.fx * local[:, 0] / z + cam.cx)
-        v = np.round(cam.fy * local[:, 1] / z + cam.cy)
-    inside = (z > 0.05) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-    depth = image.depth.detach().cpu().numpy()
-    seen = depth[v[inside].astype(int), u[inside].astype(int)]
+    u, v, z, inside = pixels_of(image.camera, T_world_cam, points)
+    seen = image.depth.detach().cpu().numpy()[v[inside], u[inside]]
     return float(((seen > 0) & (np.abs(seen - z[inside]) <= tolerance * z[inside])).sum() / len(points))
 
 

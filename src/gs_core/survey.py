@@ -1,7 +1,8 @@
 """`rigsplat run SEQ1 SEQ2 ...`: a survey's stations, one turn each, in one map.
 
 The first station is run as a single sequence is. Each later station's frames are numbered on
-from the last one's, its first frames are registered against the map (gs_core.stations), and
+from the last one's, its first frames are registered against the map (gs_core.stations), with the base
+odometry's move since an earlier station as the prior where the sequences have it, and
 its turn is tracked and mapped into the same map from there: densification adds Gaussians
 only where the map is thin, so the overlap with earlier stations costs little. Loop
 detection splits history from novel Gaussians by anchor age, so an earlier station's
@@ -34,6 +35,7 @@ from .config import SlamConfig
 from .dataset import write_trajectory
 from .durable import atomic_write_text
 from .frames import RigFrameData
+from .geometry import invert
 from .panorama import panorama_psnr, render_panorama, station_centre, write_panorama
 from .report import to_json_value, write_metrics_json
 from .runner import SequenceRun, _progress_bar, run_sequence
@@ -71,7 +73,7 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
                                 f"station {k - 1} ended ({last_stamp:.3f} s): a survey's turns follow "
                                 "each other (simulated stations: rigsplat sim --start-s)")
         if k:
-            registration = run.slam.register_station(k, head)
+            registration = run.slam.register_station(k, head, _odometry_prior(run, sources[:k], stations, source))
             log.info("station %d: %s", k, _describe(registration))
             if registration.registered:
                 run.start_pose = registration.T_world_rig
@@ -109,6 +111,24 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
     metrics["stations"] = stations
     write_metrics_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def _odometry_prior(run: SequenceRun, earlier: list[FrameSource], stations: list[dict[str, Any]],
+                    source: FrameSource) -> np.ndarray | None:
+    """T_world_base of the station from the base odometry, None without it: the odometry's
+    move since the last registered station that has a reading, put where that station's
+    first frame is now. Only the legs since then add their drift."""
+    if source.T_odom_base is None:
+        return None
+    builder = run.slam.builder
+    for before, entry in zip(reversed(earlier), reversed(stations)):
+        first = entry["first_index"]
+        if before.T_odom_base is None or not entry["registered"] or first not in builder.poses \
+                or not np.isfinite(builder.motor_angles[first]):
+            continue
+        T_world_base = builder.poses[first] @ invert(builder.rig.motor_transform(builder.motor_angles[first]))
+        return T_world_base @ invert(before.T_odom_base) @ source.T_odom_base
+    return None
 
 
 def _first_turn(frames: Iterator[RigFrameData], span_deg: float) -> list[RigFrameData]:
