@@ -227,3 +227,15 @@ def test_two_stations_run_into_one_map_with_a_loop_across_them(tmp_path, capsys)
                                        f"panorama_station_{station['station']}_range.png"]
         assert all((out / name).exists() for name in station["panorama"])
         assert station["panorama_psnr_db_keyframes"] > 22.0, station
+
+
+def test_a_survey_is_calibrated_once_from_its_first_station():
+    from gs_core.sim.effects import CameraEffects
+    from gs_core.survey import one_calibration
+    vignetted = CameraEffects(vignetting=0.35)
+    sources = [simulated("room", 15.0, None, 20, 80, 60, station=station, start_s=100.0 * k, effects=vignetted)
+               for k, station in enumerate([(0.0, 0.0, 0.0), SECOND_STATION])]
+    calibrated = one_calibration(sources, SlamConfig())
+    assert all(any(cam.vignetting) for cam in calibrated[0].rig.cameras)   # estimated from the first
+    assert calibrated[1].rig == calibrated[0].rig
+    assert len(list(calibrated[1].frames())) == 20                         # the second's frames, all of them

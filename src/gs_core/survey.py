@@ -58,7 +58,7 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
         return run_sequence(sources[0], out_dir, config, progress, eval_stride, calibrate)
     _check_one_rig(sources)
     if calibrate:
-        sources = [calibrated_source(source, config.exposure) for source in sources]
+        sources = one_calibration(sources, config)
     out_dir = Path(out_dir)
     run = SequenceRun(sources[0].rig, config, eval_stride)
     stations: list[dict[str, Any]] = []
@@ -111,6 +111,14 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
     metrics["stations"] = stations
     write_metrics_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def one_calibration(sources: list[FrameSource], config: SlamConfig) -> list[FrameSource]:
+    """The stations with the rig as calibrated from the first (its vignetting estimated from
+    the first station's frames where rig.yaml gives none): a survey is one rig, and the map
+    one set of cameras."""
+    first = calibrated_source(sources[0], config.exposure)
+    return [first] + [dataclasses.replace(source, rig=first.rig) for source in sources[1:]]
 
 
 def _odometry_prior(run: SequenceRun, earlier: list[FrameSource], stations: list[dict[str, Any]],
