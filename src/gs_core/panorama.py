@@ -33,7 +33,7 @@ class Panorama:
 def station_centre(rig: Rig, T_world_rig: np.ndarray, motor_angle: float) -> np.ndarray:
     """T_world_panorama for a station: on the motor axis at the middle camera's height,
     level, facing where the middle camera faces (seen from above)."""
-    T_world_base = T_world_rig @ invert(rig.motor_transform(motor_angle))
+    T_world_base = rig.base_pose(T_world_rig, motor_angle)
     up = T_world_base[:3, :3] @ (rig.axis_direction / np.linalg.norm(rig.axis_direction))
     axis_point = T_world_base[:3, :3] @ rig.axis_point + T_world_base[:3, 3]
     T_world_mid = T_world_rig @ rig.camera(rig.middle_camera).T_base_cam

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 
 from .durable import atomic_write_text
-from .geometry import look_at_rotation, matrix_to_quaternion, pose_to_transform, rotation_about_line
+from .geometry import invert, look_at_rotation, matrix_to_quaternion, pose_to_transform, rotation_about_line
 
 # The level camera: keyframe images, loop detection and the report's figures use it.
 MIDDLE_CAMERA = "mid"
@@ -131,6 +131,10 @@ class Rig:
 
     def rig_pose(self, T_world_base: np.ndarray, angle: float) -> np.ndarray:
         return T_world_base @ self.motor_transform(angle)
+
+    def base_pose(self, T_world_rig: np.ndarray, angle: float) -> np.ndarray:
+        """T_world_base: where the mount is when the head, turned by `angle`, is at T_world_rig."""
+        return T_world_rig @ invert(self.motor_transform(angle))
 
     def camera_pose(self, T_world_rig: np.ndarray, camera: str | CameraModel) -> np.ndarray:
         cam = camera if isinstance(camera, CameraModel) else self.camera(camera)

@@ -20,7 +20,6 @@ from .clock_offsets import clock_offsets_report
 from .config import SlamConfig
 from .dataset import read_trajectory
 from .frames import RigFrameData
-from .geometry import invert
 from .outputs import write_map_outputs
 from .report import ViewImages, plot_color_views, plot_depth_errors, plot_psnr_along_turn, plot_rotation_errors, \
     plot_trajectory_xy, plot_translation_errors, psnr_by_frame, write_metrics_json
@@ -237,7 +236,7 @@ def encoder_alone_poses(rig: Rig, T_world_rig0: np.ndarray, motor_angles) -> np.
     """T_world_base Rot(axis, angle) for each encoder reading, T_world_base fixed by the first
     pose (known) and the first reading: the rig as its calibration and encoder alone place it."""
     angles = [float(a) for a in motor_angles]
-    T_world_base = T_world_rig0 @ invert(rig.motor_transform(angles[0]))
+    T_world_base = rig.base_pose(T_world_rig0, angles[0])
     return np.stack([rig.rig_pose(T_world_base, angle) for angle in angles])
 
 

@@ -134,7 +134,7 @@ def _odometry_prior(run: SequenceRun, earlier: list[FrameSource], stations: list
         if before.T_odom_base is None or not entry["registered"] or first not in builder.poses \
                 or not np.isfinite(builder.motor_angles[first]):
             continue
-        T_world_base = builder.poses[first] @ invert(builder.rig.motor_transform(builder.motor_angles[first]))
+        T_world_base = builder.rig.base_pose(builder.poses[first], builder.motor_angles[first])
         return T_world_base @ invert(before.T_odom_base) @ source.T_odom_base
     return None
 

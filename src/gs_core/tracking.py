@@ -102,7 +102,7 @@ class PosePredictor:
         """Anchor the world frame: the first rig pose is known."""
         angle = motor_angle if np.isfinite(motor_angle) else 0.0
         self.angle0 = angle
-        self.T_world_base = T_world_rig0 @ invert(self.rig.motor_transform(angle))
+        self.T_world_base = self.rig.base_pose(T_world_rig0, angle)
 
     def turn(self, motor_angle: float) -> float:
         """The motor angle the encoder reading stands for, its scale applied."""
