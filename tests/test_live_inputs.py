@@ -351,3 +351,31 @@ def test_rigsplats_layout_published_on_the_graph_settles_it_at_once(rig_and_fram
     node = StandIn(source="live", calibration=str(path))            # the graph: rigsplat's layout
     node._start_live()
     assert node._topic_map.layout == "rigsplat" and node._discovery_timer is None
+
+
+def test_live_frames_take_their_station_from_the_base_odometry_and_from_new_station(rig_and_frames):
+    from gs_conversions.names import TF_TOPIC
+    from gs_core.geometry import make_transform
+    rig, _, path = rig_and_frames
+    frames = synthetic_frames(rig, 4)                     # 1/30 s apart
+    node = StandIn(source="live", calibration=str(path), camera_names=list(rig.camera_names),
+                   station_from_odometry=True, station_settle_s=0.02)
+    node._start_live()
+    here, there = np.eye(4), make_transform(np.eye(3), [1.0, 0.5, 0.0])
+
+    def odometry(T, stamp_s):
+        node.subscriptions[TF_TOPIC](rosmsg.serialize(rosmsg.tf_message([rosmsg.transform_stamped(
+            T, rosmsg.stamp_to_ns(stamp_s), "odom", "rig_mount")])))
+    odometry(here, frames[0].timestamp - 0.001)
+    feed(node, rig, frames[0])
+    odometry(there, frames[1].timestamp - 0.001)          # driving: that frame is no station's
+    feed(node, rig, frames[1])
+    odometry(there, frames[2].timestamp - 0.001)          # at rest for a frame period
+    feed(node, rig, frames[2])
+    assert node.new_station() == "the next frame starts station 2"
+    feed(node, rig, frames[3])
+    published = [frame for frame, _ in node.frames]
+    assert [(f.index, f.station) for f in published] == [(0, 0), (2, 1), (3, 2)]
+    assert [reason for reason, _ in node.drops] == ["base_moving"]
+    np.testing.assert_allclose(published[0].T_odom_base, here)
+    np.testing.assert_allclose(published[1].T_odom_base, there)

@@ -31,6 +31,18 @@ def test_cdr_is_understood_by_rclpy_both_ways():
     back, _ = rosmsg.rig_frame_from_msg(rosmsg.deserialize(serialize_message(theirs), names.RIG_FRAME_TYPE), rig)
     assert np.array_equal(back.images["mid"].rgb, frame.images["mid"].rgb)
     np.testing.assert_allclose(back.T_world_rig_gt, frame.T_world_rig_gt, atol=1e-12)
+    assert back.station == 0 and back.T_odom_base is None
+
+
+def test_a_frame_keeps_its_station_and_base_odometry_through_cdr():
+    from gs_core.geometry import make_transform
+    rig = small_rig()
+    frame = synthetic_frames(rig, 1)[0]
+    frame.station, frame.T_odom_base = 3, make_transform(np.eye(3), [1.5, -0.25, 0.0])
+    data = rosmsg.serialize(rosmsg.rig_frame(frame, rig))
+    back, _ = rosmsg.rig_frame_from_msg(rosmsg.deserialize(data, names.RIG_FRAME_TYPE), rig)
+    assert back.station == 3
+    np.testing.assert_allclose(back.T_odom_base, frame.T_odom_base, atol=1e-12)
 
 
 def _image(encoding, width=4, height=3, step=None, payload=None, big_endian=0):

@@ -51,6 +51,19 @@ def test_a_resumed_builder_goes_on_exactly_as_the_one_that_saved(run, tmp_path):
     assert bound == {id(p) for p in resumed.map.parameters().values()}
 
 
+def test_a_resumed_builder_keeps_the_survey_stations_and_their_encoder_anchors(run, tmp_path):
+    from gs_core.stations import Registration
+    builder = _builder(run, 3)
+    T = builder.poses[2]
+    builder.stations.append({**Registration(1, True, "global search", T, overlap=0.8).summary(), "first_index": 2})
+    builder.start_station(2, T, builder.motor_angles[2])
+    save_state(tmp_path, builder, MapPublisher())
+    resumed, _ = load_state(tmp_path)
+    assert resumed.stations == builder.stations
+    assert [first for first, _ in resumed.station_encoders] == [2] and resumed.loop_applier.station_starts == {2}
+    np.testing.assert_allclose(resumed.encoder_pose(2), builder.encoder_pose(2), atol=1e-9)
+
+
 class _RunsCode:
     def __reduce__(self):
         return (os.system, ("touch pwned",))

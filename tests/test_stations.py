@@ -239,3 +239,40 @@ def test_a_survey_is_calibrated_once_from_its_first_station():
     assert all(any(cam.vignetting) for cam in calibrated[0].rig.cameras)   # estimated from the first
     assert calibrated[1].rig == calibrated[0].rig
     assert len(list(calibrated[1].frames())) == 20                         # the second's frames, all of them
+
+
+def test_a_base_motion_on_the_odometry_starts_a_station_once_the_base_is_at_rest():
+    from gs_core.station_marker import StationMarker
+    marker = StationMarker(move_m=0.1, move_deg=5.0, settle_s=1.0)
+    here, there = np.eye(4), make_transform(np.eye(3), [1.2, 0.3, 0.0])
+    marker.reading(0.0, here)
+    assert [marker.frame(t) for t in (0.1, 0.2)] == [0, 0]
+    marker.reading(0.3, make_transform(np.eye(3), [0.05, 0.0, 0.0]))        # a nudge: the same station
+    assert marker.frame(0.4) == 0
+    for k, t in enumerate(np.arange(1.0, 3.0, 0.25)):                        # driving on
+        marker.reading(t, make_transform(np.eye(3), [0.15 * (k + 1), 0.0, 0.0]))
+        assert marker.frame(t + 0.01) is None                                # no station's frame
+    marker.reading(3.0, there)
+    assert marker.frame(3.5) is None                                         # not at rest long enough
+    marker.reading(4.2, there)
+    assert marker.frame(4.3) == 1 and marker.frame(4.6) == 1
+    np.testing.assert_allclose(marker.latest, there)
+    marker.request()                                                         # ~/new_station
+    assert marker.frame(5.0) == 2 and marker.frame(5.3) == 2
+
+
+def test_a_surveys_stations_replay_as_one_stream_numbered_on_with_their_station_and_odometry():
+    from gs_core.sources import survey_source
+    from gs_core.station_start import FirstTurn
+    home = simulated("room", 15.0, None, 3, 80, 60, odometry_drift=0.0)
+    away = simulated("room", 15.0, None, 12, 80, 60, station=SECOND_STATION, start_s=100.0,
+                     route=((0.0, 0.0, 0.0),), odometry_drift=0.0)
+    frames = list(survey_source([home, away]).frames())
+    assert [f.index for f in frames] == list(range(15)) and [f.station for f in frames] == [0] * 3 + [1] * 12
+    np.testing.assert_allclose(frames[5].T_odom_base, away.T_odom_base)
+    turn = FirstTurn(120.0)                   # 15 degrees a frame: complete at the ninth
+    assert [turn.add(f) for f in frames[3:12]] == [False] * 8 + [True]
+    other = simulated("room", 15.0, None, 2, 80, 60)
+    other = dataclasses.replace(other, rig=dataclasses.replace(other.rig, cameras=other.rig.cameras[:2]))
+    with pytest.raises(ValueError, match="rigs differ"):
+        survey_source([home, other])

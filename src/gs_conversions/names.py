@@ -55,6 +55,7 @@ RENDER_VIEW_TYPE = "gs_interfaces/srv/RenderView"
 TRIGGER_TYPE = "std_srvs/srv/Trigger"
 SET_BOOL_TYPE = "std_srvs/srv/SetBool"              # ~/pause of rig_driver and gs_tracker
 SET_POSE_TYPE = "gs_interfaces/srv/SetPose"         # gs_tracker's ~/set_pose
+REGISTER_STATION_TYPE = "gs_interfaces/srv/RegisterStation"   # gs_mapper's ~/register_station
 CHANGE_STATE_TYPE = "lifecycle_msgs/srv/ChangeState"   # a lifecycle node's ~/change_state
 GET_STATE_TYPE = "lifecycle_msgs/srv/GetState"         # and ~/get_state
 GLOBAL_OPTIMISE_TYPE = "gs_interfaces/action/GlobalOptimise"

@@ -265,7 +265,9 @@ def rig_frame(frame: RigFrameData, rig: Rig, head_frame: str = RIG_FRAME, frame_
         header=header(stamp_ns, frame_prefix + head_frame), frame_index=frame.index,
         motor_angle=float(frame.motor_angle),
         cameras=cameras, has_ground_truth=has_gt,
-        ground_truth=pose_msg(frame.T_world_rig_gt if has_gt else np.eye(4)))
+        ground_truth=pose_msg(frame.T_world_rig_gt if has_gt else np.eye(4)),
+        station=int(frame.station), has_base_odometry=frame.T_odom_base is not None,
+        base_odometry=pose_msg(np.eye(4) if frame.T_odom_base is None else frame.T_odom_base))
 
 
 # --- a rig as its drivers publish it ----------------------------------------------------------
@@ -403,7 +405,8 @@ def rig_frame_from_msg(msg, reference: Rig | None = None) -> tuple[RigFrameData,
         rig = Rig(tuple(models))
     angle = float(msg.motor_angle)
     gt = pose_from_msg(msg.ground_truth) if msg.has_ground_truth else None
-    frame = RigFrameData(int(msg.frame_index), stamp_ns * 1e-9, angle, images, gt)
+    frame = RigFrameData(int(msg.frame_index), stamp_ns * 1e-9, angle, images, gt, int(msg.station),
+                         pose_from_msg(msg.base_odometry) if msg.has_base_odometry else None)
     return depth_in_color_view(rig, frame), rig
 
 

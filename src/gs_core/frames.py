@@ -34,6 +34,8 @@ class RigFrameData:
     motor_angle: float         # rad, as the encoder (or commanded rate) reports it
     images: dict[str, CameraImage] = field(default_factory=dict)
     T_world_rig_gt: np.ndarray | None = None   # 4x4 ground truth rig pose, when known
+    station: int = 0           # a survey's station the rig stood at (a change: the base moved)
+    T_odom_base: np.ndarray | None = None      # the base odometry (odom <- mount) then, when known
 
 
 # No RGB-D camera runs near this: a frame whose index is further from a known frame's than

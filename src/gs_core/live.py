@@ -149,6 +149,20 @@ class LiveTracker:
         other = (max(other_side) if chosen > index else min(other_side)) if other_side else None
         return self.anchors[chosen], self.anchors[other] if other is not None else None
 
+    def start_station(self, frontend: FrameTracker) -> int:
+        """The rig stands at a survey's next station: track from `frontend` (started over
+        there), with no anchor at the last station's frames, which moved with the base. The
+        frames of that station still waiting are given up (counted as not_kept; the tracker
+        waits for them first); their number is returned."""
+        with self._ready:
+            given_up = len(self._fresh) + len(self._skipped)
+            self._fresh.clear()
+            self._skipped.clear()
+            self.counts["not_kept"] += given_up
+            self.frontend = frontend
+            self.anchors, self._depth, self._newest_live = {}, {}, None
+        return given_up
+
     def correct(self, poses: dict[int, np.ndarray]) -> None:
         """A loop closure's poses for the anchors (the frames it names; others keep theirs)."""
         for index, T in poses.items():

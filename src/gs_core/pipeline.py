@@ -295,6 +295,7 @@ class MapBuilder:
         self.revisits = Revisits(rig, config, self.keyframes, device, self.mapped)
         self.encoder = PosePredictor(rig, config.tracking)      # only for the encoder poses (BA prior)
         self.station_encoders: list[tuple[int, PosePredictor]] = []     # (first frame, its encoder) of stations 2..
+        self.stations: list[dict] = []         # each later station's registration (Registration.summary())
         self.loop_applier = LoopApplier(rig, config, self.keyframes.middle, self.encoder_pose)
         self.poses: dict[int, np.ndarray] = {}
         self.timestamps: dict[int, float] = {}

@@ -23,10 +23,10 @@ from .loop import LoopClosureResult, LoopDetector
 from .pipeline import FrameRejected, FrameTracker, LoopServer, MapBuilder, pick_device
 from .refinement import RefineBudget, RefineReport
 from .rig import Rig
-from .stations import Registration, StationRegistrar, station_views
+from .station_start import place_station, registration_frames
+from .stations import Registration, StationRegistrar
 from .threads import CoreShare, apply_threads
 from .tracking import TrackingResult
-from .views import frame_views
 
 log = logging.getLogger("rigsplat.slam")
 __all__ = ["FrameRejected", "FrameResult", "RigSlam", "pick_device"]
@@ -113,9 +113,9 @@ class RigSlam:
 
     def register_station(self, station: int, frames: Sequence[RigFrameData],
                          T_world_base_prior: np.ndarray | None = None) -> Registration:
-        """Place another station in the map by its first frames (gs_core.stations): the first
-        usable one and, turned from it by the encoder, up to `stations.register_frames` in
-        all spread over the rest. Registered, tracking starts over from the first usable
+        """Place another station in the map by its first frames (gs_core.station_start): the
+        first usable one and, turned from it by the encoder, up to `stations.register_frames`
+        in all spread over the rest. Registered, tracking starts over from the first usable
         frame's pose (its references, motion and encoder anchor are the new station's) into
         the same map. Unusable frames are counted as skipped. `T_world_base_prior`: where the
         base odometry puts the rig's mount, a prior that narrows the search (never taken
@@ -131,45 +131,18 @@ class RigSlam:
             usable.append(frame)
         if not usable:
             return Registration(station, False, "", reason=f"none of its first {len(frames)} frames is usable")
-        chosen = self._registration_frames(usable)
-        joined = station_views([(T_rig0_rig, frame_views(self.rig, depth_in_color_view(self.rig, frame), self.device,
-                                                         self.config.densify.max_depth, list(self.rig.camera_names)))
-                                for frame, T_rig0_rig in chosen])
+        chosen = registration_frames(usable, self.config.stations.register_frames,
+                                     self.frontend.predictor.encoder_step)
         first = usable[0]
         prior = None
         if T_world_base_prior is not None and np.isfinite(first.motor_angle):
             prior = T_world_base_prior @ self.rig.motor_transform(first.motor_angle)
         with self.core_share.working():
-            registration = self.registrar.register(station, self.builder.map, joined, self.poses[min(self.poses)],
-                                                   prior, self._earlier_frames())
-        registration.index, registration.frames = first.index, len(chosen)
+            registration = place_station(self.builder, self.registrar, station, chosen, prior)
         if registration.registered:
             self.frontend = FrameTracker(self.rig, self.config, self.device)
-            self.builder.start_station(first.index, registration.T_world_rig, first.motor_angle)
             self.loop_server.proposer.station_starts.add(first.index)
         return registration
-
-    def _earlier_frames(self) -> list[tuple[np.ndarray, dict]]:
-        """The stored keyframes (the earlier stations' so far) at their current poses."""
-        if not self.config.stations.frame_references:
-            return []
-        names = list(self.rig.camera_names)
-        return [(self.poses[stored.index], frame_views(self.rig, depth_in_color_view(self.rig, stored.frame),
-                                                       self.device, self.config.densify.max_depth, names))
-                for stored in self.keyframes.keyframes if stored.index in self.poses]
-
-    def _registration_frames(self, usable: list[RigFrameData]) -> list[tuple[RigFrameData, np.ndarray]]:
-        """(frame, T_rig0_rig): the first frame and, with encoder readings, the rest evenly
-        spread over them, each turned from the first as the encoder says (its scale as
-        estimated so far)."""
-        first = usable[0]
-        turned = [frame for frame in usable if np.isfinite(frame.motor_angle)] if np.isfinite(first.motor_angle) else []
-        count = min(self.config.stations.register_frames, len(turned))
-        if count <= 1:
-            return [(first, np.eye(4))]
-        picks = sorted(set(np.linspace(0, len(turned) - 1, count).round().astype(int).tolist()))
-        encoder = self.frontend.predictor
-        return [(turned[k], encoder.encoder_step(first.motor_angle, turned[k].motor_angle)) for k in picks]
 
     def finish(self) -> LoopClosureResult | None:
         """At the end of a sequence: close the loop a run of candidates was still building."""

@@ -38,3 +38,29 @@ def dataset_source(path: str | Path) -> FrameSource:
     from .dataset import Dataset
     dataset = Dataset(path)
     return FrameSource(dataset.rig, dataset.__iter__, len(dataset), f"dataset {path}", dataset.T_odom_base)
+
+
+def check_one_rig(sources: list[FrameSource]) -> None:
+    """ValueError unless every source is of the same rig's cameras."""
+    names = [tuple(source.rig.camera_names) for source in sources]
+    if len(set(names)) > 1:
+        raise ValueError("the stations' rigs differ (cameras " + "; ".join(", ".join(n) for n in names)
+                         + "): a survey is one rig carried from station to station")
+
+
+def survey_source(sources: list[FrameSource]) -> FrameSource:
+    """A survey's stations as one stream (a replay over DDS): each source's frames in turn,
+    numbered on from station to station (as a replay numbers them), with their station (0,
+    1, ...) and the base odometry its source has. The rig is the first station's."""
+    check_one_rig(sources)
+
+    def frames() -> Iterator[RigFrameData]:
+        index = 0
+        for station, source in enumerate(sources):
+            for frame in source.frames():
+                frame.index, frame.station, frame.T_odom_base = index, station, source.T_odom_base
+                index += 1
+                yield frame
+    lengths = [source.length for source in sources]
+    return FrameSource(sources[0].rig, frames, None if None in lengths else sum(lengths),
+                       " + ".join(source.description for source in sources), sources[0].T_odom_base)

@@ -127,6 +127,7 @@ def _builder_data(builder: MapBuilder) -> dict[str, Any]:
         "motor_angles": {i: float(a) for i, a in builder.motor_angles.items()},
         "loop_edges": [{"i": e.i, "j": e.j, "T_ij": _array(e.T_ij), "kind": e.kind}
                        for e in builder.loop_applier.edges],
+        "stations": builder.stations,
     }
 
 
@@ -230,6 +231,12 @@ def _builder_from(data: dict[str, Any], device: torch.device, frames_dir: Path) 
         # The encoder poses are anchored at the first frame, as MapBuilder.add did.
         first = min(builder.poses)
         builder.encoder.start(builder.poses[first], builder.motor_angles[first])
+    # A state saved before stations were kept has none.
+    builder.stations = [dict(entry) for entry in data.get("stations", [])]
+    for entry in builder.stations:
+        start = entry.get("first_index")
+        if entry.get("registered") and start in builder.poses:
+            builder.start_station(start, builder.poses[start], builder.motor_angles[start])
     return builder
 
 

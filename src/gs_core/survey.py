@@ -35,11 +35,11 @@ from .config import SlamConfig
 from .dataset import write_trajectory
 from .durable import atomic_write_text
 from .frames import RigFrameData
-from .geometry import invert
 from .panorama import panorama_psnr, render_panorama, station_centre, write_panorama
 from .report import to_json_value, write_metrics_json
 from .runner import SequenceRun, _progress_bar, run_sequence
-from .sources import FrameSource
+from .sources import FrameSource, check_one_rig
+from .station_start import FirstTurn, odometry_prior
 from .stations import Registration
 from .trajectory import ate
 from .vignetting import calibrated_source
@@ -134,23 +134,19 @@ def _odometry_prior(run: SequenceRun, earlier: list[FrameSource], stations: list
         if before.T_odom_base is None or not entry["registered"] or first not in builder.poses \
                 or not np.isfinite(builder.motor_angles[first]):
             continue
-        T_world_base = builder.rig.base_pose(builder.poses[first], builder.motor_angles[first])
-        return T_world_base @ invert(before.T_odom_base) @ source.T_odom_base
+        return odometry_prior(builder.rig.base_pose(builder.poses[first], builder.motor_angles[first]),
+                              before.T_odom_base, source.T_odom_base)
     return None
 
 
 def _first_turn(frames: Iterator[RigFrameData], span_deg: float) -> list[RigFrameData]:
     """The frames from the first on until the encoder has turned `span_deg` from the first
     reading (all of them when it never does)."""
-    head: list[RigFrameData] = []
-    start = None
+    turn = FirstTurn(span_deg)
     for frame in frames:
-        head.append(frame)
-        if start is None and np.isfinite(frame.motor_angle):
-            start = frame.motor_angle
-        if start is not None and abs(frame.motor_angle - start) >= np.radians(span_deg):
+        if turn.add(frame):
             break
-    return head
+    return turn.frames
 
 
 def _describe(registration: Registration) -> str:
@@ -168,10 +164,10 @@ def _numbered(frames: Iterator[RigFrameData], first_index: int) -> Iterator[RigF
 
 
 def _check_one_rig(sources: list[FrameSource]) -> None:
-    names = [tuple(source.rig.camera_names) for source in sources]
-    if len(set(names)) > 1:
-        raise StationsError("the stations' rigs differ (cameras " + "; ".join(", ".join(n) for n in names)
-                            + "): a survey is one rig carried from station to station")
+    try:
+        check_one_rig(sources)
+    except ValueError as exc:
+        raise StationsError(str(exc)) from exc
 
 
 def _panoramas(run: SequenceRun, stations: list[dict[str, Any]], out_dir: Path, config: SlamConfig) -> None:

@@ -50,6 +50,7 @@ class GsLoop(SlamNode):
                                 expected=True)
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_APPLIED_TOPIC, self._on_applied, MAP_QOS)
         self._stamp = 0
+        self._station_starts: dict[int, int] = {}     # a survey's station -> its first frame seen
 
     def cleanup_node(self) -> None:
         self.server = None
@@ -67,6 +68,7 @@ class GsLoop(SlamNode):
         if frame.index in self.server.poses:
             self.counts["duplicates_ignored"] += 1
             return
+        self._note_station(frame)
         # A frame older than one already here was skipped live and tracked afterwards: the
         # candidate runs follow the live order, so its candidate is held until one ends or
         # ~/optimise flushes it.
@@ -88,6 +90,16 @@ class GsLoop(SlamNode):
             self._stamp = rosmsg.header_ns(msg.header)
         if proposal is not None:
             self._publish_proposal(proposal)
+
+    def _note_station(self, frame) -> None:
+        """A survey's later stations start at their first frames: a closure moves the
+        station it is in, never those before (LoopProposer.station_starts)."""
+        starts = self._station_starts
+        if frame.station in starts and starts[frame.station] <= frame.index:
+            return
+        starts[frame.station] = frame.index
+        first = min(starts)
+        self.server.proposer.station_starts = {index for station, index in starts.items() if station != first}
 
     def _publish_proposal(self, proposal) -> None:
         self.counts["loops_accepted" if proposal.accepted else "loops_refused"] += 1

@@ -18,8 +18,10 @@ from; ~/save with format ply or pcd writes the map as a 3DGS PLY or a PCD point 
 instead; in a folder: empty for state_dir, else a relative name under `state_root`, default
 state_dir; absolute paths and '..' are refused), ~/reset std_srvs/Trigger (an empty map;
 replicas follow), ~/render gs_interfaces/RenderView (the map seen by one rig camera at a rig
-pose). `allow_reset`, `allow_load`, `allow_save` and `allow_refine` switch those four off
-(the launcher does so in live mode): anyone on the domain can call a service.
+pose), ~/register_station gs_interfaces/RegisterStation (a survey's next station placed in
+the map by its first frames: gs_mapper.stations). `allow_reset`, `allow_load`, `allow_save`
+and `allow_refine` switch those four off (the launcher does so in live mode): anyone on the
+domain can call a service.
 A tracked frame whose index does not fit its stamp against the frames already held (a copy
 under a far index) is dropped (`dropped_implausible_frame`): mapped, it would stay in every
 resume.
@@ -69,6 +71,7 @@ from gs_core.refinement import RefineBudget
 from gs_core.rig import Rig
 from gs_core.state import StateError, save_state
 from gs_mapper.services import MapperServices
+from gs_mapper.stations import MapperStations
 from gs_node.node_base import SlamNode
 from gs_node.parameters import MAP_FRAME_PARAMETER, Param
 from gs_node.rosutil import LATCHED_QOS, MAP_QOS, RELIABLE_QOS, message_type, run_node
@@ -116,7 +119,7 @@ PARAMETERS = {
 }
 
 
-class GsMapper(MapperServices, SlamNode):
+class GsMapper(MapperServices, MapperStations, SlamNode):
     builder: MapBuilder | None = None
     EXECUTOR_THREADS = 3      # ~/refine and mapping hold the work; ~/save, ~/render and parameters answer beside
 
@@ -150,6 +153,7 @@ class GsMapper(MapperServices, SlamNode):
         self.subscribe_with_rig(names.LOOP_CLOSURE_TYPE, names.LOOP_PROPOSAL_TOPIC, self._on_proposal, MAP_QOS)
         self.subscribe_with_rig(names.STRING_TYPE, names.MAP_RESYNC_TOPIC, self._on_resync, RELIABLE_QOS)
         self.create_services()
+        self.create_station_service()
         self.state_dir = self.params["state_dir"] or (str(Path(self.params["out_dir"]) / "state")
                                                       if self.params["out_dir"] else "")
         self._frames_since_save = 0
@@ -452,6 +456,7 @@ class GsMapper(MapperServices, SlamNode):
             return
         try:
             write_map_outputs(self.builder, out)
+            self.write_station_outputs(out)
             self.builder.map_for_tracking.save_ply(Path(out) / "tracking_map.ply")     # what the replicas copy
             self.get_logger().info(f"trajectory and map of {len(self.builder.poses)} frames written to {out}")
         except Exception as exc:          # noqa: BLE001 - the state below may still be saved

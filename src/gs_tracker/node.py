@@ -19,6 +19,8 @@ Services: ~/pause std_srvs/SetBool (true: frames that arrive are dropped, counte
      before the first frame, the first frame's pose; after, the tracker is re-based there as
      by a loop closure, path and map -> odom with it, so odom -> mount does not jump).
 
+A frame of a survey's next station (RigFrame.station) is held until that station is
+registered by gs_mapper's ~/register_station, and tracked from there (gs_tracker.stations).
 Frames are taken in by the executor and tracked on a thread of their own (gs_core.live), so
 intake never waits for tracking: the newest frame is tracked live and its pose published at
 once, and the frames it jumped over are tracked afterwards, once no newer frame waits
@@ -56,6 +58,7 @@ from gs_core.tracking import encoder_covariance, pose_covariance
 from gs_core.tracking_health import TRACKING
 from gs_core.trajectory import rotation_angle_deg
 from gs_node.node_base import SlamNode
+from gs_tracker.stations import STATION_PARAMETERS, TrackerStations
 from gs_node.parameters import (FRAME_PARAMETERS, PAUSE_PARAMETERS, REPLICA_PARAMETERS, Param,
                                  input_qos_parameters)
 from gs_node.rosutil import MAP_QOS, RELIABLE_QOS, from_rclpy, message_type, run_node, stream_qos
@@ -91,10 +94,11 @@ PARAMETERS = {
                                  "without `force` (m)", (0.0, None)),
     "max_set_pose_jump_deg": Param(10.0, "~/set_pose turns the mount at most this much from its tracked pose "
                                    "without `force` (degrees)", (0.0, 180.0)),
+    **STATION_PARAMETERS,
 }
 
 
-class GsTracker(SlamNode):
+class GsTracker(TrackerStations, SlamNode):
     frontend: FrameTracker | None = None
 
     def __init__(self):
@@ -141,6 +145,7 @@ class GsTracker(SlamNode):
             self.create_timer(1.0, self._lockstep_watchdog)
         self.create_pause_service("frames are dropped (dropped_paused), nothing is tracked")
         self.create_service(message_type(names.SET_POSE_TYPE), "~/set_pose", self._set_pose_service)
+        self.init_stations()
         # Tracked frames are kept until the mapper acknowledges them: a mapper that restarts
         # has lost the frames it held unmapped, and gets them again.
         self._unacked: dict[int, bytes] = {}
@@ -205,14 +210,17 @@ class GsTracker(SlamNode):
         except Exception as exc:          # a message rosbags cannot decode at all
             self.drop("undecodable", str(exc))
             return
+        if self.held_for_station(msg, frame):
+            return
         if self.gate is None:
             self._offer((msg, frame))
             return
         with self._core:
             self._offer(self.gate.offer((msg, frame), self._consumers(), time.monotonic()))
 
-    def _offer(self, released) -> None:
-        """Hand a (message, frame) pair to the tracking thread; None (a frame the gate holds) does nothing."""
+    def _offer(self, released, counted: bool = True) -> None:
+        """Hand a (message, frame) pair to the tracking thread; None (a frame the gate holds)
+        does nothing. `counted`: not yet counted as received (nor kept in the spool)."""
         if released is None:
             return
         msg, frame = released
@@ -223,9 +231,10 @@ class GsTracker(SlamNode):
         if refused is not None:
             self.drop(refused, f"frame {frame.index} is already in")
             return
-        self._keep(frame, msg)
         self._newest_received = frame.index if newest is None else max(newest, frame.index)
-        self.counts["frames_received"] += 1
+        if counted:
+            self._keep(frame, msg)
+            self.counts["frames_received"] += 1
 
     def _keep(self, frame, msg) -> None:
         if self._spool is None:
@@ -257,6 +266,8 @@ class GsTracker(SlamNode):
                 continue
             job = live.take(timeout=0.2, afterwards=bool(self.params["track_skipped"]))
             if job is None:
+                if self.station_due():          # nothing of the last station is left to track
+                    self.start_station()
                 continue
             with self._core:
                 if self.paused:           # paused while this job was taken: it waits for the resume
@@ -273,7 +284,9 @@ class GsTracker(SlamNode):
     def _track_job(self, job) -> None:
         msg, frame = job.payload, job.frame
         T0 = None
-        if not self.live.anchors:      # the first pose is known: set with ~/set_pose, else the ground truth's
+        if not self.live.anchors and self._station_T0 is not None:      # a survey's next station, registered
+            T0 = self._station_T0
+        elif not self.live.anchors:    # the first pose is known: set with ~/set_pose, else the ground truth's
             T0 = frame.T_world_rig_gt if self._initial_pose is None else \
                 self._initial_pose @ np.linalg.inv(self._head_to_mount(frame.motor_angle))
         clock = time.perf_counter()
@@ -285,6 +298,10 @@ class GsTracker(SlamNode):
             self.counts["frames_encoder_pose"] += 1
         stamp = rosmsg.stamp_to_ns(frame.timestamp)
         self.odometry.add(frame.index, stamp, tracked.T_world_rig)
+        if len(self.odometry.path) == 1 and frame.T_odom_base is not None:
+            # The robot's odometry is known (REP-105): odom -> mount is its reading.
+            self.odometry.T_map_odom = self.rig.base_pose(tracked.T_world_rig, frame.motor_angle) @ \
+                np.linalg.inv(frame.T_odom_base)
         self._angles[frame.index] = frame.motor_angle
         kind = "keyframe" if self.schedule.is_keyframe(frame.index) else \
             "rand" if self.schedule.is_rand_frame(frame.index) else ""
@@ -358,7 +375,7 @@ class GsTracker(SlamNode):
         problems = super().health_problems(now)
         if self._health_state != TRACKING:
             problems.append(f"tracking {self._health_state}: {'; '.join(self._health_reasons)}")
-        return problems
+        return problems + self.station_problems()
 
     def diagnostic_values(self) -> dict[str, str]:
         live = self.live
@@ -367,7 +384,8 @@ class GsTracker(SlamNode):
             values.update({f"clock_offset_{name}_ms": f"{estimate.offset_s * 1000:.1f}"
                            for name, estimate in self.frontend.clock_offsets.estimates().items()})
         if live is not None:
-            values.update(frames_waiting=str(live.pending), latency_median_s=f"{live.latency_median_s():.3f}")
+            values.update(frames_waiting=str(live.pending + self.frames_held_for_station),
+                          latency_median_s=f"{live.latency_median_s():.3f}")
         return values
 
     def close(self) -> None:
@@ -401,6 +419,7 @@ class GsTracker(SlamNode):
                    "latency_median_s": round(live.latency_median_s(), 4),
                    "latency_p90_s": round(float(np.percentile(live.latencies_s, 90)), 4) if live.latencies_s else None,
                    "live_indices": indices,
+                   "T_map_odom": self.odometry.T_map_odom.round(6).tolist(),
                    "clock_offsets": clock_offsets_report(self.frontend.clock_offsets, self.rig)}
         atomic_write_text(out / "live.json", json.dumps(summary, indent=1))
 

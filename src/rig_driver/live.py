@@ -17,6 +17,7 @@ from gs_conversions.topic_map import TopicMap, TopicMapError
 from gs_conversions.undistort import DistortionError, undistorter_for
 from gs_core.frames import RigFrameData
 from gs_core.rig import CalibrationError, Rig
+from gs_core.station_marker import StationMarker
 from gs_core.sync import FrameAssembler
 from gs_node.rosutil import LATCHED_QOS, message_type, stream_qos
 
@@ -109,6 +110,10 @@ class LiveInputs:
         # Without a calibration: the extrinsics; with one: the drivers' trees, to join them.
         self.create_subscription(message_type(names.TF_MESSAGE_TYPE), names.TF_STATIC_TOPIC, self._on_tf_static,
                                  LATCHED_QOS, raw=True)
+        self._stations = StationMarker(p["station_move_m"], p["station_move_deg"], p["station_settle_s"])
+        if p["station_from_odometry"]:
+            self.create_subscription(message_type(names.TF_MESSAGE_TYPE), names.TF_TOPIC, self._on_tf,
+                                     stream_qos("reliable", 100), raw=True)
         self._input_subscriptions: list = []
         self._images_seen = 0
         if topic_map is not None:
@@ -207,6 +212,29 @@ class LiveInputs:
             self._resolve_extrinsics()
             if self._driver_links is not None:          # joined at the first frame; a tree seen since
                 self._join_driver_trees()
+
+    def _on_tf(self, data: bytes) -> None:
+        """The robot's odometry of the mount (odom_frame -> base_frame), for the stations."""
+        msg = self._decoded("tf", lambda: rosmsg.deserialize(data, names.TF_MESSAGE_TYPE))
+        if msg is None:
+            return
+        odom, base = self.frame_id(self.params["odom_frame"]), self.frame_id(self.params["base_frame"])
+        for transform in msg.transforms:
+            if transform.header.frame_id != odom or transform.child_frame_id != base:
+                continue
+            try:
+                T_odom_base = rosmsg.transform_from_msg(transform.transform)
+            except rosmsg.MessageError as exc:
+                self.drop(exc.reason, f"tf {odom} -> {base}: {exc}")
+                continue
+            with self._live_lock:
+                self._stations.reading(rosmsg.header_ns(transform.header) * 1e-9, T_odom_base)
+
+    def new_station(self) -> str:
+        """~/new_station: the next frame is the next station's."""
+        with self._live_lock:
+            self._stations.request()
+            return f"the next frame starts station {self._stations.station + 1}"
 
     def _join_driver_trees(self) -> None:
         """With a calibration: the head frame -> the root of each camera driver's own tree
@@ -370,6 +398,13 @@ class LiveInputs:
                 models.append(self._model(cam.name, cam.T_base_cam))
         rig = Rig(tuple(models), self._live_rig.axis_point, self._live_rig.axis_direction,
                   self._live_rig.rate_rad_per_s, self._live_rig.frame_rate_hz, self._live_rig.name)
-        frame = RigFrameData(self._live_index, assembled.stamp_ns * 1e-9, assembled.motor_angle, assembled.images)
+        station = self._stations.frame(assembled.stamp_ns * 1e-9)
+        if station is None:          # no station's: the base is on its way to the next
+            self.drop("base_moving", f"a frame stamped {assembled.stamp_ns * 1e-9:.3f} while the base moves "
+                                     f"({self.params['odom_frame']} -> {self.params['base_frame']} on /tf)")
+            self._live_index += 1
+            return
+        frame = RigFrameData(self._live_index, assembled.stamp_ns * 1e-9, assembled.motor_angle, assembled.images,
+                             station=station, T_odom_base=self._stations.latest)
         self._publish_frame(frame, rig)
         self._live_index += 1

@@ -31,7 +31,8 @@ from gs_conversions.sources import from_path
 from gs_core.frames import RigFrameData
 from gs_core.pacing import Pacer
 from gs_core.rig import Rig
-from gs_core.sources import FrameSource, simulated
+from gs_core.sources import FrameSource, simulated, survey_source
+from gs_core.station_start import FirstTurn
 from rig_driver.live import LiveInputs
 from rig_driver.parameters import PARAMETERS
 from gs_node.node_base import CountingNode
@@ -70,6 +71,7 @@ class RigDriver(LiveInputs, CountingNode):
             self.create_subscription(message_type(names.FRAME_ACK_TYPE), p["ack_topic"], self._on_ack,
                                      RELIABLE_QOS, raw=True)
         self.create_pause_service("a replay holds its next frame; live drops its frames (dropped_paused)")
+        self.create_service(message_type(names.TRIGGER_TYPE), "~/new_station", self._on_new_station)
         source = p["source"]
         if source == "live":
             self._start_live()
@@ -123,6 +125,15 @@ class RigDriver(LiveInputs, CountingNode):
             rig.motor_transform(frame.motor_angle), stamp, self.frame_id(p["base_frame"]),
             self.frame_id(p["head_frame"]))])))
 
+    def _on_new_station(self, request, response):
+        if self.params["source"] != "live":
+            response.success, response.message = False, "refused: a replay's stations are its station_paths"
+            self.counts["service_refused"] += 1
+            return response
+        response.success, response.message = True, self.new_station()
+        self.get_logger().info(f"~/new_station: {response.message}")
+        return response
+
     def _on_ack(self, data: bytes) -> None:
         if not self._pacer.acknowledge(rosmsg.header_ns(rosmsg.deserialize(data, names.FRAME_ACK_TYPE).header)):
             self.drop("ack_of_unsent_frame", "an acknowledgement of a frame not yet published")
@@ -158,7 +169,9 @@ class RigDriver(LiveInputs, CountingNode):
                              int(p["sim_seed"]))
         if not p["path"]:
             raise ValueError(f"source {p['source']} needs the parameter 'path'")
-        return from_path(p["path"], p["calibration"] or None, p["topic_map"] or None)
+        paths = [p["path"], *(path.strip() for path in p["station_paths"].split(";") if path.strip())]
+        sources = [from_path(path, p["calibration"] or None, p["topic_map"] or None) for path in paths]
+        return survey_source(sources) if len(sources) > 1 else sources[0]
 
     def _replay(self, stop: threading.Event) -> None:
         """The replay thread; `stop` is its own (a configure after cleanup makes the next one's)."""
@@ -187,9 +200,15 @@ class RigDriver(LiveInputs, CountingNode):
         self._wait_for_subscribers(stop)
         index = 0
         passes = itertools.chain([] if first is None else [first], frames)
+        station, head = 0, None
         try:
             while not stop.is_set():
                 for frame in passes:
+                    if frame.station != station:        # held by the tracker until its first turn is in
+                        station, head = frame.station, FirstTurn(float(p["station_head_deg"]))
+                    in_head = head is not None and not head.complete
+                    if in_head:
+                        head.add(frame)
                     if self._held_back(stop):
                         self._pacer = self._new_pacer()        # the hold is no lateness to catch up on
                     if stop.is_set():
@@ -207,6 +226,9 @@ class RigDriver(LiveInputs, CountingNode):
                     self._publish_frame(frame, rig)
                     if index == 0:
                         self._wait_until_delivered(camera_pubs, "the first frame")
+                    if in_head:
+                        index += 1
+                        continue
                     if not self._pacer.wait_for_ack(rosmsg.stamp_to_ns(frame.timestamp), stop):
                         self.get_logger().warning(f"no acknowledgement of frame {index} within "
                                                   f"{p['ack_timeout_s']} s; going on")

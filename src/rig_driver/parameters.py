@@ -12,6 +12,21 @@ PARAMETERS = {
     "source": Param("sim", "live: the rig's camera topics; sim: the simulator; dataset: a sequence folder; "
                     "bag: a rosbag2 bag", choices=SOURCES),
     "path": Param("", "the dataset folder or bag (sources dataset, bag)"),
+    "station_paths": Param("", "dataset, bag: a survey's later stations, ';'-separated folders or bags of one "
+                           "rig, each replayed after the one before as the next station (RigFrame.station 1, 2, "
+                           "...; frames numbered on)"),
+    "station_head_deg": Param(120.0, "lockstep: a later station's first frames over this much of its turn go out "
+                              "without waiting for acknowledgements (gs_tracker holds them for the station's "
+                              "registration; the launcher passes stations.register_span_deg)", (0.0, 3600.0)),
+    "station_from_odometry": Param(False, "live: the base's motion on /tf (odom_frame -> base_frame, the robot's "
+                                   "odometry: set gs_tracker publish_odom_tf false) beyond station_move_m or "
+                                   "station_move_deg starts a new station once the base has been still for "
+                                   "station_settle_s; the frames taken while it moves are dropped "
+                                   "(dropped_base_moving). Either way ~/new_station starts one"),
+    "station_move_m": Param(0.1, "live: a base motion beyond this starts a new station (m)", (0.0, None)),
+    "station_move_deg": Param(5.0, "live: a base turn beyond this starts a new station (degrees)", (0.0, 180.0)),
+    "station_settle_s": Param(1.0, "live: the base is at rest at its new station after this long without "
+                              "motion (s)", (0.0, None)),
     "calibration": Param("", "rig.yaml with the extrinsics and the motor axis (live; bag: for a bag without them; "
                          "live and empty: from /tf_static, else refused)"),
     "topic_map": Param("", "live, bag: a file saying which topic is which camera (camera_names, camera_namespaces, "
@@ -34,6 +49,7 @@ PARAMETERS = {
     "loop": Param(False, "replay: start again at the end (at `rate`; the stamps and /clock start again too)"),
     "publish_clock": Param(True, "sim, dataset, bag: publish the frames' stamps on /clock (for use_sim_time)"),
     "base_frame": FRAME_PARAMETERS["base_frame"],
+    "odom_frame": FRAME_PARAMETERS["odom_frame"],
     "head_frame": Param(HEAD_FRAME, "TF frame of the rotating head (child of base_frame through the motor "
                         "joint; the camera frames' parent)"),
     "map_frame": FRAME_PARAMETERS["map_frame"],

@@ -420,8 +420,18 @@ def _launch_source(args):
         return source, {"source": "sim", "sim_scene": args.scene, "sim_deg": args.deg, "sim_noise": args.noise or "",
                         "sim_frames": args.frames, "sim_width": width, "sim_height": height}
     if args.bag is not None:
-        source = _open_sequence(args, args.bag)
-        parameters = {"source": "bag", "path": str(args.bag)}
+        from gs_core.sources import survey_source
+        stations = [_open_sequence(args, bag) for bag in args.bag]
+        try:
+            source = survey_source(stations) if len(stations) > 1 else stations[0]
+        except ValueError as exc:
+            args.command_parser.error(str(exc))
+        parameters = {"source": "bag", "path": str(args.bag[0])}
+        if len(args.bag) > 1:
+            from gs_core.config import SlamConfig
+            config = SlamConfig.load(args.config) if args.config else SlamConfig()
+            parameters.update(station_paths=";".join(str(bag) for bag in args.bag[1:]),
+                              station_head_deg=config.stations.register_span_deg)
     else:
         parameters = {"source": "live"}
         print("launch: live; the SLAM nodes follow the rig's camera topics until Ctrl-C" +
@@ -456,7 +466,7 @@ def cmd_launch(args) -> int:
     if domain_id is None and args.live:          # ROS's default, where a robot's camera drivers are
         domain_id = 0
     source, parameters = _launch_source(args)
-    _clear_output(args, args.out, args.bag)
+    _clear_output(args, args.out, *(args.bag or []))
     try:
         result = launch(parameters, args.out, lockstep=args.lockstep and not args.live,
                         params_file=str(args.params) if args.params else None,
@@ -670,7 +680,9 @@ def build_parser() -> argparse.ArgumentParser:
     _bag_input_options(run)
     launch = sub.add_parser("launch", help="the node suite (rig_driver, gs_tracker, gs_mapper, gs_loop) "
                                            "as separate processes over DDS")
-    launch.add_argument("--bag", type=_bag, help="replay this bag through rig_driver")
+    launch.add_argument("--bag", type=_bag, nargs="+", metavar="BAG",
+                        help="replay this bag through rig_driver (several: a survey's stations, one bag each, "
+                             "in order, into one map)")
     launch.add_argument("--sim", action="store_true", help="rig_driver renders a simulated sequence "
                         "(--scene, --deg, --noise, --frames, --size)")
     launch.add_argument("--live", action="store_true", help="rig_driver synchronises the rig's camera topics "

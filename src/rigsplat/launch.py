@@ -502,7 +502,8 @@ class _Watcher:
             except ValueError:
                 return 0
         unacknowledged = number("gs_tracker", "frames_received") - number("gs_tracker", "frames_not_kept") \
-            - number("gs_tracker", "frames_failed") - self.acked
+            - number("gs_tracker", "frames_failed") - number("gs_tracker", "frames_of_unregistered_stations") \
+            - self.acked
         return max(unacknowledged, number("gs_tracker", "frames_waiting") + number("gs_mapper", "frames_waiting"), 0)
 
     def _on_applied(self, data: bytes) -> None:

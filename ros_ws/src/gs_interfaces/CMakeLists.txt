@@ -20,6 +20,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/MapFile.srv"
   "srv/RenderView.srv"
   "srv/SetPose.srv"
+  "srv/RegisterStation.srv"
   "action/GlobalOptimise.action"
   DEPENDENCIES std_msgs sensor_msgs geometry_msgs builtin_interfaces action_msgs
 )
