@@ -1,10 +1,12 @@
 """`rigsplat run SEQ1 SEQ2 ...`: a survey's stations, one turn each, in one map.
 
 The first station is run as a single sequence is. Each later station's frames are numbered on
-from the last one's, its first frames are registered against the map (gs_core.stations), with the base
-odometry's move since an earlier station as the prior where the sequences have it, and
-its turn is tracked and mapped into the same map from there: densification adds Gaussians
-only where the map is thin, so the overlap with earlier stations costs little. Loop
+from the last one's; the last station's loop is closed (the candidates still held, as at the
+end of a sequence), and the new station's first frames are registered against the map
+(gs_core.stations), with the base odometry's move since an earlier station as the prior
+where the sequences have it, and its turn is tracked and mapped into the same map from
+there: densification adds Gaussians only where the map is thin, so the overlap with earlier
+stations costs little. Loop
 detection splits history from novel Gaussians by anchor age, so an earlier station's
 Gaussians are history to a later one and loops close across stations as within one. The
 gauge stays with the first station's first pose.
@@ -73,6 +75,10 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
                                 f"station {k - 1} ended ({last_stamp:.3f} s): a survey's turns follow "
                                 "each other (simulated stations: rigsplat sim --start-s)")
         if k:
+            # The last station's loop is closed first, as at the end of a sequence: its map
+            # is what the next station is registered against (the node suite does the same,
+            # gs_tracker asking gs_loop's ~/optimise).
+            run.slam.finish()
             registration = run.slam.register_station(k, head, _odometry_prior(run, sources[:k], stations, source))
             log.info("station %d: %s", k, _describe(registration))
             if registration.registered:
