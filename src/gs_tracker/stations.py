@@ -120,7 +120,7 @@ class TrackerStations:
         self._behind_head.append((msg, frame))
         if len(self._behind_head) + len(self._head.frames) > int(self.params["max_waiting_frames"]):
             self._behind_head.pop(0)
-            self.counts["frames_not_kept"] += 1
+            self.live.counts["not_kept"] += 1          # the tracker's frames_not_kept
 
     def station_due(self) -> bool:
         """A gathered first turn is ready for its registration."""
@@ -159,7 +159,7 @@ class TrackerStations:
             if self._head is not head:          # superseded by a later station meanwhile
                 return
             self._head = None
-            held = [(msgs[frame.index], frame) for frame in head.frames] + self._behind_head
+            held = [(self._head_msgs[frame.index], frame) for frame in head.frames] + self._behind_head
             self._behind_head = []
             if answer is None or not answer.registered:
                 self._refuse_station(station, why or answer.message, len(held))
