@@ -276,3 +276,15 @@ def test_a_surveys_stations_replay_as_one_stream_numbered_on_with_their_station_
     other = dataclasses.replace(other, rig=dataclasses.replace(other.rig, cameras=other.rig.cameras[:2]))
     with pytest.raises(ValueError, match="rigs differ"):
         survey_source([home, other])
+
+
+def test_launch_with_several_bags_replays_them_as_stations(tmp_path):
+    from rigsplat.cli import _launch_source, build_parser
+    from tests.test_cli_run import BAG
+    args = build_parser().parse_args(["launch", "--bag", str(BAG), str(BAG), "--out", str(tmp_path / "out")])
+    source, parameters = _launch_source(args)
+    assert parameters["path"] == str(BAG) and parameters["station_paths"] == str(BAG)
+    assert parameters["station_head_deg"] == SlamConfig().stations.register_span_deg
+    frames = list(source.frames())
+    assert source.length == len(frames) == 80 and [f.station for f in frames] == [0] * 40 + [1] * 40
+    assert [f.index for f in frames] == list(range(80))
