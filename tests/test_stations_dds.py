@@ -54,6 +54,9 @@ def test_the_second_station_is_registered_around_the_odometry_and_tracked_into_t
     assert offline["stations"][1]["method"] == "around the prior"
     assert stations[1]["overlap"] == pytest.approx(offline["stations"][1]["overlap"], abs=0.02)
     assert len((out / "trajectory_station_1.txt").read_text().splitlines()) == 1 + 25
+    for station in stations:                          # a panorama from each station's centre
+        assert all((out / name).exists() for name in station["panorama"])
+        assert station["panorama_psnr_db_keyframes"] > 22.0, station
     counts = json.loads((out / "gs_tracker.counts.json").read_text())
     assert counts.get("stations_registered") == 1 and not counts.get("stations_not_registered"), counts
     keyframes = [int(v) for v in (out / "keyframes.txt").read_text().split()]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -130,3 +131,19 @@ def panorama_psnr(panorama: Panorama, rig: Rig, frames, poses: dict[int, np.ndar
         errors.append(((observed - panorama.rgb[pv[same], pu[same]] / 255.0) ** 2).ravel())
     errors = np.concatenate(errors) if errors else np.zeros(0)
     return float(-10 * np.log10(max(errors.mean(), 1e-12))) if errors.size else float("nan")
+
+
+def station_panorama(builder, station: int, indices: list[int], out_dir) -> dict:
+    """Station `station`'s panorama from its centre (its first frame's mount; `indices`, its
+    frames in order) in `builder`'s map, written to out_dir/panorama_station_<k>*.png and
+    scored against the station's keyframes: the station report's fields."""
+    first = indices[0]
+    T_world_panorama = station_centre(builder.rig, builder.poses[first], builder.motor_angles[first])
+    panorama = render_panorama(builder.map, T_world_panorama, builder.config.stations.panorama_height,
+                               builder.config.backend)
+    names = write_panorama(panorama, Path(out_dir) / f"panorama_station_{station}")
+    own = set(indices)
+    keyframes = [stored.frame for stored in builder.keyframes.keyframes if stored.index in own]
+    return {"panorama": [Path(name).name for name in names], "T_world_panorama": T_world_panorama.round(6).tolist(),
+            "panorama_psnr_db_keyframes": round(panorama_psnr(panorama, builder.rig, keyframes, builder.poses,
+                                                              builder.keyframes.middle), 2)}

@@ -37,7 +37,7 @@ from .config import SlamConfig
 from .dataset import write_trajectory
 from .durable import atomic_write_text
 from .frames import RigFrameData
-from .panorama import panorama_psnr, render_panorama, station_centre, write_panorama
+from .panorama import station_panorama
 from .report import to_json_value, write_metrics_json
 from .runner import SequenceRun, _progress_bar, run_sequence
 from .sources import FrameSource, check_one_rig
@@ -112,7 +112,7 @@ def run_stations(sources: list[FrameSource], out_dir: str | Path, config: SlamCo
     # The encoder-alone poses assume one mount: not a figure for several stations.
     metrics = run.finish(source, out_dir, progress, encoder_alone=False)
     if config.stations.panorama_height:
-        _panoramas(run, stations, out_dir, config)
+        _panoramas(run, stations, out_dir)
     _station_outputs(run, stations, out_dir)
     metrics["stations"] = stations
     write_metrics_json(out_dir / "metrics.json", metrics)
@@ -176,24 +176,13 @@ def _check_one_rig(sources: list[FrameSource]) -> None:
         raise StationsError(str(exc)) from exc
 
 
-def _panoramas(run: SequenceRun, stations: list[dict[str, Any]], out_dir: Path, config: SlamConfig) -> None:
+def _panoramas(run: SequenceRun, stations: list[dict[str, Any]], out_dir: Path) -> None:
     """Each registered station's panorama from its centre, scored against its keyframes."""
-    slam = run.slam
-    builder = slam.builder
+    builder = run.slam.builder
     for entry in stations:
         indices = [i for i in entry["indices"] if i in builder.poses]
-        if not indices or not entry["registered"]:
-            continue
-        first = indices[0]
-        T_world_panorama = station_centre(builder.rig, builder.poses[first], builder.motor_angles[first])
-        panorama = render_panorama(slam.map, T_world_panorama, config.stations.panorama_height, config.backend)
-        stem = out_dir / f"panorama_station_{entry['station']}"
-        entry["panorama"] = [Path(name).name for name in write_panorama(panorama, stem)]
-        entry["T_world_panorama"] = T_world_panorama.round(6).tolist()
-        own = set(indices)
-        keyframes = [k.frame for k in slam.keyframes.keyframes if k.index in own]
-        entry["panorama_psnr_db_keyframes"] = round(panorama_psnr(panorama, builder.rig, keyframes, builder.poses,
-                                                                  slam.keyframes.middle), 2)
+        if indices and entry["registered"]:
+            entry.update(station_panorama(builder, entry["station"], indices, out_dir))
 
 
 def _station_outputs(run: SequenceRun, stations: list[dict[str, Any]], out_dir: Path) -> None:

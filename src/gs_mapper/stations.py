@@ -7,8 +7,9 @@ station's frames from the first sent on are then the new station's in the map (t
 encoder poses turn about its axis), and the answer is the first frame's pose, from which
 the tracker tracks the turn. A station that is not registered is answered with why, and
 nothing in the map changes. On shutdown, with out_dir and stations: stations.json (each
-registration: how it was found, its overlap and residual, its frames) and
-trajectory_station_<k>.txt.
+registration: how it was found, its overlap and residual, its frames, its panorama's PSNR
+against its keyframes), trajectory_station_<k>.txt and panorama_station_<k>.png /
+_range.png (gs_core.panorama, from the station's centre; stations.panorama_height 0: none).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from pathlib import Path
 from gs_conversions import names, rosmsg
 from gs_core.dataset import write_trajectory
 from gs_core.durable import atomic_write_text
+from gs_core.panorama import station_panorama
 from gs_core.report import to_json_value
 from gs_core.station_start import place_station
 from gs_core.stations import StationRegistrar
@@ -90,6 +92,8 @@ class MapperStations:
             indices = [i for i in sorted(builder.poses) if first <= i < end]
             entry = next(e for e in report if e["first_index"] == first)
             entry["frames"] = len(indices)
+            if builder.config.stations.panorama_height:
+                entry.update(station_panorama(builder, entry["station"], indices, out))
             write_trajectory(out / f"trajectory_station_{entry['station']}.txt",
                              [builder.timestamps[i] for i in indices], [builder.poses[i] for i in indices])
         atomic_write_text(out / "stations.json",
