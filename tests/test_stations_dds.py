@@ -48,11 +48,11 @@ def test_the_second_station_is_registered_around_the_odometry_and_tracked_into_t
     assert [(s["station"], s["registered"], s["first_index"], s["frames"]) for s in stations] == \
         [(0, True, 0, 25), (1, True, 25, 25)]
     assert stations[1]["method"] == "around the prior"
-    # As `rigsplat run` of the two bags registers it: the same frames, against nearly the same
-    # map (measured: overlap 77.3 % against 76.9 %; the loop closures of the first turn reach
-    # the mapper at other times over DDS).
+    # As `rigsplat run` of the two bags registers it: the same frames against the same map,
+    # the first turn's loop closed first in both (measured: overlap 77.28 % and residual
+    # 16.7 mm in both).
     assert offline["stations"][1]["method"] == "around the prior"
-    assert stations[1]["overlap"] == pytest.approx(offline["stations"][1]["overlap"], abs=0.02)
+    assert stations[1]["overlap"] == pytest.approx(offline["stations"][1]["overlap"], abs=0.005)
     assert len((out / "trajectory_station_1.txt").read_text().splitlines()) == 1 + 25
     for station in stations:                          # a panorama from each station's centre
         assert all((out / name).exists() for name in station["panorama"])
@@ -71,8 +71,8 @@ def test_the_survey_over_dds_is_as_accurate_as_offline(survey):
     assert len(poses) == len(offline_poses) == 50
     errors = np.linalg.norm(poses[:, :3, 3] - truth[:, :3, 3], axis=1)
     offline_errors = np.linalg.norm(offline_poses[:, :3, 3] - truth[:, :3, 3], axis=1)
-    # Measured: 0.36 cm RMS against 0.32 offline (gs_loop's closure of the first turn reaches
-    # the mapper after the registration over DDS, before it offline).
+    # Measured: 0.26 cm RMS against 0.30 offline (the loops of the second turn close at other
+    # frames over DDS).
     assert np.sqrt(np.mean(errors ** 2)) < 1.5 * np.sqrt(np.mean(offline_errors ** 2)) + 0.002
     assert errors.max() < 0.02
 
