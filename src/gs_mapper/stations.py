@@ -79,7 +79,7 @@ class MapperStations:
         return response
 
     def write_station_outputs(self, out: str | Path) -> None:
-        """stations.json and a trajectory per station, where the run had later stations."""
+        """stations.json, a trajectory and a panorama per station, where the run had later stations."""
         builder = self.builder
         if not builder.stations:
             return
@@ -87,7 +87,7 @@ class MapperStations:
         starts = [min(builder.poses)] + [entry["first_index"] for entry in builder.stations if entry["registered"]]
         bounds = sorted(starts) + [max(builder.poses) + 1]
         report = [{"station": 0, "registered": True, "method": "first station", "first_index": starts[0]},
-                  *builder.stations]
+                  *(dict(entry) for entry in builder.stations)]          # the state keeps the registrations alone
         for first, end in zip(bounds, bounds[1:]):
             indices = [i for i in sorted(builder.poses) if first <= i < end]
             entry = next(e for e in report if e["first_index"] == first)
