@@ -53,6 +53,10 @@ class MapOdometry:
         """(stamp, T_map_rig) of the last tracked frame."""
         return self.path[self.last_index]
 
+    def place_odom(self, T_map_mount: np.ndarray, T_odom_mount: np.ndarray) -> None:
+        """map -> odom such that the mount, at T_map_mount in the map, is at T_odom_mount in odom."""
+        self.T_map_odom = T_map_mount @ invert(T_odom_mount)
+
     def odom_rig(self, T_map_rig: np.ndarray) -> np.ndarray:
         """T_odom_rig of a pose in the map."""
         return invert(self.T_map_odom) @ T_map_rig

@@ -300,8 +300,7 @@ class GsTracker(TrackerStations, SlamNode):
         self.odometry.add(frame.index, stamp, tracked.T_world_rig)
         if len(self.odometry.path) == 1 and frame.T_odom_base is not None:
             # The robot's odometry is known (REP-105): odom -> mount is its reading.
-            self.odometry.T_map_odom = self.rig.base_pose(tracked.T_world_rig, frame.motor_angle) @ \
-                np.linalg.inv(frame.T_odom_base)
+            self.odometry.place_odom(self.rig.base_pose(tracked.T_world_rig, frame.motor_angle), frame.T_odom_base)
         self._angles[frame.index] = frame.motor_angle
         kind = "keyframe" if self.schedule.is_keyframe(frame.index) else \
             "rand" if self.schedule.is_rand_frame(frame.index) else ""

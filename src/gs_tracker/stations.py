@@ -26,7 +26,6 @@ import time
 import numpy as np
 
 from gs_conversions import names, rosmsg
-from gs_core.geometry import invert
 from gs_core.pipeline import FrameTracker
 from gs_core.station_start import FirstTurn, odometry_prior, registration_frames
 from gs_node.parameters import Param
@@ -260,12 +259,11 @@ class TrackerStations:
         """Tracking starts over at the new station; map -> odom takes the jump."""
         T_map_mount = self.rig.base_pose(T_map_rig, first.motor_angle)
         if first.T_odom_base is not None:
-            self.odometry.T_map_odom = T_map_mount @ invert(first.T_odom_base)
+            self.odometry.place_odom(T_map_mount, first.T_odom_base)
         elif self.odometry.last_index is not None:
             last = self.odometry.last_index
-            T_odom_mount_last = self.odometry.odom_rig(self.rig.base_pose(self.odometry.path[last][1],
-                                                                          self._angles.get(last, 0.0)))
-            self.odometry.T_map_odom = T_map_mount @ invert(T_odom_mount_last)
+            self.odometry.place_odom(T_map_mount, self.odometry.odom_rig(
+                self.rig.base_pose(self.odometry.path[last][1], self._angles.get(last, 0.0))))
         self.frontend = FrameTracker(self.rig, self.config, self.device)
         self.live.start_station(self.frontend)
         self._station_T0 = T_map_rig
